@@ -1,0 +1,19 @@
+"""Warning classes of bayes_bw, in one place."""
+
+__all__ = ["BayesBWWarning", "ConvergenceWarning", "PriorBoundWarning", "InputNoiseWarning"]
+
+
+class BayesBWWarning(UserWarning):
+    """Base class of the warnings bayes_bw issues."""
+
+
+class ConvergenceWarning(BayesBWWarning):
+    """An optimiser or a chain did not converge (fit failed, chain shorter than 50 tau, R-hat high)."""
+
+
+class PriorBoundWarning(BayesBWWarning):
+    """The posterior piles up against a prior bound."""
+
+
+class InputNoiseWarning(BayesBWWarning):
+    """The input-noise treatment may not be adequate for these data."""

@@ -1,0 +1,410 @@
+"""The hysteresis models of the paper and their parameters.
+
+Three models, each a specification that knows its parameter names, default
+bounds and equations, and simulates through the compiled kernels of
+:mod:`bayes_bw._kernels`:
+
+* :class:`BoucWen` -- Eq. 2, ``theta = (alpha, beta, gamma, n)``;
+* :class:`CoupledBoucWen` -- Eq. 5, ``theta = (c, m, alpha, beta, gamma, n)``,
+  the damping term inside the Bouc--Wen state;
+* :class:`GeneralizedBoucWen` -- Eq. 6a--c, the paper's "present model" and the
+  default, same six parameters, damping added outside the Bouc--Wen state.
+
+All three identify the *nonlinear restoring force* ``z`` of Eq. 1,
+``f = k x + k_n z``, which has the units of displacement;
+:func:`restoring_force` and :func:`z_from_force` convert.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels
+from ._validation import as_float
+from .excitation import Excitation
+
+__all__ = [
+    "Parameters",
+    "HysteresisModel",
+    "BoucWen",
+    "CoupledBoucWen",
+    "GeneralizedBoucWen",
+    "Simulation",
+    "get_model",
+    "MODELS",
+    "restoring_force",
+    "z_from_force",
+]
+
+#: Parameters that must be strictly positive (the exponents).
+POSITIVE = frozenset({"m", "n"})
+
+
+class Parameters(Mapping):
+    """Named parameter values in the paper's order.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The model's parameter names, in order (e.g. ``GeneralizedBoucWen.param_names``).
+    values : mapping or array_like
+        ``name -> value`` (every name, no others) or a sequence in ``names`` order.
+
+    Raises
+    ------
+    ValueError
+        For a missing, unknown, non-finite or out-of-domain value
+        (``m <= 0`` or ``n <= 0``); the message names the parameter.
+
+    Examples
+    --------
+    >>> from bayes_bw import GeneralizedBoucWen
+    >>> p = GeneralizedBoucWen().params(c=0.05, m=0.6, alpha=1.0, beta=0.8, gamma=0.2, n=3.0)
+    >>> p["beta"], p.to_array().shape
+    (0.8, (6,))
+    """
+
+    __slots__ = ("_names", "_values")
+
+    def __init__(self, names, values):
+        self._names = tuple(names)
+        if isinstance(values, Mapping):
+            unknown = [k for k in values if k not in self._names]
+            if unknown:
+                raise ValueError(
+                    f"unknown parameter {unknown[0]!r}; expected names {', '.join(self._names)}"
+                )
+            missing = [k for k in self._names if k not in values]
+            if missing:
+                raise ValueError(
+                    f"missing parameter {missing[0]!r}; expected names {', '.join(self._names)}"
+                )
+            raw = [values[k] for k in self._names]
+        else:
+            arr = np.asarray(values, dtype=float)
+            if arr.shape != (len(self._names),):
+                raise ValueError(
+                    f"parameter array must have shape ({len(self._names)},) for names "
+                    f"({', '.join(self._names)}), got shape {arr.shape}"
+                )
+            raw = list(arr)
+        vals = []
+        for name, v in zip(self._names, raw):
+            v = as_float(f"parameter {name}", v)
+            if name in POSITIVE and v <= 0:
+                raise ValueError(f"parameter {name} must be > 0, got {v!r}")
+            vals.append(v)
+        self._values = tuple(vals)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self._names
+
+    def __getitem__(self, key: str) -> float:
+        try:
+            return self._values[self._names.index(key)]
+        except ValueError:
+            raise KeyError(key) from None
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def to_array(self) -> np.ndarray:
+        """Values as a float array in the paper's order."""
+        return np.array(self._values)
+
+    def to_dict(self) -> dict[str, float]:
+        return dict(zip(self._names, self._values))
+
+    def replace(self, **changes) -> Parameters:
+        """A copy with some values changed (validated again)."""
+        d = self.to_dict()
+        d.update(changes)
+        return Parameters(self._names, d)
+
+    def __repr__(self) -> str:
+        body = ", ".join(f"{k}={v:.6g}" for k, v in zip(self._names, self._values))
+        return f"Parameters({body})"
+
+    def __eq__(self, other) -> bool:
+        if isinstance(other, Parameters):
+            return self._names == other._names and self._values == other._values
+        return NotImplemented
+
+    def __hash__(self) -> int:
+        return hash((self._names, self._values))
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """Result of :meth:`HysteresisModel.simulate`.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+    z : ndarray, shape (N,)
+        Total nonlinear restoring force.
+    z_bw : ndarray, shape (N,)
+        The Bouc--Wen part (for Eq. 5, the integrated state without the
+        instantaneous damping term).
+    z_md : ndarray, shape (N,)
+        The damping part ``c |xdot|^m sgn(xdot)`` (zeros for Eq. 2).
+    finite : bool
+        False when the state blew up (z is NaN from then on).
+    """
+
+    t: np.ndarray
+    z: np.ndarray
+    z_bw: np.ndarray
+    z_md: np.ndarray
+    finite: bool
+
+
+class HysteresisModel:
+    """Base class: a model specification. Use a subclass."""
+
+    name: str = ""
+    code: int = -1
+    param_names: tuple[str, ...] = ()
+    #: Default bounds per parameter, in the units of Section 3.4 (x and z of order 1).
+    default_bounds: dict[str, tuple[float, float]] = {}
+    equations: str = ""
+
+    @property
+    def n_params(self) -> int:
+        return len(self.param_names)
+
+    def params(self, values=None, /, **kwargs) -> Parameters:
+        """Build a validated :class:`Parameters` for this model.
+
+        Accepts a mapping, an array in ``param_names`` order, an existing
+        :class:`Parameters`, or keyword arguments.
+        """
+        if values is None:
+            values = kwargs
+        elif kwargs:
+            raise TypeError("give either values or keyword arguments, not both")
+        if isinstance(values, Parameters) and values.names != self.param_names:
+            values = values.to_dict()
+        return Parameters(self.param_names, values)
+
+    def _full_theta(self, p: Parameters) -> np.ndarray:
+        """Six-vector ``(c, m, alpha, beta, gamma, n)`` for the kernel."""
+        a = p.to_array()
+        if self.code == _kernels.BOUC_WEN:
+            return np.concatenate([[0.0, 1.0], a])
+        return a
+
+    def simulate(self, params, excitation: Excitation, *, z0: float = 0.0,
+                 substeps: int | None = None) -> Simulation:
+        """Simulate the nonlinear restoring force for one parameter set.
+
+        Parameters
+        ----------
+        params : Parameters or mapping
+            ``name -> value`` in this model's names.
+        excitation : Excitation
+            The input displacement.
+        z0 : float
+            Initial Bouc--Wen state at ``t[0]``.
+        substeps : int, optional
+            Runge--Kutta steps per sample interval (default from the excitation).
+
+        Returns
+        -------
+        Simulation
+        """
+        p = self.params(params)
+        _check_excitation(excitation)
+        z0 = as_float("z0", z0)
+        g = excitation.integration_grid(substeps)
+        z, zbw = _kernels.simulate_components(
+            self.code, self._full_theta(p), z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample
+        )
+        if self.code == _kernels.BOUC_WEN:
+            zmd = np.zeros_like(z)
+        else:
+            zmd = z - zbw
+        return Simulation(t=excitation.t, z=z, z_bw=zbw, z_md=zmd, finite=bool(np.all(np.isfinite(z))))
+
+    def simulate_batch(self, thetas, excitation: Excitation, *, z0: float = 0.0,
+                       substeps: int | None = None) -> np.ndarray:
+        """Simulate many parameter sets in one compiled, parallel call.
+
+        Parameters
+        ----------
+        thetas : array_like, shape (P, k)
+            One parameter set per row, columns in ``param_names`` order.
+            Rows are not validated (a sampler passes proposals straight in):
+            a row whose state blows up, or with ``m <= 0`` / ``n <= 0``, gives
+            NaN or a meaningless row, never an exception.
+        excitation : Excitation
+        z0 : float
+            Initial Bouc--Wen state.
+        substeps : int, optional
+
+        Returns
+        -------
+        ndarray, shape (P, N)
+            Total z of each parameter set.
+        """
+        th = np.asarray(thetas, dtype=float)
+        if th.ndim != 2 or th.shape[1] != self.n_params:
+            raise ValueError(
+                f"thetas must have shape (P, {self.n_params}) with columns "
+                f"({', '.join(self.param_names)}), got shape {th.shape}"
+            )
+        _check_excitation(excitation)
+        if self.code == _kernels.BOUC_WEN:
+            th = np.column_stack([np.zeros(th.shape[0]), np.ones(th.shape[0]), th])
+        g = excitation.integration_grid(substeps)
+        return _kernels.simulate_batch(
+            self.code, np.ascontiguousarray(th), float(z0), g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample
+        )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+    def __eq__(self, other) -> bool:
+        return type(self) is type(other)
+
+    def __hash__(self) -> int:
+        return hash(type(self))
+
+
+def _check_excitation(excitation):
+    if not isinstance(excitation, Excitation):
+        raise TypeError(
+            f"excitation must be an Excitation (see bayes_bw.harmonic, measured, ...), "
+            f"got {type(excitation).__name__}"
+        )
+
+
+_SIX_BOUNDS = {
+    "c": (0.0, 1.0),
+    "m": (0.05, 2.0),
+    "alpha": (0.01, 10.0),
+    "beta": (-10.0, 10.0),
+    "gamma": (-10.0, 10.0),
+    "n": (0.5, 10.0),
+}
+
+
+class BoucWen(HysteresisModel):
+    """The Bouc--Wen model, Eq. 2.
+
+    Notes
+    -----
+    .. math:: \\dot z = \\alpha \\dot x - \\beta |\\dot x| |z|^{n-1} z - \\gamma \\dot x |z|^n
+
+    Rate independent: ``dz/dx`` depends on the path of x only.
+    """
+
+    name = "bw"
+    code = _kernels.BOUC_WEN
+    param_names = ("alpha", "beta", "gamma", "n")
+    default_bounds = {k: _SIX_BOUNDS[k] for k in param_names}
+    equations = "zdot = alpha xdot - beta |xdot| |z|^(n-1) z - gamma xdot |z|^n        (Eq. 2)"
+
+
+class CoupledBoucWen(HysteresisModel):
+    """Bouc--Wen with the damping term inside the state, Eq. 5.
+
+    Notes
+    -----
+    .. math:: z = c |\\dot x|^m \\mathrm{sgn}(\\dot x) + w,\\qquad
+              \\dot w = \\alpha \\dot x - \\beta |\\dot x| |z|^{n-1} z - \\gamma \\dot x |z|^n
+
+    Eq. 5 is the time derivative of this form: the Bouc--Wen terms see the
+    total z, damping included. The state ``w`` is what :class:`Simulation`
+    reports as ``z_bw``.
+    """
+
+    name = "coupled"
+    code = _kernels.COUPLED
+    param_names = ("c", "m", "alpha", "beta", "gamma", "n")
+    default_bounds = dict(_SIX_BOUNDS)
+    equations = (
+        "z = c |xdot|^m sgn(xdot) + w,  wdot = alpha xdot - beta |xdot| |z|^(n-1) z - gamma xdot |z|^n"
+        "        (Eq. 5)"
+    )
+
+
+class GeneralizedBoucWen(HysteresisModel):
+    """The paper's "present model", Eq. 6a--c (the default).
+
+    Notes
+    -----
+    .. math:: z = z_{BW} + z_{MD},\\qquad z_{MD} = c |\\dot x|^m \\mathrm{sgn}(\\dot x),
+
+    .. math:: \\dot z_{BW} = \\alpha \\dot x - \\beta |\\dot x| |z_{BW}|^{n-1} z_{BW}
+              - \\gamma \\dot x |z_{BW}|^n
+
+    Eq. 6b as printed has ``z`` in the beta term; Appendix A uses ``z_BW``
+    throughout, and so does bayes_bw. Eq. 6c integrates in closed form to
+    ``z_MD`` above (the delta-function term vanishes for ``m > 0``).
+    """
+
+    name = "present"
+    code = _kernels.PRESENT
+    param_names = ("c", "m", "alpha", "beta", "gamma", "n")
+    default_bounds = dict(_SIX_BOUNDS)
+    equations = (
+        "z = z_BW + c |xdot|^m sgn(xdot),  zdot_BW = alpha xdot - beta |xdot| |z_BW|^(n-1) z_BW"
+        " - gamma xdot |z_BW|^n        (Eq. 6a-c)"
+    )
+
+
+#: Models by command-line name.
+MODELS: dict[str, type[HysteresisModel]] = {
+    "present": GeneralizedBoucWen,
+    "coupled": CoupledBoucWen,
+    "bw": BoucWen,
+}
+
+
+def get_model(model) -> HysteresisModel:
+    """A model instance from an instance, a class or a name (``present``, ``coupled``, ``bw``)."""
+    if isinstance(model, HysteresisModel):
+        return model
+    if isinstance(model, type) and issubclass(model, HysteresisModel):
+        return model()
+    if isinstance(model, str):
+        key = model.strip().lower()
+        if key in MODELS:
+            return MODELS[key]()
+        raise ValueError(f"unknown model {model!r}; expected one of {', '.join(MODELS)}")
+    raise TypeError(f"model must be a HysteresisModel or one of {', '.join(MODELS)}, got {model!r}")
+
+
+def restoring_force(x, z, k: float, k_n: float) -> np.ndarray:
+    """Total restoring force of Eq. 1, ``f = k x + k_n z``."""
+    k = as_float("k", k)
+    k_n = as_float("k_n", k_n)
+    x = np.asarray(x, dtype=float)
+    z = np.asarray(z, dtype=float)
+    if x.shape != z.shape:
+        raise ValueError(f"x and z must have the same shape, got {x.shape} and {z.shape}")
+    return k * x + k_n * z
+
+
+def z_from_force(f, x, k: float, k_n: float) -> np.ndarray:
+    """Nonlinear restoring force from a measured total force, inverting Eq. 1.
+
+    ``z = (f - k x) / k_n``; ``k_n`` must be non-zero.
+    """
+    k = as_float("k", k)
+    k_n = as_float("k_n", k_n)
+    if k_n == 0:
+        raise ValueError("k_n must be non-zero, got 0.0")
+    f = np.asarray(f, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if x.shape != f.shape:
+        raise ValueError(f"f and x must have the same shape, got {f.shape} and {x.shape}")
+    return (f - k * x) / k_n

@@ -490,10 +490,11 @@ def rail_unevenness(duration: float = 20.0, fs: float = 200.0, band: tuple[float
 def detect_fundamental(t, x, *, fmin: float | None = None, fmax: float | None = None) -> float:
     """Fundamental frequency (Hz) of a periodic signal.
 
-    The periodogram peak is refined by maximising the power of a single
-    sinusoid fitted by least squares (a nonlinear search over frequency in
-    the bins either side of the peak); the result is accurate to a small
-    fraction of ``1 / duration`` even with Eq. 15 noise.
+    The peak of the zero-padded periodogram is refined by minimising the
+    residual sum of squares of a sinusoid (plus offset) fitted by least
+    squares, searching one resolution bin ``1 / duration`` either side of the
+    peak; the result is accurate to a small fraction of ``1 / duration``
+    even with Eq. 15 noise.
     """
     t = as_time(t)
     x = as_1d("x", x, length=t.size)
@@ -512,14 +513,15 @@ def detect_fundamental(t, x, *, fmin: float | None = None, fmax: float | None = 
     f_peak = freqs[sel][np.argmax(spec[sel])]
     width = 1.0 / (t[-1] - t[0])
 
-    def neg_power(f):
+    def rss(f):
         w = 2 * np.pi * f * (t - t[0])
         A = np.column_stack([np.ones_like(t), np.cos(w), np.sin(w)])
         coef, *_ = np.linalg.lstsq(A, x, rcond=None)
-        return -(coef[1] ** 2 + coef[2] ** 2)
+        r = x - A @ coef
+        return float(r @ r)
 
-    res = optimize.minimize_scalar(neg_power, bounds=(max(lo, f_peak - width), f_peak + width),
-                                   method="bounded", options={"xatol": 1e-10 * f_peak})
+    res = optimize.minimize_scalar(rss, bounds=(max(lo, f_peak - width), f_peak + width),
+                                   method="bounded", options={"xatol": 1e-9 * f_peak})
     return float(res.x)
 
 

@@ -13,6 +13,7 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
 from .data import Dataset, read_csv, relative_error_Ez, synthetic, write_csv
+from .datasets import list_datasets, load_dataset
 from .excitation import Excitation, detect_fundamental, harmonic, measured, rail_unevenness, swept_sine
 from .models import (
     BoucWen,
@@ -50,4 +51,6 @@ __all__ = [
     "read_csv",
     "write_csv",
     "relative_error_Ez",
+    "load_dataset",
+    "list_datasets",
 ]

@@ -153,6 +153,53 @@ def _run_simulate(args) -> int:
 
 
 # --------------------------------------------------------------------------
+# datasets
+# --------------------------------------------------------------------------
+DATASETS_EPILOG = """\
+examples:
+  bayes-bw datasets                  # names, sizes and descriptions of the bundled datasets
+  bayes-bw datasets --json           # the same as a JSON list (with file paths, truth and noise level)
+"""
+
+
+def _add_datasets(sub):
+    p = sub.add_parser(
+        "datasets", help="list the bundled datasets",
+        description="List the datasets installed with bayes_bw: Eq. 15 synthetic records of the present model "
+        "with known truth (Section 3.4 harmonic cases, Table 5 and Table 6 parameter sets, a random "
+        "rail-unevenness input). Load one in Python with bayes_bw.load_dataset(NAME).",
+        epilog=DATASETS_EPILOG, formatter_class=_Formatter,
+    )
+    p.add_argument("--json", action="store_true", help="print a JSON list of objects, one per dataset")
+    p.set_defaults(func=_run_datasets)
+
+
+def _run_datasets(args) -> int:
+    from .datasets import DEFAULT_DATASET, dataset_info, dataset_path, list_datasets
+
+    rows = []
+    for name, description in list_datasets().items():
+        info = dataset_info(name)
+        rows.append({
+            "name": name,
+            "default": name == DEFAULT_DATASET,
+            "n_samples": info.get("n_samples"),
+            "description": description,
+            "truth": info.get("truth"),
+            "path": str(dataset_path(name)),
+        })
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    width = max([len(r["name"]) for r in rows] + [4])
+    print(f"{'NAME':{width}s}  SAMPLES  DESCRIPTION")
+    for r in rows:
+        print(f"{r['name']:{width}s}  {r['n_samples']:7d}  {r['description']}")
+    print(f"default for `bayes-bw fit`: {DEFAULT_DATASET}; load in Python with bayes_bw.load_dataset(NAME)")
+    return 0
+
+
+# --------------------------------------------------------------------------
 # entry point
 # --------------------------------------------------------------------------
 MAIN_EPILOG = """\
@@ -172,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"bayes-bw {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     _add_simulate(sub)
+    _add_datasets(sub)
     return parser
 
 

@@ -627,8 +627,15 @@ def measured(t, x, xdot=None, xddot=None, *, method: str = "savgol", window: int
         acc = signal.savgol_filter(x, window, polyorder, deriv=2, delta=dt, mode="interp")
         func = _PiecewisePolynomial(interpolate.CubicHermiteSpline(t, xs, vs))
     else:
-        spl = interpolate.make_smoothing_spline(t, x, lam=smoothing)
-        pp = interpolate.PPoly.from_spline(spl)
+        # Fit in sample units u = (t - t0) / dt: scipy's GCV searches lam on a
+        # linear scale in (0, N), which misses the optimum when t is in seconds
+        # (measured: velocity 100 % wrong for a noise-free 3 Hz sine at 200 Hz).
+        # lam in s^3 becomes lam / dt^3 in sample units.
+        u = (t - t[0]) / dt
+        lam_u = None if smoothing is None else as_float("smoothing", smoothing, nonnegative=True) / dt**3
+        pu = interpolate.PPoly.from_spline(interpolate.make_smoothing_spline(u, x, lam=lam_u))
+        powers = np.arange(pu.c.shape[0] - 1, -1, -1)[:, None]
+        pp = interpolate.PPoly(pu.c / dt**powers, t[0] + pu.x * dt)
         func = _PiecewisePolynomial(pp)
         xs, vs, acc = func(t, 0), func(t, 1), func(t, 2)
         info["smoothing"] = smoothing

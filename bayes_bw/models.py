@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from . import _kernels
@@ -84,7 +85,13 @@ class Parameters(Mapping):
                 )
             raw = [values[k] for k in self._names]
         else:
-            arr = np.asarray(values, dtype=float)
+            try:
+                arr = np.asarray(values, dtype=float)
+            except (TypeError, ValueError):
+                raise TypeError(
+                    f"parameter values must be a mapping or a sequence of {len(self._names)} numbers in the "
+                    f"order ({', '.join(self._names)}), got {values!r:.60}"
+                ) from None
             if arr.shape != (len(self._names),):
                 raise ValueError(
                     f"parameter array must have shape ({len(self._names)},) for names "
@@ -254,18 +261,25 @@ class HysteresisModel:
         ndarray, shape (P, N)
             Total z of each parameter set.
         """
-        th = np.asarray(thetas, dtype=float)
+        try:
+            th = np.asarray(thetas, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(
+                f"thetas must be a numeric array of shape (P, {self.n_params}), got {thetas!r:.60}"
+            ) from None
         if th.ndim != 2 or th.shape[1] != self.n_params:
             raise ValueError(
                 f"thetas must have shape (P, {self.n_params}) with columns "
                 f"({', '.join(self.param_names)}), got shape {th.shape}"
             )
         _check_excitation(excitation)
+        z0 = as_float("z0", z0)
         if self.code == _kernels.BOUC_WEN:
             th = np.column_stack([np.zeros(th.shape[0]), np.ones(th.shape[0]), th])
         g = excitation.integration_grid(substeps)
         return _kernels.simulate_batch(
-            self.code, np.ascontiguousarray(th), float(z0), g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample
+            self.code, np.ascontiguousarray(th), z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
+            numba.get_num_threads(),
         )
 
     def __repr__(self) -> str:

@@ -14,6 +14,7 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 
 from .data import Dataset, read_csv, relative_error_Ez, synthetic, write_csv
 from .datasets import list_datasets, load_dataset
+from .estimate import EstimateResult, MultistartResult, multistart  # bayes_bw.estimate.estimate: the fit
 from .excitation import Excitation, detect_fundamental, harmonic, measured, rail_unevenness, swept_sine
 from .models import (
     BoucWen,
@@ -32,6 +33,9 @@ CANONICAL_TRUTH = {"c": 0.05, "m": 0.6, "alpha": 1.0, "beta": 0.8, "gamma": 0.2,
 __all__ = [
     "__version__",
     "CANONICAL_TRUTH",
+    "multistart",
+    "EstimateResult",
+    "MultistartResult",
     "BoucWen",
     "CoupledBoucWen",
     "GeneralizedBoucWen",

@@ -20,6 +20,20 @@ straddles it is only second-order accurate.
 A parameter set whose state leaves the finite range returns NaN from the first
 bad sample on; no exception is raised, so that a sampler can reject it.
 
+Speed
+-----
+The parameter sets of a batch are integrated in blocks of up to ``LANES``
+rows (padded to a multiple of ``VECTOR``), one block per thread at a time. In
+a block, each Runge--Kutta stage is one loop over the rows, with nothing but
+arithmetic in its body, which the compiler turns into SIMD instructions: the
+rows are independent, so several vector chains are in flight at once and the
+latency of one stage is hidden behind the others. ``|z|^n`` is computed as
+``exp2(n log2 |z|)`` by :func:`_log2` and :func:`_exp2`, straight-line
+polynomial code that vectorizes (a call to the C library's ``exp``/``log``
+would not); both are accurate to about one unit in the last place (see their
+docstrings). The model-specific work (the damping of Eq. 5) is done in loops
+of its own, outside the stage loops, which therefore contain no branch.
+
 The pure-Python versions are reachable as ``kernel.py_func``; the test-suite
 checks that both agree.
 """
@@ -39,9 +53,133 @@ BOUC_WEN = 2  # Eq. 2: no damping term
 #: States whose magnitude exceeds this are treated as blown up.
 BLOWUP = 1.0e100
 
-_jit = numba.njit(cache=True, nogil=True)
+#: Rows of a block, integrated together, one SIMD loop per Runge--Kutta stage.
+#: 16 rows are four 4-wide vectors, enough independent chains to hide the
+#: latency of a stage (measured on an AVX-512 Xeon: 1.7x faster per
+#: simulation than 8 rows).
+LANES = 16
+
+#: float64 lanes of the compiled SIMD loops (4 on x86-64 with AVX2 or AVX-512,
+#: where LLVM prefers 256-bit vectors). Blocks are padded to a multiple of it:
+#: a leftover row would run through the scalar remainder of every stage loop,
+#: which costs as much as a whole vector (measured).
+VECTOR = 4
+
+# error_model="numpy": division follows IEEE 754 (no zero check, which would
+# be a branch in the lane loops); fastmath "contract" only fuses a * b + c into
+# one rounding (FMA) and keeps the IEEE semantics of NaN and inf, on which the
+# blow-up detection relies.
+_FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+_jit = numba.njit(**_FLAGS)
+_inline = numba.njit(inline="always", **_FLAGS)
+
+# --------------------------------------------------------------------------
+# exp2 and log2 as vectorizable arithmetic
+# --------------------------------------------------------------------------
+_INV_LN2 = 1.4426950408889634  # 1 / ln 2
+_MIN_NORMAL = 2.2250738585072014e-308  # 2^-1022
+_SQRT_HALF_BITS = 0x3FE6A09E667F3BCD  # bit pattern of sqrt(1/2)
+_ROUND = 6755399441055744.0  # 1.5 * 2^52: (y + _ROUND) - _ROUND rounds y to an integer
+
+# log(1 + f) = f - f^2/2 + s (f^2/2 + R(s^2)), s = f / (2 + f): the minimax
+# coefficients of R on |s| <= 0.1716 of the FreeBSD/fdlibm ``e_log.c``
+# (error below 1 ulp).
+_LG1 = 6.666666666666735130e-01
+_LG2 = 3.999999999940941908e-01
+_LG3 = 2.857142874366239149e-01
+_LG4 = 2.222219843214978396e-01
+_LG5 = 1.818357216161805012e-01
+_LG6 = 1.531383769920937332e-01
+_LG7 = 1.479819860511658591e-01
+
+# 2^r = sum_j (r ln 2)^j / j! on |r| <= 1/2, cut after j = 13: the remainder
+# is below (ln 2 / 2)^14 / 14! * sqrt(2) < 1e-18.
+_E0 = 1.0
+_E1 = 0.6931471805599453
+_E2 = 0.2402265069591007
+_E3 = 0.05550410866482158
+_E4 = 0.009618129107628477
+_E5 = 0.0013333558146428441
+_E6 = 0.00015403530393381606
+_E7 = 1.5252733804059838e-05
+_E8 = 1.3215486790144305e-06
+_E9 = 1.0178086009239699e-07
+_E10 = 7.054911620801121e-09
+_E11 = 4.445538271870811e-10
+_E12 = 2.567843599348821e-11
+_E13 = 1.3691488853904124e-12
 
 
+@_inline
+def _log2(x):
+    """Base-2 logarithm of ``x >= 0`` in straight-line arithmetic.
+
+    ``x = 2^e m`` with ``m`` in ``[sqrt(1/2), sqrt(2))`` (read from the bits of
+    ``x``), ``log m`` by the fdlibm polynomial. Measured error: at most 1.4
+    ulp against a 40-digit reference over the normal range. Subnormal ``x``
+    is flushed to zero: ``_log2(x) = -inf`` for ``x < 2^-1022``;
+    ``_log2(inf) = inf``, NaN gives NaN.
+    """
+    x = float(x)  # a no-op when compiled; plain Python floats in .py_func (no numpy warnings)
+    bits = np.float64(x).view(np.int64)
+    # subtracting the bits of sqrt(1/2) makes the exponent field count from
+    # there: k is the e of x = 2^e m with m in [sqrt(1/2), sqrt(2))
+    k = (bits - _SQRT_HALF_BITS) >> 52
+    m = float(np.int64(bits - (k << 52)).view(np.float64))
+    e = float(k)
+    f = m - 1.0
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    r = w * (_LG2 + w * (_LG4 + w * _LG6)) + z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
+    hfsq = 0.5 * f * f
+    out = e + (f - (hfsq - s * (hfsq + r))) * _INV_LN2
+    out = -np.inf if x < _MIN_NORMAL else out  # 0 (and subnormals, flushed to 0)
+    return x if not (x < np.inf) else out  # inf and NaN pass through
+
+
+@_inline
+def _exp2(y):
+    """``2^y`` in straight-line arithmetic.
+
+    ``y = k + r`` with integer ``k`` and ``|r| <= 1/2``; ``2^r`` from its
+    Taylor series, ``2^k`` written into the exponent bits. Measured error: at
+    most 0.8 ulp against a 40-digit reference. Results below ``2^-1021`` are
+    flushed to 0 (never subnormal); ``2^y`` overflows to inf; NaN gives NaN.
+    """
+    y = float(y)  # a no-op when compiled; plain Python floats in .py_func (no numpy warnings)
+    yc = y if y < 1024.0 else 1024.0  # also maps NaN to a safe integer below
+    yc = yc if yc > -1021.0 else -1021.0
+    k = (yc + _ROUND) - _ROUND  # nearest integer, in [-1021, 1024]
+    r = y - k
+    # the terms of degree >= 3 by Estrin's scheme (a tree of depth 4), the
+    # last three by Horner's rule (which keeps the rounding error near 0.5 ulp);
+    # a chain of 13 multiply-adds made the latency dominate the kernel
+    r2 = r * r
+    r4 = r2 * r2
+    q = ((_E3 + _E4 * r) + (_E5 + _E6 * r) * r2) + ((_E7 + _E8 * r) + (_E9 + _E10 * r) * r2) * r4
+    q = q + ((_E11 + _E12 * r) + _E13 * r2) * (r4 * r4)
+    p = _E0 + r * (_E1 + r * (_E2 + r * q))
+    half_scale = float(np.int64((np.int64(k) + 1022) << 52).view(np.float64))  # 2^(k - 1)
+    # y >= 1024 overflows to inf in this product; y = +inf too, as r = +inf and
+    # every coefficient is positive (no inf - inf); NaN stays NaN through r
+    out = p * half_scale * 2.0
+    return 0.0 if y < -1021.0 else out
+
+
+@_inline
+def _power(a, e):
+    """``a^e`` for ``a >= 0``, as ``exp2(e log2 a)`` (0 for ``a = 0``, ``e > 0``).
+
+    The relative error is ``ln 2`` times the absolute error of ``e log2 a``:
+    a few ``1e-16 (1 + |e log2 a|)``, as for the C library's ``exp(e log a)``.
+    """
+    return _exp2(e * _log2(a))
+
+
+# --------------------------------------------------------------------------
+# The model equations
+# --------------------------------------------------------------------------
 @_jit
 def _sign(v):
     if v > 0.0:
@@ -51,38 +189,39 @@ def _sign(v):
     return 0.0
 
 
-@_jit
+@_inline
 def _bw_rate(v, z, alpha, beta, gamma, n):
     """Right-hand side of Eq. 2 at velocity ``v`` and state ``z``.
 
     ``|z|^(n-1) z`` is written ``sgn(z) |z|^n`` so that it stays finite at
-    ``z = 0`` for ``n < 1``; ``|z|^n = exp(n log|z|)``.
+    ``z = 0`` for ``n < 1``.
     """
-    az = abs(z)
-    if az > 0.0:
-        p = math.exp(n * math.log(az))
-        sz = 1.0 if z > 0.0 else -1.0
-    else:
-        p = 0.0
-        sz = 0.0
-    return alpha * v - (beta * abs(v) * sz + gamma * v) * p
+    p = _power(abs(z), n)
+    return alpha * v - beta * abs(v) * math.copysign(p, z) - gamma * v * p
 
 
 @_jit
 def _damping(v, c, m):
-    """The m-th power velocity damping force ``c |v|^m sgn(v)`` (Eq. 3)."""
+    """The m-th power velocity damping force ``c |v|^m sgn(v)`` (Eq. 3).
+
+    The reference form; the kernels use :func:`_damping_log`, the same force
+    from a ``log2 |v|`` computed once for all rows.
+    """
     av = abs(v)
     if av == 0.0:
         return 0.0
     return c * av**m * _sign(v)
 
 
-#: Parameter sets integrated together in one time loop. Their Runge--Kutta
-#: chains are independent, so the processor overlaps their exp/log latencies
-#: (measured 1.4x faster per simulation than one set at a time).
-LANES = 8
+@_inline
+def _damping_log(v, log2_abs_v, c, m):
+    """``c |v|^m sgn(v)`` from a precomputed ``log2 |v|`` (``-inf`` for ``v = 0``)."""
+    return c * math.copysign(_exp2(m * log2_abs_v), v)
 
 
+# --------------------------------------------------------------------------
+# The integrator
+# --------------------------------------------------------------------------
 @_jit
 def _simulate_block(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample, z_out, zbw_out):
     """Integrate a block of parameter sets; write z and z_BW at the sample times.
@@ -105,16 +244,20 @@ def _simulate_block(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample, z
         Velocity at the samples (for the damping term).
     z_out, zbw_out : ndarray, shape (L, N)
         Output: total z and the Bouc--Wen state.
+
+    Notes
+    -----
+    One loop over the L rows per Runge--Kutta stage (see the module notes);
+    the per-row state lives in the rows of one work array.
     """
+    coupled = code == COUPLED
     nl = thetas.shape[0]
     nsamp = sample_node.shape[0]
-    c = np.empty(nl)
-    m = np.empty(nl)
-    alpha = np.empty(nl)
-    beta = np.empty(nl)
-    gamma = np.empty(nl)
-    n = np.empty(nl)
-    w = np.empty(nl)
+    work = np.empty((13, nl))
+    c, m, alpha, beta, gamma, n = work[0], work[1], work[2], work[3], work[4], work[5]
+    w, k1, k2, k3 = work[6], work[7], work[8], work[9]
+    # Eq. 5: damping at the start node, midpoint and end node of the step (zero otherwise)
+    d0, dh, d1 = work[10], work[11], work[12]
     for i in range(nl):
         c[i] = 0.0 if code == BOUC_WEN else thetas[i, 0]
         m[i] = 1.0 if code == BOUC_WEN else thetas[i, 1]
@@ -124,57 +267,105 @@ def _simulate_block(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample, z
         n[i] = thetas[i, 5]
         w[i] = z0
         zbw_out[i, 0] = z0
-    coupled = code == COUPLED
-    j = 1  # next sample to write
-    for k in range(h.shape[0]):
-        hk = h[k]
-        v0 = v_node[k]
-        vh = v_mid[k]
-        v1 = v_node[k + 1]
-        write = j < nsamp and sample_node[j] == k + 1
+        d0[i] = 0.0
+        dh[i] = 0.0
+        d1[i] = 0.0
+    # log2 |v| once per block (Eq. 5 only): the damping c |v|^m is then one exp2 per row
+    log2_v_node = np.empty(v_node.shape[0] if coupled else 0)
+    log2_v_mid = np.empty(v_mid.shape[0] if coupled else 0)
+    if coupled:
+        for k in range(v_node.shape[0]):
+            log2_v_node[k] = _log2(abs(v_node[k]))
+        for k in range(v_mid.shape[0]):
+            log2_v_mid[k] = _log2(abs(v_mid[k]))
         for i in range(nl):
-            wi = w[i]
-            if coupled:
-                d0 = _damping(v0, c[i], m[i])
-                dh = _damping(vh, c[i], m[i])
-                d1 = _damping(v1, c[i], m[i])
-            else:
-                d0 = 0.0
-                dh = 0.0
-                d1 = 0.0
-            a_, b_, g_, n_ = alpha[i], beta[i], gamma[i], n[i]
-            k1 = _bw_rate(v0, wi + d0, a_, b_, g_, n_)
-            k2 = _bw_rate(vh, wi + dh + 0.5 * hk * k1, a_, b_, g_, n_)
-            k3 = _bw_rate(vh, wi + dh + 0.5 * hk * k2, a_, b_, g_, n_)
-            k4 = _bw_rate(v1, wi + d1 + hk * k3, a_, b_, g_, n_)
-            wi = wi + hk / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            if not (abs(wi) < BLOWUP):
-                wi = np.nan  # stays NaN from here on
-            w[i] = wi
-            if write:
-                zbw_out[i, j] = wi
-        if write:
-            j += 1
-    for i in range(nl):
+            d0[i] = _damping_log(v_node[0], log2_v_node[0], c[i], m[i])
+    for j in range(1, nsamp):
+        for k in range(sample_node[j - 1], sample_node[j]):
+            hk = h[k]
+            v0 = v_node[k]
+            vh = v_mid[k]
+            v1 = v_node[k + 1]
+            if coupled:  # outside the stage loops, which stay free of branches
+                for i in range(nl):
+                    dh[i] = _damping_log(vh, log2_v_mid[k], c[i], m[i])
+                    d1[i] = _damping_log(v1, log2_v_node[k + 1], c[i], m[i])
+            for i in range(nl):
+                k1[i] = _bw_rate(v0, w[i] + d0[i], alpha[i], beta[i], gamma[i], n[i])
+            for i in range(nl):
+                k2[i] = _bw_rate(vh, w[i] + dh[i] + 0.5 * hk * k1[i], alpha[i], beta[i], gamma[i], n[i])
+            for i in range(nl):
+                k3[i] = _bw_rate(vh, w[i] + dh[i] + 0.5 * hk * k2[i], alpha[i], beta[i], gamma[i], n[i])
+            for i in range(nl):
+                k4 = _bw_rate(v1, w[i] + d1[i] + hk * k3[i], alpha[i], beta[i], gamma[i], n[i])
+                wi = w[i] + hk / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4)
+                w[i] = wi if abs(wi) < BLOWUP else np.nan  # NaN stays NaN from here on
+                d0[i] = d1[i]  # the next step starts at this node
+        for i in range(nl):
+            zbw_out[i, j] = w[i]
+    if code == BOUC_WEN:
+        for i in range(nl):
+            for s in range(nsamp):
+                z_out[i, s] = zbw_out[i, s]
+    else:
+        log2_v_sample = np.empty(nsamp)
         for s in range(nsamp):
-            z_out[i, s] = zbw_out[i, s] + _damping(v_sample[s], c[i], m[i])
+            log2_v_sample[s] = _log2(abs(v_sample[s]))
+        for i in range(nl):
+            for s in range(nsamp):
+                z_out[i, s] = zbw_out[i, s] + _damping_log(v_sample[s], log2_v_sample[s], c[i], m[i])
+
+
+@_jit
+def _block_rows(npar, nthreads):
+    """Rows per block for ``npar`` rows on ``nthreads`` threads.
+
+    At most ``LANES`` and a multiple of ``VECTOR``. A batch of more than
+    ``LANES`` rows is cut into a multiple of ``nthreads`` blocks, so that every
+    thread gets the same share (``prange`` hands each thread an equal number
+    of blocks); a smaller batch is one block, integrated by one thread.
+    """
+    nblocks = (npar + LANES - 1) // LANES
+    if nblocks > 1:
+        nblocks = ((nblocks + nthreads - 1) // nthreads) * nthreads
+    rows = (npar + nblocks - 1) // nblocks
+    return min(LANES, ((rows + VECTOR - 1) // VECTOR) * VECTOR)
+
+
+@_jit
+def _padded_block(code, thetas, lo, nb, z0, h, v_node, v_mid, sample_node, v_sample, z):
+    """Rows ``lo:lo + nb`` of ``thetas`` as one block, padded to a multiple of
+    ``VECTOR`` rows with copies of the last; their total z goes to ``z[lo:lo + nb]``."""
+    nsamp = sample_node.shape[0]
+    npad = ((nb + VECTOR - 1) // VECTOR) * VECTOR
+    th = np.empty((npad, thetas.shape[1]))
+    for i in range(npad):
+        for q in range(thetas.shape[1]):
+            th[i, q] = thetas[lo + min(i, nb - 1), q]
+    zb = np.empty((npad, nsamp))
+    zbw = np.empty((npad, nsamp))
+    _simulate_block(code, th, z0, h, v_node, v_mid, sample_node, v_sample, zb, zbw)
+    for i in range(nb):
+        for s in range(nsamp):
+            z[lo + i, s] = zb[i, s]
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def simulate_batch(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample):
-    """Simulate many parameter sets, in parallel over blocks of ``LANES`` rows.
+def simulate_batch(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample, nthreads=1):
+    """Simulate many parameter sets, in parallel over blocks of up to ``LANES`` rows.
 
-    Returns an array of shape ``(P, N)`` with the total z of each row.
+    ``nthreads`` (the caller's ``numba.get_num_threads()``) only sets the block
+    size (:func:`_block_rows`); a block that is not a multiple of ``VECTOR``
+    rows is padded with copies of its last row. Returns an array of shape
+    ``(P, N)`` with the total z of each row.
     """
     npar = thetas.shape[0]
-    nsamp = sample_node.shape[0]
-    z = np.empty((npar, nsamp))
-    nblocks = (npar + LANES - 1) // LANES
+    z = np.empty((npar, sample_node.shape[0]))
+    rows = _block_rows(npar, nthreads)
+    nblocks = (npar + rows - 1) // rows
     for b in numba.prange(nblocks):
-        lo = b * LANES
-        hi = min(npar, lo + LANES)
-        zbw = np.empty((hi - lo, nsamp))
-        _simulate_block(code, thetas[lo:hi], z0, h, v_node, v_mid, sample_node, v_sample, z[lo:hi], zbw)
+        lo = b * rows
+        _padded_block(code, thetas, lo, min(rows, npar - lo), z0, h, v_node, v_mid, sample_node, v_sample, z)
     return z
 
 

@@ -42,6 +42,12 @@ __all__ = [
 
 #: Parameters that must be strictly positive (the exponents).
 POSITIVE = frozenset({"m", "n"})
+#: A parameter set that blows up at the default substeps is simulated once more
+#: with this many times the substeps before it counts as blown up. Explicit RK4
+#: is unstable for stiff sets (n |z|^(n-1) (|beta| + |gamma|) |xdot| h above
+#: ~2.8, e.g. large n and beta with beta + gamma ~ 0), whose bounded solution
+#: would otherwise come out as NaN; truly unbounded sets stay NaN.
+RETRY_FACTOR = 4
 
 
 class Parameters(Mapping):
@@ -231,9 +237,13 @@ class HysteresisModel:
         _check_excitation(excitation)
         z0 = as_float("z0", z0)
         g = excitation.integration_grid(substeps)
-        z, zbw = _kernels.simulate_components(
-            self.code, self._full_theta(p), z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample
-        )
+        theta = self._full_theta(p)
+        z, zbw = _kernels.simulate_components(self.code, theta, z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample)
+        if substeps is None and not np.isfinite(z[-1]):
+            g = excitation.integration_grid(RETRY_FACTOR * g.substeps)
+            z, zbw = _kernels.simulate_components(
+                self.code, theta, z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample
+            )
         if self.code == _kernels.BOUC_WEN:
             zmd = np.zeros_like(z)
         else:
@@ -250,7 +260,9 @@ class HysteresisModel:
             One parameter set per row, columns in ``param_names`` order.
             Rows are not validated (a sampler passes proposals straight in):
             a row whose state blows up, or with ``m <= 0`` / ``n <= 0``, gives
-            NaN or a meaningless row, never an exception.
+            NaN or a meaningless row, never an exception. With the default
+            ``substeps`` a row that blows up is retried once with
+            ``RETRY_FACTOR`` times the substeps (stiff sets, see there).
         excitation : Excitation
         z0 : float
             Initial Bouc--Wen state.
@@ -276,11 +288,20 @@ class HysteresisModel:
         z0 = as_float("z0", z0)
         if self.code == _kernels.BOUC_WEN:
             th = np.column_stack([np.zeros(th.shape[0]), np.ones(th.shape[0]), th])
+        th = np.ascontiguousarray(th)
         g = excitation.integration_grid(substeps)
-        return _kernels.simulate_batch(
-            self.code, np.ascontiguousarray(th), z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
-            numba.get_num_threads(),
+        z = _kernels.simulate_batch(
+            self.code, th, z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample, numba.get_num_threads()
         )
+        if substeps is None and z.shape[1]:
+            bad = np.flatnonzero(~np.isfinite(z[:, -1]))  # NaN persists to the last sample
+            if bad.size:
+                g = excitation.integration_grid(RETRY_FACTOR * g.substeps)
+                z[bad] = _kernels.simulate_batch(
+                    self.code, np.ascontiguousarray(th[bad]), z0, g.h, g.v_node, g.v_mid, g.sample_node,
+                    g.v_sample, numba.get_num_threads(),
+                )
+        return z
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"

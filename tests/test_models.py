@@ -25,7 +25,7 @@ from bayes_bw import (
     swept_sine,
     z_from_force,
 )
-from bayes_bw.models import MODELS
+from bayes_bw.models import MODELS, RETRY_FACTOR
 
 SIX = ("c", "m", "alpha", "beta", "gamma", "n")
 BW4 = ("alpha", "beta", "gamma", "n")
@@ -414,15 +414,25 @@ def test_bound_random_sets():
         assert np.all(np.max(np.abs(z - zmd)[finite], axis=1) <= bound[finite] * (1 + 1e-9) + 1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="explicit RK4 at the default step is unstable for stiff sets "
-                   "(beta + gamma ~ 0, large beta and n): a bounded solution comes out as NaN")
 def test_stiff_set_inside_the_default_bounds_stays_finite():
-    """Found by test_bound_random_sets (seed 0): bounded by 2.1, NaN at the default grid,
-    finite and bounded from 4 substeps on (worst-case h lambda ~ 1500)."""
+    """Found by test_bound_random_sets (seed 0): bounded by 2.1, NaN on the default grid
+    (worst-case h lambda ~ 1500, far past RK4's stability limit), finite and bounded from
+    4 substeps on. The default path retries blown-up rows with RETRY_FACTOR x the substeps,
+    so it must come out finite, within the bound, and equal to the explicit 4-substep run;
+    a truly unbounded set (beta + gamma < 0 and beta < gamma: z grows without limit on
+    loading) must still be NaN."""
     th = np.array([[7.90367701, 9.30261577, -9.28438881, 8.22171075]])
     exc = harmonic(1.0, 3.0)
-    assert np.all(np.isfinite(BoucWen().simulate_batch(th, exc, substeps=4)))
-    assert np.all(np.isfinite(BoucWen().simulate_batch(th, exc)))
+    s = exc.integration_grid().substeps
+    assert not np.all(np.isfinite(BoucWen().simulate_batch(th, exc, substeps=s)))  # the bare grid fails
+    z = BoucWen().simulate_batch(th, exc)
+    assert np.all(np.isfinite(z))
+    bound = (th[0, 0] / (th[0, 1] + th[0, 2])) ** (1 / th[0, 3])
+    assert np.max(np.abs(z)) <= bound * (1 + 1e-9)
+    np.testing.assert_array_equal(z, BoucWen().simulate_batch(th, exc, substeps=RETRY_FACTOR * s))
+    assert BoucWen().simulate(dict(zip(BoucWen.param_names, th[0])), exc).finite
+    unbounded = np.array([[1.0, -2.0, -1.0, 3.0]])
+    assert not np.any(np.isfinite(BoucWen().simulate_batch(unbounded, exc)[0, -1:]))
 
 
 @pytest.mark.parametrize("params", [CANONICAL_TRUTH, TABLE5_3HZ, TABLE6])

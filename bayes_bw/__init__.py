@@ -5,7 +5,17 @@ data and a compiled simulator; see the README for the estimator, the
 posterior sampler and the command line ``bayes-bw``.
 """
 
-from importlib.metadata import PackageNotFoundError, version
+import os
+
+# The simulation kernels run in numba's OpenMP thread pool. With OpenMP's default
+# (active) wait policy the idle workers spin between the sampler's short kernel
+# calls; on a machine that is also running anything else that spinning costs
+# ~7 ms per call (measured at load 2.9 on 2 cores: 8.0 ms -> 0.64 ms per call of
+# 32 simulations with PASSIVE). Must be set before the OpenMP runtime loads; a
+# value set by the user wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from importlib.metadata import PackageNotFoundError, version  # noqa: E402
 
 try:
     __version__ = version("bayes_bw")

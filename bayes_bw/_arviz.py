@@ -1,0 +1,249 @@
+"""Every call into arviz, in one module (written against arviz 0.23).
+
+The rest of bayes_bw builds and reads :class:`arviz.InferenceData` only
+through these functions, so a move to arviz 1.x (which reorganises the
+package and renames summary columns) touches this file alone. The functions
+take and return plain numpy arrays, pandas objects and dicts; the summary
+columns are renamed to stable names (``hdi_low``, ``hdi_high``).
+
+arviz 0.23 prints a ``FutureWarning`` about its coming refactor on import; it
+is silenced here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore", FutureWarning)
+    import arviz as az
+
+__all__ = [
+    "az",
+    "InferenceData",
+    "build_inference_data",
+    "summary",
+    "to_netcdf",
+    "from_netcdf",
+    "posterior_array",
+    "loo",
+    "compare",
+]
+
+InferenceData = az.InferenceData
+
+#: Summary columns, renamed from arviz's ``hdi_5%`` / ``hdi_95%`` style.
+SUMMARY_COLUMNS = ("mean", "sd", "hdi_low", "hdi_high", "mcse_mean", "mcse_sd", "ess_bulk", "ess_tail", "r_hat")
+
+
+def _jsonable_attrs(attrs: dict) -> dict:
+    """netCDF attributes must be numbers, strings or 1-d arrays: encode the rest as JSON."""
+    out = {}
+    for k, v in attrs.items():
+        if v is None:
+            out[k] = "null"
+        elif isinstance(v, (bool, np.bool_)):
+            out[k] = int(v)
+        elif isinstance(v, (int, float, str, np.integer, np.floating)):
+            out[k] = v
+        elif isinstance(v, np.ndarray) and v.ndim == 1 and v.dtype.kind in "fiu":
+            out[k] = v
+        else:
+            out[k] = json.dumps(v)
+    return out
+
+
+def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_model=None,
+                         log_likelihood=None, posterior_predictive=None, attrs=None):
+    """Assemble an InferenceData from arrays shaped ``(chain, draw, ...)``.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Names of the sampled coordinates (one posterior variable each).
+    draws : ndarray, shape (C, D, len(names))
+        Posterior draws; walkers are chains.
+    log_prob : ndarray, shape (C, D)
+        Log-posterior of each draw (``sample_stats.lp``).
+    acceptance : ndarray, shape (C, D)
+        Fraction of accepted proposals of each walker over the steps since the
+        previous kept draw (``sample_stats.acceptance_rate``).
+    z_obs : ndarray, shape (N,)
+        Measured restoring force (``observed_data.z``).
+    t, x : ndarray, shape (N,)
+        Sample times and measured displacement (``constant_data``).
+    x_model : ndarray, shape (N,), optional
+        Displacement of the input model (``constant_data.x_model``).
+    log_likelihood : ndarray, shape (C, D, N), optional
+        Pointwise log-likelihood of ``z`` (``log_likelihood.z``).
+    posterior_predictive : ndarray, shape (C, D, N), optional
+        Predictive draws of the measured z (``posterior_predictive.z``).
+    attrs : dict, optional
+        Metadata; non-scalar values are stored as JSON strings.
+    """
+    draws = np.asarray(draws, dtype=float)
+    posterior = {name: draws[:, :, i] for i, name in enumerate(names)}
+    n = len(z_obs)
+    coords = {"time": np.arange(n)}
+    dims = {"z": ["time"], "t": ["time"], "x": ["time"], "x_model": ["time"]}
+    constant = {"t": np.asarray(t, dtype=float), "x": np.asarray(x, dtype=float)}
+    if x_model is not None:
+        constant["x_model"] = np.asarray(x_model, dtype=float)
+    kwargs = dict(
+        posterior=posterior,
+        sample_stats={"lp": np.asarray(log_prob, dtype=float), "acceptance_rate": np.asarray(acceptance, dtype=float)},
+        observed_data={"z": np.asarray(z_obs, dtype=float)},
+        constant_data=constant,
+        coords=coords,
+        dims=dims,
+    )
+    if log_likelihood is not None:
+        kwargs["log_likelihood"] = {"z": np.asarray(log_likelihood)}
+    if posterior_predictive is not None:
+        kwargs["posterior_predictive"] = {"z": np.asarray(posterior_predictive)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        # walkers are the chains: a short run may have more chains than draws
+        warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
+        idata = az.from_dict(**kwargs)
+    idata.posterior.attrs.update(_jsonable_attrs(attrs or {}))
+    return idata
+
+
+def add_group(idata, group: str, values: dict, dims: dict | None = None):
+    """Add a group (e.g. ``posterior_predictive``) of ``(chain, draw, ...)`` arrays in place."""
+    extra = az.from_dict(**{group: values}, coords={"time": idata.observed_data["time"].values},
+                         dims=dims or {k: ["time"] for k in values})
+    idata.extend(extra)
+    return idata
+
+
+def summary(idata, names, hdi_prob: float = 0.9):
+    """Posterior summary as a pandas DataFrame indexed by parameter name.
+
+    Columns ``mean, sd, hdi_low, hdi_high, mcse_mean, mcse_sd, ess_bulk,
+    ess_tail, r_hat`` (rank-normalised split R-hat and bulk/tail ESS of
+    Vehtari et al. 2021, computed by arviz with each walker as a chain).
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        df = az.summary(idata, var_names=list(names), hdi_prob=hdi_prob, kind="all", round_to="none")
+    lo = [c for c in df.columns if c.startswith("hdi_")]
+    df = df.rename(columns={lo[0]: "hdi_low", lo[1]: "hdi_high"})
+    return df[list(SUMMARY_COLUMNS)].astype(float)
+
+
+def ess_bulk(idata, names) -> np.ndarray:
+    """Bulk ESS per name."""
+    e = az.ess(idata, var_names=list(names), method="bulk")
+    return np.array([float(e[k]) for k in names])
+
+
+def rhat(idata, names) -> np.ndarray:
+    """Rank-normalised split R-hat per name."""
+    r = az.rhat(idata, var_names=list(names))
+    return np.array([float(r[k]) for k in names])
+
+
+def ess_rhat(draws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bulk ESS and rank-normalised split R-hat of each coordinate.
+
+    ``draws`` has shape ``(chain, draw, ndim)``; returns two arrays of shape (ndim,).
+    """
+    draws = np.asarray(draws, dtype=float)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
+        ess = np.array([float(az.ess(draws[:, :, i], method="bulk")) for i in range(draws.shape[2])])
+        rh = np.array([float(az.rhat(draws[:, :, i])) for i in range(draws.shape[2])])
+    return ess, rh
+
+
+def posterior_array(idata, names) -> np.ndarray:
+    """Posterior draws as an array of shape ``(chain, draw, len(names))``."""
+    post = idata.posterior
+    return np.stack([post[k].values for k in names], axis=-1)
+
+
+def group_array(idata, group: str, var: str = "z"):
+    """``idata.<group>.<var>`` as a numpy array, or None when absent."""
+    if group not in idata.groups():
+        return None
+    return getattr(idata, group)[var].values
+
+
+def constant(idata, var: str):
+    """A ``constant_data`` / ``observed_data`` variable as a numpy array, or None."""
+    for g in ("constant_data", "observed_data"):
+        if g in idata.groups() and var in getattr(idata, g):
+            return getattr(idata, g)[var].values
+    return None
+
+
+def attrs(idata) -> dict:
+    """The posterior group's attributes, JSON strings decoded."""
+    out = {}
+    for k, v in idata.posterior.attrs.items():
+        if isinstance(v, str):
+            try:
+                out[k] = json.loads(v)
+                continue
+            except json.JSONDecodeError:
+                pass
+        out[k] = v.tolist() if isinstance(v, np.ndarray) else v
+    return out
+
+
+def loo(idata):
+    """PSIS-LOO of ``log_likelihood.z`` (arviz ``loo``)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        return az.loo(idata, var_name="z")
+
+
+def compare(idatas: dict, ic: str = "loo"):
+    """arviz ``compare`` of several fits (``name -> InferenceData`` with ``log_likelihood.z``).
+
+    Returns arviz's DataFrame, best model first (columns ``rank, elpd_loo,
+    p_loo, elpd_diff, weight, se, dse, warning, scale``).
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.filterwarnings("ignore", message="Estimated shape parameter", category=UserWarning)
+        # the stacking-weight optimiser takes log(0) for a model with zero weight
+        warnings.filterwarnings("ignore", message="divide by zero", category=RuntimeWarning)
+        return az.compare(dict(idatas), ic=ic, var_name="z")
+
+
+def to_netcdf(idata, path) -> Path:
+    """Write ``idata`` to ``path`` atomically (temporary file in the same folder, then ``os.replace``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        idata.to_netcdf(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def from_netcdf(path):
+    """Read an InferenceData written by :func:`to_netcdf` (loaded into memory)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"posterior file not found: {str(path)!r}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        idata = az.from_netcdf(path)
+        idata.load() if hasattr(idata, "load") else None
+    return idata

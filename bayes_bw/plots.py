@@ -1,0 +1,201 @@
+"""Figures of a posterior: corner plot, traces and the hysteresis loop.
+
+Every function takes a :class:`~bayes_bw.sampler.PosteriorResult` and returns a
+:class:`matplotlib.figure.Figure` built without pyplot (no global state, no
+display needed), so the functions are safe in scripts, tests and the command
+line. :func:`save_plots` writes all three as PNG files, atomically.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+__all__ = ["corner_plot", "trace_plot", "loop_plot", "save_plots", "truth_vector", "PLOT_FILES"]
+
+#: File names written by :func:`save_plots`.
+PLOT_FILES = {"corner": "corner.png", "trace": "trace.png", "loop": "loop.png"}
+
+_LABELS = {"c": r"$c$", "m": r"$m$", "alpha": r"$\alpha$", "beta": r"$\beta$", "gamma": r"$\gamma$",
+           "n": r"$n$", "eps": r"$\varepsilon$"}
+
+
+def truth_vector(result) -> np.ndarray | None:
+    """The true values of the sampled coordinates of synthetic data, or None.
+
+    Known when the dataset records a truth for the sampled model; ``eps`` is
+    taken from the truth's noise level (NaN when unknown or when the truth has
+    no noise).
+    """
+    data = result.data
+    if data is None or not data.truth:
+        return None
+    p = data.true_params(result.model)
+    if p is None:
+        return None
+    vals = list(p.to_array())
+    if "eps" in result.names:
+        e = data.truth.get("eps")
+        vals.append(float(e) if e else np.nan)
+    return np.array(vals, dtype=float)
+
+
+def corner_plot(result, truths="auto", *, quantiles=(0.05, 0.5, 0.95), fig: Figure | None = None, **kwargs) -> Figure:
+    """Corner plot of the kept draws (``corner.corner``), with the truth when known.
+
+    Parameters
+    ----------
+    result : PosteriorResult
+    truths : "auto", array_like or None
+        ``"auto"``: :func:`truth_vector` (drawn in blue); None: no truth lines.
+    quantiles : sequence of float
+        Marked on the 1-d histograms (default: the 90 % equal-tailed interval and the median).
+    fig : Figure, optional
+    **kwargs
+        Passed to ``corner.corner``.
+    """
+    import corner
+
+    flat = result.flat_samples()
+    k = flat.shape[1]
+    if isinstance(truths, str) and truths == "auto":
+        truths = truth_vector(result)
+    if fig is None:
+        fig = Figure(figsize=(1.6 * k + 1, 1.6 * k + 1))
+        fig.subplots(k, k)
+    opts = dict(labels=[_LABELS.get(n, n) for n in result.names], quantiles=list(quantiles), show_titles=True,
+                title_fmt=".3g", truths=truths, truth_color="tab:blue", bins=30, smooth=1.0)
+    opts.update(kwargs)
+    corner.corner(flat, fig=fig, **opts)
+    return fig
+
+
+def trace_plot(result, truths="auto", *, max_walkers: int | None = None, fig: Figure | None = None) -> Figure:
+    """Walker traces of every coordinate over the whole run, burn-in shaded.
+
+    Parameters
+    ----------
+    result : PosteriorResult
+    truths : "auto", array_like or None
+        Horizontal lines at the true values (``"auto"``: :func:`truth_vector`).
+    max_walkers : int, optional
+        Plot only the first walkers (default: all).
+    fig : Figure, optional
+    """
+    chain = result.chain
+    if chain is None or chain.size == 0:
+        chain = np.transpose(result.draws, (1, 0, 2))
+    if max_walkers is not None:
+        chain = chain[:, :max_walkers]
+    k = chain.shape[2]
+    if isinstance(truths, str) and truths == "auto":
+        truths = truth_vector(result)
+    if fig is None:
+        fig = Figure(figsize=(9, 1.5 * k + 0.6), layout="constrained")
+    axes = fig.subplots(k, 1, sharex=True, squeeze=False)[:, 0]
+    steps = np.arange(chain.shape[0])
+    for i, ax in enumerate(axes):
+        ax.plot(steps, chain[:, :, i], color="k", alpha=max(0.05, min(0.4, 4.0 / chain.shape[1])), lw=0.5)
+        ax.axvspan(0, result.burn, color="tab:orange", alpha=0.15, lw=0)
+        if truths is not None and np.isfinite(truths[i]):
+            ax.axhline(truths[i], color="tab:blue", lw=1)
+        ax.set_ylabel(_LABELS.get(result.names[i], result.names[i]))
+    axes[-1].set_xlabel("step")
+    axes[0].set_title(f"{result.n_walkers} walkers, {result.n_steps} steps, tau = {np.max(result.tau):.1f} steps, "
+                      f"burn-in {result.burn} (shaded), thin {result.thin}", fontsize="small")
+    return fig
+
+
+def _monotone_segments(v: np.ndarray) -> list[slice]:
+    """Slices over which the sign of ``v`` does not change (branches of a loop)."""
+    s = np.sign(v)
+    cut = np.flatnonzero(s[1:] * s[:-1] < 0) + 1
+    edges = np.concatenate([[0], cut, [v.size]])
+    # overlap one sample so the branches join
+    return [slice(max(a - 1, 0), b) for a, b in zip(edges[:-1], edges[1:]) if b - a >= 1]
+
+
+def loop_plot(result, *, prob: float = 0.9, n_draws: int | None = 400, seed: int | None = 0,
+              show_truth: bool = True, ax=None) -> Figure:
+    """The hysteresis loop z--x: data, posterior-predictive median and ``prob`` band.
+
+    The measured ``(x, z)`` are drawn as points; the posterior predictive of
+    the measured z (model z of the draws plus the Eq. 15 noise and the floor)
+    is drawn against the input model's displacement, its median as a line and
+    its central ``prob`` interval as a band, filled branch by branch between
+    velocity reversals (where z is a function of x). The noise-free truth is
+    dashed when known.
+
+    Parameters
+    ----------
+    result : PosteriorResult
+    prob : float
+        Mass of the band (default 90 %).
+    n_draws : int, optional
+        Predictive draws used (a seeded random subset of the kept draws).
+    seed : int, optional
+    show_truth : bool
+    ax : matplotlib Axes, optional
+    """
+    if not 0 < prob < 1:
+        raise ValueError(f"prob must be in (0, 1), got {prob!r}")
+    lp = result.log_posterior
+    exc = lp.excitation
+    pred = result.predictive(n_draws=n_draws, seed=seed)
+    q = np.quantile(pred, [0.5 * (1 - prob), 0.5, 0.5 * (1 + prob)], axis=0)
+    if ax is None:
+        fig = Figure(figsize=(6.4, 5.0), layout="constrained")
+        ax = fig.add_subplot()
+    else:
+        fig = ax.figure
+    x_obs = result.data.x if result.data is not None else exc.x
+    ax.plot(x_obs, lp.z, ".", ms=2.5, color="0.55", label="data", zorder=1)
+    for i, seg in enumerate(_monotone_segments(exc.xdot)):
+        ax.fill_between(exc.x[seg], q[0][seg], q[2][seg], color="tab:red", alpha=0.25, lw=0,
+                        label=f"{prob:.0%} predictive band" if i == 0 else None, zorder=2)
+    ax.plot(exc.x, q[1], color="tab:red", lw=1.0, label="predictive median", zorder=3)
+    data = result.data
+    if show_truth and data is not None and data.z_true is not None and data.x_true is not None:
+        ax.plot(data.x_true, data.z_true, "--", color="tab:blue", lw=0.8, label="truth (noise-free)", zorder=4)
+    ax.set_xlabel("displacement x")
+    ax.set_ylabel("nonlinear restoring force z")
+    ax.set_title(f"{result.model.name} model: data and posterior predictive", fontsize="small")
+    ax.legend(loc="upper left", fontsize="small", frameon=False)
+    return fig
+
+
+def _save_atomic(fig: Figure, path: Path, dpi: int) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def save_plots(result, directory, *, dpi: int = 110, seed: int | None = 0) -> dict[str, Path]:
+    """Write ``corner.png``, ``trace.png`` and ``loop.png`` into ``directory`` (atomically).
+
+    Returns ``name -> path``.
+
+    Examples
+    --------
+    >>> paths = save_plots(result, "run")          # doctest: +SKIP
+    >>> sorted(paths)                              # doctest: +SKIP
+    ['corner', 'loop', 'trace']
+    """
+    directory = Path(directory)
+    out = {}
+    for name, make in (("corner", lambda: corner_plot(result)), ("trace", lambda: trace_plot(result)),
+                       ("loop", lambda: loop_plot(result, seed=seed))):
+        out[name] = _save_atomic(make(), directory / PLOT_FILES[name], dpi)
+    return out

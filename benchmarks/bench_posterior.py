@@ -1,0 +1,259 @@
+"""Benchmark: the posterior of the canonical case, compiled kernel against solve_ivp.
+
+Run ``python benchmarks/bench_posterior.py`` (``--help`` for options). It prints
+the machine, then
+
+1. ``sample`` on the Section 3.4 case (x0 = 1, 3 Hz, 200 Hz, 10 cycles,
+   eps = 5 % on x and z) for a few seeds, after a warm-up run that compiles the
+   kernels: wall time of the sampling, of the whole call (two-stage start,
+   post-processing, pointwise log-likelihood), steps, tau, the smallest bulk
+   ESS and ESS per second of sampling wall time; and whether the goal
+   "ESS bulk >= 1000 for every coordinate in <= 10 s wall" is met;
+2. the same log-posterior with the model simulated by
+   ``scipy.integrate.solve_ivp`` (RK45, default tolerances), run with the same
+   sampler for a few hundred steps: seconds per ensemble step and the ratio to
+   the compiled run measured in (1);
+3. optionally (``--compare-moves``) tau and ESS per second of a few emcee move
+   mixtures for a fixed number of steps started from the posterior;
+4. optionally (``--noise-study 0.01,0.05,0.1``) how much Eq. 15 noise on x and z
+   the posterior tolerates: for each level and 5 seeds (the CSV alone, as in
+   the test-suite), the largest |posterior mean - truth| / sd and the count of
+   90 % HDIs that cover the truth (of 35; 25..35 is the 0.1 % binomial band).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+import warnings
+
+import emcee
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from bayes_bw import CANONICAL_TRUTH, __version__, _arviz, harmonic, synthetic
+from bayes_bw.estimate import input_model
+from bayes_bw.likelihood import LogPosterior
+from bayes_bw.sampler import default_moves, sample
+
+
+def machine() -> str:
+    import numba
+
+    cpu = platform.processor() or "?"
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        layer = numba.threading_layer()
+    except ValueError:
+        layer = "not initialised"
+    try:
+        load = "load average " + ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:
+        load = "load average ?"
+    return (f"{platform.node()} | {cpu} | {os.cpu_count()} logical cores, {load} | numba {numba.__version__} "
+            f"({numba.get_num_threads()} threads, {layer} layer) | numpy {np.__version__} | emcee {emcee.__version__} "
+            f"| Python {platform.python_version()} | bayes_bw {__version__}")
+
+
+class SolveIvpLogPosterior(LogPosterior):
+    """The same log-posterior, with the present model integrated by ``solve_ivp`` (RK45)."""
+
+    def simulate(self, coords):
+        th = np.atleast_2d(np.asarray(coords, dtype=float))[:, :6]
+        exc = self.excitation
+        vel = exc.velocity
+        out = np.empty((th.shape[0], exc.n_samples))
+        for i, (c, m, alpha, beta, gamma, n) in enumerate(th):
+            def rhs(t, y, alpha=alpha, beta=beta, gamma=gamma, n=n):
+                v = float(vel(t))
+                z = y[0]
+                p = abs(z) ** n
+                return [alpha * v - (beta * abs(v) * np.sign(z) + gamma * v) * p]
+
+            with np.errstate(all="ignore"):
+                sol = solve_ivp(rhs, (exc.t[0], exc.t[-1]), [self.z0], t_eval=exc.t)
+            if not sol.success or sol.y.shape[1] != exc.n_samples:
+                out[i] = np.nan
+                continue
+            v = exc.xdot
+            out[i] = sol.y[0] + c * np.abs(v) ** m * np.sign(v)
+        return out
+
+    def __call__(self, coords):
+        arr = np.atleast_2d(np.asarray(coords, dtype=float))
+        lp = self.prior(arr)
+        ok = np.isfinite(lp)
+        if np.any(ok):
+            zsim = self.simulate(arr[ok])
+            _, eps = self.split(arr[ok])
+            lp[ok] = lp[ok] + np.sum(self._pointwise(zsim, eps), axis=1)
+        lp[~np.isfinite(lp)] = -np.inf
+        return lp
+
+
+def run_compiled(data, seeds):
+    rows = []
+    for s in seeds:
+        t0 = time.perf_counter()
+        res = sample(data, seed=s, progress=False)
+        total = time.perf_counter() - t0
+        summ = res.summary()
+        ess = float(summ["ess_bulk"].min())
+        rows.append(dict(seed=s, wall=res.wall_s, total=total, steps=res.n_steps, tau=float(np.max(res.tau)),
+                         ess=ess, rhat=float(summ["r_hat"].max()), per_step=res.wall_s / res.n_steps,
+                         converged=res.converged))
+        print(f"  seed {s}: {res.n_steps} steps x {res.n_walkers} walkers, tau {np.max(res.tau):.1f}, "
+              f"sampling {res.wall_s:.2f} s (whole call {total:.2f} s), min ESS bulk {ess:.0f}, "
+              f"max R-hat {summ['r_hat'].max():.4f}, ESS/s {ess / res.wall_s:.0f}, "
+              f"{1e3 * res.wall_s / res.n_steps:.2f} ms/step", flush=True)
+    return rows
+
+
+def run_solve_ivp(data, steps, n_walkers=32, seed=0):
+    exc = input_model(data)
+    lp_fast = LogPosterior.from_data(data, excitation=exc)
+    lp_ivp = SolveIvpLogPosterior.from_data(data, excitation=exc)
+    truth = np.r_[[CANONICAL_TRUTH[k] for k in ("c", "m", "alpha", "beta", "gamma", "n")], 0.05]
+    d = float(lp_ivp(truth[None])[0] - lp_fast(truth[None])[0])
+    print(f"  log-posterior at the truth: compiled {float(lp_fast(truth[None])[0]):.4f}, solve_ivp "
+          f"{float(lp_ivp(truth[None])[0]):.4f} (difference {d:+.2e})")
+    rng = np.random.default_rng(seed)
+    p0 = truth * (1 + 0.002 * rng.standard_normal((n_walkers, truth.size)))
+    saved = np.random.get_state()  # noqa: NPY002 -- emcee seeds from the global generator
+    np.random.seed(seed)  # noqa: NPY002
+    sampler = emcee.EnsembleSampler(n_walkers, truth.size, lp_ivp, moves=default_moves(), vectorize=True)
+    np.random.set_state(saved)  # noqa: NPY002
+    t0 = time.perf_counter()
+    sampler.run_mcmc(p0, steps, progress=False)
+    wall = time.perf_counter() - t0
+    return wall / steps
+
+
+def compare_moves(data, steps, n_walkers=32, seed=0):
+    exc = input_model(data)
+    lp = LogPosterior.from_data(data, excitation=exc)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = sample(data, seed=seed, progress=False, log_likelihood=False)
+    flat = ref.flat_samples()
+    mu, cov = flat.mean(axis=0), np.cov(flat.T)
+    M = emcee.moves
+    options = {
+        "StretchMove (emcee default)": [M.StretchMove()],
+        "DE 0.8 + DESnooker 0.2 (default)": [(M.DEMove(), 0.8), (M.DESnookerMove(), 0.2)],
+        "DE 0.6 + DESnooker 0.2 + Stretch 0.2": [(M.DEMove(), 0.6), (M.DESnookerMove(), 0.2), (M.StretchMove(), 0.2)],
+        "DE": [M.DEMove()],
+        "KDE": [M.KDEMove()],
+    }
+    for name, moves in options.items():
+        p0 = np.random.default_rng(seed).multivariate_normal(mu, cov, n_walkers)
+        saved = np.random.get_state()  # noqa: NPY002
+        np.random.seed(seed + 1)  # noqa: NPY002
+        s = emcee.EnsembleSampler(n_walkers, lp.ndim, lp, moves=moves, vectorize=True)
+        np.random.set_state(saved)  # noqa: NPY002
+        t0 = time.perf_counter()
+        s.run_mcmc(p0, steps, progress=False)
+        wall = time.perf_counter() - t0
+        burn = steps // 8
+        tau = s.get_autocorr_time(discard=burn, tol=0)
+        thin = max(1, int(tau.max() / 2))
+        ess, rh = _arviz.ess_rhat(np.transpose(s.get_chain(discard=burn)[::thin], (1, 0, 2)))
+        print(f"  {name:38s} tau {tau.max():6.1f} steps  acceptance {s.acceptance_fraction.mean():.2f}  "
+              f"min ESS {ess.min():6.0f}  max R-hat {rh.max():.4f}  ESS/s {ess.min() / wall:6.1f}  ({wall:.1f} s)",
+              flush=True)
+
+
+def noise_study(levels, seeds=5):
+    import tempfile
+    from pathlib import Path
+
+    names = ("c", "m", "alpha", "beta", "gamma", "n")
+    for eps in levels:
+        truth = np.r_[[CANONICAL_TRUTH[k] for k in names], eps]
+        cover_theta, cover_eps, z_theta, z_eps, ess_min, rhat_max = 0, 0, [], [], np.inf, 0.0
+        t0 = time.perf_counter()
+        for s in range(seeds):
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "d.csv"
+                synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=eps, seed=1000 + s).to_csv(path)
+                path.with_suffix(".json").unlink()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    res = sample(path, seed=s, progress=False, log_likelihood=False)
+            summ = res.summary()
+            z = (summ["mean"].to_numpy() - truth) / summ["sd"].to_numpy()
+            inside = (summ["hdi_low"].to_numpy() <= truth) & (truth <= summ["hdi_high"].to_numpy())
+            cover_theta += int(inside[:6].sum())
+            cover_eps += int(inside[6])
+            z_theta.append(np.abs(z[:6]).max())
+            z_eps.append(z[6])
+            ess_min = min(ess_min, float(summ["ess_bulk"].min()))
+            rhat_max = max(rhat_max, float(summ["r_hat"].max()))
+        print(f"  eps {eps:5.3f}: theta {cover_theta}/{6 * seeds} HDIs cover, max |z| {max(z_theta):.2f}; "
+              f"eps {cover_eps}/{seeds} cover, z {np.round(z_eps, 2).tolist()}; min ESS {ess_min:.0f}, "
+              f"max R-hat {rhat_max:.4f} ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=3, help="sample() runs (seeds 0..S-1)")
+    ap.add_argument("--ivp-steps", type=int, default=200, help="ensemble steps of the solve_ivp run")
+    ap.add_argument("--compare-moves", action="store_true", help="also measure a few move mixtures")
+    ap.add_argument("--move-steps", type=int, default=4000, help="steps per move mixture")
+    ap.add_argument("--noise-study", metavar="LEVELS", help="comma-separated Eq. 15 noise levels, e.g. 0.01,0.05")
+    ap.add_argument("--skip-main", action="store_true", help="skip parts 1 and 2")
+    ap.add_argument("--threads", type=int, help="numba threads (default: numba's, one per core)")
+    args = ap.parse_args(argv)
+    if args.threads:
+        import numba
+
+        numba.set_num_threads(args.threads)
+
+    print("machine:", machine())
+    data = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=2024)
+    print("case: present model, x0 = 1, 3 Hz, 200 Hz, 10 cycles (667 samples), eps = 5 % on x and z, seed 2024")
+    with warnings.catch_warnings():  # warm-up: compile the kernels, import arviz
+        warnings.simplefilter("ignore")
+        sample(data, seed=99, max_steps=100, progress=False)
+    if args.skip_main:
+        if args.compare_moves:
+            print(f"3. move mixtures, 32 walkers, {args.move_steps} steps from the posterior:")
+            compare_moves(data, args.move_steps)
+        if args.noise_study:
+            print("4. Eq. 15 noise on x and z: coverage of the truth, 5 seeds per level:")
+            noise_study([float(v) for v in args.noise_study.split(",")])
+        return
+    print("1. sample() with the compiled kernel (first compilation excluded):")
+    rows = run_compiled(data, range(args.seeds))
+    wall = np.array([r["wall"] for r in rows])
+    ess = np.array([r["ess"] for r in rows])
+    met = [r["ess"] >= 1000 and r["wall"] <= 10.0 for r in rows]
+    print(f"  median sampling wall {np.median(wall):.2f} s, median min-ESS {np.median(ess):.0f}, "
+          f"median ESS/s {np.median(ess / wall):.0f}")
+    print(f"  goal (ESS bulk >= 1000 for every coordinate in <= 10 s wall): met in {sum(met)} of {len(met)} runs"
+          + ("" if all(met) else " -- NOT MET on this machine"))
+    per_step = float(np.median([r["per_step"] for r in rows]))
+    print(f"2. the same likelihood on solve_ivp (RK45, default tolerances), {args.ivp_steps} steps x 32 walkers:")
+    ivp = run_solve_ivp(data, args.ivp_steps)
+    print(f"  solve_ivp {1e3 * ivp:.1f} ms/step, compiled {1e3 * per_step:.2f} ms/step: ratio {ivp / per_step:.0f}x")
+    print(f"  a {int(np.median([r['steps'] for r in rows]))}-step run would take "
+          f"{ivp * np.median([r['steps'] for r in rows]):.0f} s on solve_ivp")
+    if args.compare_moves:
+        print(f"3. move mixtures, 32 walkers, {args.move_steps} steps from the posterior:")
+        compare_moves(data, args.move_steps)
+    if args.noise_study:
+        print("4. Eq. 15 noise on x and z: coverage of the truth, 5 seeds per level:")
+        noise_study([float(v) for v in args.noise_study.split(",")])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,339 @@
+"""The posterior sampler: coverage of the truth, diagnostics, seeding, resuming, results, CLI."""
+
+import json
+import os
+import signal
+import warnings
+from types import SimpleNamespace
+
+import emcee
+import numpy as np
+import pytest
+from scipy import stats
+
+from bayes_bw import CANONICAL_TRUTH, GeneralizedBoucWen, _arviz, harmonic, read_csv, synthetic
+from bayes_bw.cli import main
+from bayes_bw.exceptions import ConvergenceWarning
+from bayes_bw.likelihood import LogPosterior
+from bayes_bw.sampler import initial_positions, sample
+
+NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
+TRUTH = np.array([CANONICAL_TRUTH[k] for k in NAMES[:6]] + [0.05])
+SHORT = dict(start=CANONICAL_TRUTH, max_steps=200, check_every=100, progress=False)
+
+
+def canonical(seed, noise=0.05):
+    return synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=noise, seed=seed)
+
+
+def short_run(data, **kw):
+    opts = dict(SHORT)
+    opts.update(kw)
+    with pytest.warns(ConvergenceWarning, match="not converged"):
+        return sample(data, **opts)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return canonical(21)
+
+
+@pytest.fixture(scope="module")
+def short(data):
+    return short_run(data, seed=5, posterior_predictive=True)
+
+
+# -- what the posterior must show ---------------------------------------------
+@pytest.mark.calibration
+def test_canonical_posterior_covers_truth_from_csv_alone(tmp_path):
+    """Section 3.4 case at eps = 5 % on x and z, 5 seeds, read from CSV without sidecar.
+
+    Checks per seed and coordinate (c, m, alpha, beta, gamma, n, eps): the
+    truth within 4 posterior sd of the posterior mean, ESS bulk >= 1000,
+    R-hat <= 1.01; and the number of 90 % HDIs covering the truth.
+
+    Coverage band: 5 seeds x 7 coordinates = 35 intervals. If the posterior is
+    calibrated each covers its truth with probability 0.9; treating the 35 as
+    independent, the count X ~ Binomial(35, 0.9), mean 31.5, sd 1.77, and
+    P(X <= 24) = 4.2e-4 (scipy.stats.binom.cdf(24, 35, 0.9)), so X >= 25 is
+    required: a calibrated sampler fails this less than once in 2000 runs.
+    The coordinates of one seed are correlated (c and m strongly), which
+    widens the distribution of X, so the real false-alarm rate is somewhat
+    higher. The upper side is no test at this size: P(X = 35) = 0.025, so
+    over-coverage cannot be rejected with 35 intervals and X <= 35 is all
+    that is asserted there. A |z| > 4 for a calibrated posterior has
+    probability 6e-5 per coordinate (2e-3 over all 35).
+    """
+    assert stats.binom.cdf(24, 35, 0.9) < 1e-3 < stats.binom.cdf(25, 35, 0.9)
+    covered = 0
+    for s in range(5):
+        path = tmp_path / f"canonical_{s}.csv"
+        canonical(1000 + s).to_csv(path)
+        os.unlink(path.with_suffix(".json"))  # the CSV alone
+        data = read_csv(path)
+        assert data.truth is None and data.fundamental is None
+        res = sample(path, seed=s, progress=False)
+        assert res.converged, res.message
+        summ = res.summary()
+        assert tuple(summ.index) == NAMES
+        z = (summ["mean"].to_numpy() - TRUTH) / summ["sd"].to_numpy()
+        assert np.all(np.abs(z) < 4), f"seed {s}: z-scores {np.round(z, 2)}"
+        assert np.all(summ["ess_bulk"] >= 1000), f"seed {s}: ESS {summ['ess_bulk'].round(0).tolist()}"
+        assert np.all(summ["r_hat"] <= 1.01), f"seed {s}: R-hat {summ['r_hat'].round(4).tolist()}"
+        covered += int(np.sum((summ["hdi_low"].to_numpy() <= TRUTH) & (TRUTH <= summ["hdi_high"].to_numpy())))
+    assert 25 <= covered <= 35, f"{covered}/35 90 % HDIs cover the truth"
+
+
+# -- bad input -------------------------------------------------------------------
+@pytest.fixture
+def no_sampling(monkeypatch):
+    """Fail loudly if an emcee sampler is ever built."""
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("sampling started")
+
+    monkeypatch.setattr(emcee.EnsembleSampler, "__init__", forbidden)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(priors={"n": (6.0, 1.0)}), "low < high"),
+        (dict(eps=0.0), "eps must be > 0"),
+        (dict(eps=-0.01), "eps must be > 0"),
+        (dict(n_walkers=13), "n_walkers must be at least 2 \\* ndim = 14"),
+        (dict(n_walkers=10, eps=0.05), "n_walkers must be at least 2 \\* ndim = 12"),
+        (dict(max_steps=0), "max_steps must be >= 1"),
+        (dict(max_rhat=1.0), "max_rhat must be > 1"),
+        (dict(start="middle"), "start must be"),
+        (dict(start=np.zeros((32, 5))), "start positions must have shape \\(32, 7\\)"),
+    ],
+)
+def test_bad_arguments_raise_before_sampling(data, no_sampling, kwargs, match):
+    opts = dict(start=CANONICAL_TRUTH, progress=False)
+    opts.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        sample(data, **opts)
+
+
+def test_nan_data_raise_before_sampling(no_sampling):
+    bad = canonical(3)
+    bad.x = bad.x.copy()
+    bad.x[5] = np.nan
+    with pytest.raises(ValueError, match=r"data\.x has 1 non-finite value"):
+        sample(bad, start=CANONICAL_TRUTH)
+
+
+# -- seeding -----------------------------------------------------------------------
+def test_same_seed_same_chain_and_global_state_untouched(data):
+    np.random.seed(12345)  # noqa: NPY002 -- the caller's global generator
+    before = np.random.get_state()  # noqa: NPY002
+    a = short_run(data, seed=9, log_likelihood=False)
+    after = np.random.get_state()  # noqa: NPY002
+    assert before[0] == after[0] and np.array_equal(before[1], after[1]) and before[2:] == after[2:]
+    b = short_run(data, seed=9, log_likelihood=False)
+    c = short_run(data, seed=10, log_likelihood=False)
+    np.testing.assert_array_equal(a.chain, b.chain)
+    assert not np.array_equal(a.chain, c.chain)
+    assert a.chain.shape == (200, 32, 7)
+
+
+# -- resuming from an HDF5 backend -----------------------------------------------------
+def test_interrupted_and_resumed_run_equals_uninterrupted(data, tmp_path, monkeypatch):
+    """Ctrl-C in the middle of a step; rerun: one chain, no step lost or repeated."""
+    kw = dict(SHORT, seed=4, max_steps=250, log_likelihood=False)
+    ref = short_run(data, **kw)
+    h5 = tmp_path / "chain.h5"
+    original = LogPosterior.__call__
+    calls = {"n": 0}
+
+    def interrupting(self, coords):
+        calls["n"] += 1
+        if calls["n"] == 300:  # two calls per step (red-blue halves), plus the start: inside step ~130
+            os.kill(os.getpid(), signal.SIGINT)
+        return original(self, coords)
+
+    monkeypatch.setattr(LogPosterior, "__call__", interrupting)
+    with pytest.raises(KeyboardInterrupt):
+        sample(data, backend=h5, **kw)
+    monkeypatch.setattr(LogPosterior, "__call__", original)
+    stored = emcee.backends.HDFBackend(str(h5), name="bayes_bw", read_only=True)
+    # interrupted between the checks at steps 100 and 200, the completed steps kept
+    assert 100 < stored.iteration < 200
+    np.testing.assert_array_equal(stored.get_chain(), ref.chain[: stored.iteration])
+    res = short_run(data, backend=h5, **kw)
+    assert res.resumed and res.chain.shape == ref.chain.shape
+    np.testing.assert_array_equal(res.chain, ref.chain)  # nothing lost, nothing repeated
+    np.testing.assert_array_equal(res.log_prob, ref.log_prob)
+    np.testing.assert_array_equal(res.acceptance, ref.acceptance)
+    # a finished chain is not extended by a rerun with the same cap
+    again = short_run(data, backend=h5, **kw)
+    assert again.n_steps == 250
+
+
+def test_backend_of_another_problem_is_refused(data, tmp_path):
+    h5 = tmp_path / "chain.h5"
+    short_run(data, backend=h5, seed=1, max_steps=100, log_likelihood=False)
+    with pytest.raises(ValueError, match="different problem"):
+        sample(canonical(22), backend=h5, **dict(SHORT, seed=1, max_steps=100))
+    with pytest.raises(ValueError, match=r"\.h5"):
+        sample(data, backend=tmp_path / "chain.txt", **SHORT)
+
+
+# -- results -------------------------------------------------------------------------
+def test_inference_data_groups_and_shapes(short, data):
+    idata = short.idata
+    groups = set(idata.groups())
+    assert {"posterior", "sample_stats", "observed_data", "constant_data", "log_likelihood",
+            "posterior_predictive"} <= groups
+    n_draws = len(range(short.burn, short.n_steps, short.thin))
+    assert short.draws.shape == (32, n_draws, 7)
+    assert idata.log_likelihood["z"].shape == (32, n_draws, data.n_samples)
+    assert idata.posterior_predictive["z"].shape == (32, n_draws, data.n_samples)
+    np.testing.assert_array_equal(idata.observed_data["z"].values, data.z)
+    np.testing.assert_array_equal(idata.constant_data["t"].values, data.t)
+    np.testing.assert_array_equal(idata.constant_data["x"].values, data.x)
+    # the kept draws are the chain after burn-in, thinned, walkers as chains
+    np.testing.assert_array_equal(short.draws, np.transpose(short.chain[short.burn :: short.thin], (1, 0, 2)))
+    # log-probability of the draws: log prior + the stored pointwise log-likelihood
+    lp = short.log_posterior
+    flat = short.flat_samples()
+    ll = idata.log_likelihood["z"].values.reshape(-1, data.n_samples).sum(axis=1)
+    np.testing.assert_allclose(ll + lp.prior(flat), idata.sample_stats["lp"].values.ravel(), rtol=1e-10)
+    acc = idata.sample_stats["acceptance_rate"].values
+    assert np.all((acc >= 0) & (acc <= 1))
+    # the per-draw acceptance agrees with emcee's count over the kept part
+    assert acc.mean() == pytest.approx(short.acceptance.mean(), abs=0.1)
+
+
+def test_default_floor_follows_the_noise_level(short, data):
+    """sigma0 = 0.06 eps_ref rms(z), eps_ref the moment estimate at the start (here the truth, eps = 5 %)."""
+    rms = np.sqrt(np.mean(data.z**2))
+    assert 0.9 < short.log_posterior.sigma0 / (0.06 * 0.05 * rms) < 1.1
+
+
+def test_summary_table_and_dict(short):
+    df = short.summary()
+    assert list(df.columns) == ["mean", "sd", "hdi_low", "hdi_high", "mcse_mean", "mcse_sd", "ess_bulk",
+                                "ess_tail", "r_hat", "tau", "acceptance"]
+    flat = short.flat_samples()
+    np.testing.assert_allclose(df["mean"], flat.mean(axis=0), rtol=1e-10)
+    np.testing.assert_allclose(df["sd"], flat.std(axis=0, ddof=1), rtol=1e-6)
+    # a 90 % HDI holds 90 % of the draws
+    inside = np.mean((flat >= df["hdi_low"].to_numpy()) & (flat <= df["hdi_high"].to_numpy()), axis=0)
+    assert np.all(np.abs(inside - 0.9) < 0.01)
+    d = short.summary_dict()
+    json.dumps(d)
+    assert set(d["params"]) == set(NAMES)
+    assert {"mean", "sd", "hdi_low", "hdi_high", "ess_bulk", "ess_tail", "r_hat"} <= set(d["params"]["c"])
+    assert d["hdi_prob"] == 0.9 and d["n_steps"] == 200 and d["tau"] == pytest.approx(short.tau.max())
+    assert "wall_s" in d
+
+
+def test_pointwise_log_likelihood_supports_loo(short, data):
+    with warnings.catch_warnings():  # Pareto-k warnings: 200 steps give noisy k estimates
+        warnings.simplefilter("ignore", UserWarning)
+        loo = _arviz.loo(short.idata)
+    # elpd_loo is close to the summed pointwise log-likelihood at the posterior mean (within the
+    # effective number of parameters, about 7, and a few units of Monte Carlo noise)
+    lp = short.log_posterior
+    at_mean = float(lp.log_likelihood(short.flat_samples().mean(axis=0)[None])[0])
+    assert np.isfinite(loo.elpd_loo) and 0 < at_mean - loo.elpd_loo < 20
+    assert loo.n_data_points == data.n_samples
+
+
+def test_netcdf_round_trip_is_atomic(short, tmp_path):
+    path = short.to_netcdf(tmp_path / "posterior.nc")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["posterior.nc"]  # no temporary file left
+    back = _arviz.from_netcdf(path)
+    np.testing.assert_array_equal(_arviz.posterior_array(back, NAMES), short.draws)
+    attrs = _arviz.attrs(back)
+    assert attrs["names"] == list(NAMES) and attrs["n_steps"] == 200 and attrs["model"] == "present"
+    np.testing.assert_allclose(attrs["tau"], short.tau)
+
+
+def test_fixed_eps_drops_the_coordinate(data):
+    res = short_run(data, eps=0.05, seed=2, max_steps=100, log_likelihood=False)
+    assert res.names == NAMES[:6] and res.chain.shape[2] == 6
+
+
+def test_bouc_wen_model_samples_its_four_parameters(data):
+    res = short_run(data, model="bw", start={"alpha": 1.0, "beta": 0.8, "gamma": 0.2, "n": 3.0}, seed=2,
+                    max_steps=100, log_likelihood=False)
+    assert res.names == ("alpha", "beta", "gamma", "n", "eps") and res.chain.shape == (100, 32, 5)
+    assert np.all(np.isfinite(res.log_prob))
+
+
+# -- starting points ----------------------------------------------------------------------
+def test_start_ball_from_estimate_and_fallback_to_prior(data):
+    lp = LogPosterior.from_data(data, excitation=data.excitation())
+    rng = np.random.default_rng(0)
+    sd = np.array([0.002, 0.02, 0.005, 0.03, 0.03, 0.1])
+    est = SimpleNamespace(params=GeneralizedBoucWen().params(CANONICAL_TRUTH), cov=np.diag(sd**2), converged=True)
+    pos, source = initial_positions(lp, est, 2000, rng)
+    assert source == "estimate" and np.all(np.isfinite(lp(pos)))
+    np.testing.assert_allclose(pos[:, :6].std(axis=0), sd, rtol=0.1)  # scaled by the covariance
+    np.testing.assert_allclose(pos[:, :6].mean(axis=0), TRUTH[:6], atol=4 * sd.max() / np.sqrt(2000))
+    assert abs(np.median(pos[:, 6]) - 0.05) < 0.005  # eps starts at its moment estimate
+    failed = SimpleNamespace(params=None, cov=None, converged=False, message="diverged")
+    with pytest.warns(ConvergenceWarning, match="did not converge"):
+        pos, source = initial_positions(lp, failed, 32, rng)
+    assert source == "prior" and np.all(np.isfinite(lp(pos)))
+    # prior draws are spread over the prior box, not a ball
+    assert np.ptp(pos[:, 5]) > 3.0
+
+
+# -- command line ------------------------------------------------------------------------
+def test_cli_sample_writes_the_run_directory(data, tmp_path, capsys):
+    csv = tmp_path / "data.csv"
+    data.to_csv(csv)
+    out = tmp_path / "run"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        rc = main(["sample", str(csv), "-o", str(out), "--max-steps", "100", "--no-progress", "--seed", "3"])
+    assert rc == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["corner.png", "loop.png", "posterior.nc", "summary.csv", "summary.json", "trace.png"]
+    summ = json.loads((out / "summary.json").read_text())
+    assert set(summ["params"]) == set(NAMES) and summ["n_steps"] == 100 and summ["hdi_prob"] == 0.9
+    for key in ("tau", "wall_s"):
+        assert isinstance(summ[key], float)
+    header = (out / "summary.csv").read_text().splitlines()[0]
+    assert header.startswith("param,mean,sd,hdi_low,hdi_high")
+    assert "posterior of the present model" in capsys.readouterr().out
+
+
+def test_cli_fit_without_data_uses_the_bundled_dataset(tmp_path, capsys):
+    out = tmp_path / "fit"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        rc = main(["fit", "-o", str(out), "--max-steps", "100", "--no-progress", "--no-plots", "--json"])
+    assert rc == 0
+    est = json.loads((out / "estimate.json").read_text())
+    assert est["model"] == "present" and set(est["params"]) == set(NAMES[:6])
+    summ = json.loads(capsys.readouterr().out)
+    assert summ["start"] == "estimate"
+    assert (out / "posterior.nc").is_file() and (out / "summary.json").is_file()
+
+
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        (["--walkers", "6"], "n_walkers must be at least"),
+        (["--eps", "-1"], "eps must be > 0"),
+        (["--prior", "n=6:1"], "low < high"),
+        (["--prior", "n6"], "NAME=LOW:HIGH"),
+    ],
+)
+def test_cli_bad_input_one_line_exit_2(data, tmp_path, capsys, extra, match):
+    csv = tmp_path / "data.csv"
+    data.to_csv(csv)
+    rc = main(["sample", str(csv), "-o", str(tmp_path / "run"), "--no-progress", *extra])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and match.split()[0] in err
+
+
+def test_cli_missing_file_exit_2(tmp_path, capsys):
+    rc = main(["sample", str(tmp_path / "nope.csv"), "-o", str(tmp_path / "run")])
+    assert rc == 2 and "not found" in capsys.readouterr().err

@@ -216,8 +216,9 @@ def compare(idatas: dict, ic: str = "loo"):
         warnings.simplefilter("ignore", FutureWarning)
         warnings.simplefilter("ignore", DeprecationWarning)
         warnings.filterwarnings("ignore", message="Estimated shape parameter", category=UserWarning)
-        # the stacking-weight optimiser takes log(0) for a model with zero weight
+        # the model weights take log(0) / exp(large) when the elpd gaps are large (weights 0 and 1)
         warnings.filterwarnings("ignore", message="divide by zero", category=RuntimeWarning)
+        warnings.filterwarnings("ignore", message="overflow encountered", category=RuntimeWarning)
         return az.compare(dict(idatas), ic=ic, var_name="z")
 
 

@@ -1,0 +1,434 @@
+"""Joint posterior of several records: one parameter set, one noise level per record.
+
+The paper fits each excitation frequency separately and finds different
+parameter sets (Table 5). :class:`JointLogPosterior` asks the opposite
+question: can a *single* theta explain several records at once? Its
+coordinates are ``theta`` (the model's k parameters, shared) followed by
+``eps_1 .. eps_D`` (the Eq. 15 noise level of each record), and
+
+.. math:: \\log p(\\theta, \\varepsilon_{1..D} \\mid \\text{data}) =
+          \\log p(\\theta) + \\sum_d \\bigl[\\log p(\\varepsilon_d)
+          + \\log L_d(\\theta, \\varepsilon_d)\\bigr] + \\text{const},
+
+with ``L_d`` the Eq. 15 likelihood of record d (its own input model and
+variance floor, :class:`bayes_bw.likelihood.LogPosterior`). A theta that
+serves all records gives every ``eps_d`` near the noise level of that record;
+a misfit shows up as inflated ``eps_d`` and as an E_z (Eq. 16) above that of
+the per-record fits.
+
+:func:`sample_joint` samples it with the same emcee moves, stopping rule,
+burn-in and thinning as :func:`bayes_bw.sampler.sample`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import emcee
+import numpy as np
+
+from . import _arviz
+from ._validation import as_float, as_int
+from .data import relative_error_Ez
+from .exceptions import ConvergenceWarning
+from .likelihood import LogPosterior, as_dataset, default_sigma0
+from .models import get_model
+from .sampler import HDI_PROB, _check, _kept_part, _tau, default_moves
+
+__all__ = ["JointLogPosterior", "JointPosteriorResult", "sample_joint"]
+
+
+class JointLogPosterior:
+    """Log-posterior of several records with a shared theta and one eps per record.
+
+    Parameters
+    ----------
+    components : sequence of LogPosterior
+        One per record, all of the same model, each sampling its own eps
+        (``eps`` not fixed). The theta prior and constraints are those of the
+        first component; each record's eps prior is its own.
+
+    Attributes
+    ----------
+    names : tuple of str
+        ``theta`` names, then ``eps_1 .. eps_D`` (``eps_<label>`` with ``labels``).
+    ndim : int
+        ``k + D``.
+
+    Examples
+    --------
+    >>> from bayes_bw import load_dataset
+    >>> from bayes_bw.likelihood import LogPosterior
+    >>> lps = [LogPosterior.from_data(load_dataset(n)) for n in ("table5_3hz", "table5_5hz")]
+    >>> jl = JointLogPosterior(lps, labels=("3hz", "5hz"))
+    >>> jl.names[-2:]
+    ('eps_3hz', 'eps_5hz')
+    """
+
+    def __init__(self, components: Sequence[LogPosterior], labels: Sequence[str] | None = None):
+        comps = list(components)
+        if len(comps) < 1:
+            raise ValueError("components must hold at least one LogPosterior")
+        for i, c in enumerate(comps):
+            if not isinstance(c, LogPosterior):
+                raise TypeError(f"components[{i}] must be a LogPosterior, got {type(c).__name__}")
+            if c.prior.eps_fixed is not None:
+                raise ValueError(f"components[{i}] fixes eps={c.prior.eps_fixed!r}; the joint posterior samples "
+                                 "one eps per record")
+            if c.model.name != comps[0].model.name:
+                raise ValueError(f"components[{i}] is of model {c.model.name!r}, components[0] of "
+                                 f"{comps[0].model.name!r}; all must share the model")
+        if labels is None:
+            labels = [str(i + 1) for i in range(len(comps))]
+        labels = [str(s) for s in labels]
+        if len(labels) != len(comps) or len(set(labels)) != len(labels):
+            raise ValueError(f"labels must be {len(comps)} distinct strings, got {labels}")
+        self.components = comps
+        self.labels = tuple(labels)
+        self.model = comps[0].model
+        self.prior = comps[0].prior
+        self.param_names = tuple(self.prior.param_names)
+        self._k = len(self.param_names)
+        self.names = self.param_names + tuple(f"eps_{s}" for s in labels)
+
+    @property
+    def ndim(self) -> int:
+        return self._k + len(self.components)
+
+    @property
+    def n_records(self) -> int:
+        return len(self.components)
+
+    def component_coords(self, coords, d: int) -> np.ndarray:
+        """Coordinates of record ``d`` (``theta, eps_d``), shape (W, k + 1)."""
+        arr = np.atleast_2d(np.asarray(coords, dtype=float))
+        return np.column_stack([arr[:, : self._k], arr[:, self._k + d]])
+
+    def log_prior(self, coords) -> np.ndarray:
+        """Log prior of each row, shape (W,): theta's prior plus every record's eps prior."""
+        arr = np.atleast_2d(np.asarray(coords, dtype=float))
+        lp = self.prior(self.component_coords(arr, 0))
+        for d in range(1, self.n_records):
+            lp = lp + self.components[d].prior.bounds["eps"].logpdf(arr[:, self._k + d])
+        lp[~np.isfinite(lp)] = -np.inf
+        return lp
+
+    def log_likelihood_pointwise(self, coords) -> list[np.ndarray]:
+        """Per record, the pointwise log-likelihood, a list of arrays of shape (W, N_d)."""
+        return [c.log_likelihood_pointwise(self.component_coords(coords, d)) for d, c in enumerate(self.components)]
+
+    def __call__(self, coords):
+        """Log-posterior of each row (shape (W, ndim) -> (W,); (ndim,) -> float)."""
+        arr = np.asarray(coords, dtype=float)
+        single = arr.ndim == 1
+        arr = np.atleast_2d(arr)
+        if arr.shape[1] != self.ndim:
+            raise ValueError(f"coords must have {self.ndim} columns ({', '.join(self.names)}), got {arr.shape[1]}")
+        lp = self.log_prior(arr)
+        ok = np.isfinite(lp)
+        if np.any(ok):
+            sub = arr[ok]
+            for d, c in enumerate(self.components):
+                lp[ok] += c.log_likelihood(self.component_coords(sub, d))
+        lp[~np.isfinite(lp)] = -np.inf
+        return float(lp[0]) if single else lp
+
+    def simulate(self, theta) -> list[np.ndarray]:
+        """Simulated z of each record at ``theta`` rows, a list of arrays of shape (W, N_d)."""
+        th = np.atleast_2d(np.asarray(theta, dtype=float))[:, : self._k]
+        return [c.simulate(th) for c in self.components]
+
+    def __repr__(self) -> str:
+        return (f"JointLogPosterior(model={self.model.name!r}, records={list(self.labels)}, "
+                f"n_samples={[c.n_samples for c in self.components]})")
+
+
+@dataclass(eq=False)
+class JointPosteriorResult:
+    """Result of :func:`sample_joint`.
+
+    Attributes
+    ----------
+    idata : arviz.InferenceData
+        Posterior draws of ``names``; ``observed_data.z`` and
+        ``log_likelihood.z`` are the records concatenated in order
+        (``record_slices`` gives each record's part).
+    names : tuple of str
+    log_posterior : JointLogPosterior
+    chain : ndarray, shape (n_steps, n_walkers, ndim)
+    tau : ndarray, shape (ndim,)
+    burn, thin, n_steps, n_walkers : int
+    converged : bool
+    message : str
+    wall_s : float
+    estimates : list
+        The per-record two-stage estimates (the start).
+    record_slices : list of slice
+    """
+
+    idata: Any
+    names: tuple
+    log_posterior: JointLogPosterior
+    chain: np.ndarray
+    tau: np.ndarray
+    burn: int
+    thin: int
+    n_steps: int
+    n_walkers: int
+    converged: bool
+    message: str
+    wall_s: float
+    estimates: list = field(default_factory=list)
+    record_slices: list = field(default_factory=list)
+    datasets: list = field(default_factory=list)
+
+    @property
+    def labels(self) -> tuple:
+        return self.log_posterior.labels
+
+    @property
+    def model(self):
+        return self.log_posterior.model
+
+    @property
+    def draws(self) -> np.ndarray:
+        """Kept draws, shape (n_walkers, n_draws, ndim)."""
+        return _arviz.posterior_array(self.idata, self.names)
+
+    def flat_samples(self) -> np.ndarray:
+        d = self.draws
+        return d.reshape(-1, d.shape[-1])
+
+    def posterior_mean(self):
+        """Posterior mean of the shared parameters (a :class:`~bayes_bw.models.Parameters`)."""
+        k = len(self.log_posterior.param_names)
+        return self.model.params(self.flat_samples()[:, :k].mean(axis=0))
+
+    def summary(self, hdi_prob: float = HDI_PROB):
+        """arviz summary (pandas DataFrame) of every coordinate, with ``tau``."""
+        df = _arviz.summary(self.idata, self.names, hdi_prob=hdi_prob)
+        df["tau"] = self.tau
+        return df
+
+    def E_z(self, theta=None) -> dict:
+        """Eq. 16 of each record at ``theta`` (default: the posterior mean), ``label -> fraction``."""
+        th = self.posterior_mean().to_array() if theta is None else self.model.params(theta).to_array()
+        sims = self.log_posterior.simulate(th[None, :])
+        out = {}
+        for lab, c, zs in zip(self.labels, self.log_posterior.components, sims):
+            out[lab] = relative_error_Ez(c.z, zs[0]) if np.all(np.isfinite(zs)) else math.inf
+        return out
+
+    def __repr__(self) -> str:
+        return (f"JointPosteriorResult(model={self.model.name!r}, records={list(self.labels)}, "
+                f"n_steps={self.n_steps}, tau={np.max(self.tau):.1f}, converged={self.converged})")
+
+
+def _joint_least_squares(jl: JointLogPosterior, starts) -> np.ndarray | None:
+    """The theta minimising ``sum_d E_z,d^2`` (Eq. 16 of every record), from the best of ``starts``."""
+    from scipy.optimize import least_squares
+
+    norms = [float(np.linalg.norm(c.z)) for c in jl.components]
+
+    def resid(th):
+        out = []
+        for c, nz, zs in zip(jl.components, norms, jl.simulate(th[None, :])):
+            zs = zs[0]
+            if np.all(np.isfinite(zs)):
+                out.append((c.z - zs) / nz)
+            else:  # a blow-up costs more than any finite misfit
+                out.append(np.full(c.n_samples, 1e3 / math.sqrt(c.n_samples)))
+        return np.concatenate(out)
+
+    lo, hi = jl.prior.low[: len(jl.param_names)], jl.prior.high[: len(jl.param_names)]
+    x0 = min(starts, key=lambda th: float(np.sum(resid(th) ** 2)))
+    x0 = np.clip(x0, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))
+    try:
+        with np.errstate(all="ignore"):
+            fit = least_squares(resid, x0, bounds=(lo, hi), x_scale="jac", max_nfev=200)
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    return fit.x if np.all(np.isfinite(fit.x)) else None
+
+
+def _label(data, i: int) -> str:
+    name = getattr(data, "name", "") or ""
+    return name if name else str(i + 1)
+
+
+def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] | None = None,
+                 priors: Mapping | None = None, constraints="physical", estimate_options: Mapping | None = None,
+                 n_walkers: int | None = None, moves=None, seed: int | None = 0, max_steps: int = 20000,
+                 check_every: int = 100, n_tau: float = 50.0, tau_rtol: float = 0.05,
+                 max_rhat: float | None = 1.01, min_ess: float | None = 1000.0,
+                 log_likelihood: bool = True) -> JointPosteriorResult:
+    """Sample the joint posterior of several records (shared theta, one eps each).
+
+    Parameters
+    ----------
+    datasets : sequence of Dataset or path
+        At least one record (``t, x, z``).
+    model : {"present", "coupled", "bw"} or HysteresisModel
+    labels : sequence of str, optional
+        Names of the records (default: each dataset's name, else 1, 2, ...).
+    priors, constraints
+        As in :func:`bayes_bw.sampler.sample`; an ``"eps"`` prior applies to every record.
+    estimate_options : mapping, optional
+        Keyword arguments of :func:`bayes_bw.estimate.estimate` (per-record start).
+    n_walkers : int, optional
+        Default ``max(32, 2 ndim)`` rounded up to a multiple of 16.
+    moves, seed, max_steps, check_every, n_tau, tau_rtol, max_rhat, min_ess
+        As in :func:`bayes_bw.sampler.sample` (same stopping rule).
+    log_likelihood : bool
+        Store the pointwise log-likelihood (records concatenated) for LOO.
+
+    Returns
+    -------
+    JointPosteriorResult
+
+    Notes
+    -----
+    Each record gets the input model of the two-stage estimator
+    (:func:`bayes_bw.estimate.input_model`) and the default variance floor
+    (:func:`bayes_bw.likelihood.default_sigma0`) at the noise level of its own
+    two-stage estimate. The walkers start in a 1 % ball around the per-record
+    estimate -- or around the theta minimising ``sum_d E_z,d^2`` (bounded least
+    squares started at the best estimate) -- with the highest joint
+    log-posterior, each ``eps_d`` at its moment estimate there. The stopping
+    rule, burn-in and thinning are those of :func:`bayes_bw.sampler.sample`
+    (module notes there).
+
+    Under a misfit the multiplicative noise of Eq. 15 is dominated by the
+    samples next to the zero crossings of z, and one record's ``eps_d`` can
+    grow until the record is treated as noise (up to the prior bound): read a
+    joint ``eps_d`` far above the per-record eps as a misfit indicator.
+
+    Examples
+    --------
+    >>> from bayes_bw import load_dataset
+    >>> from bayes_bw.joint import sample_joint
+    >>> recs = [load_dataset(f"table5_{f}hz") for f in (3, 5, 7)]
+    >>> res = sample_joint(recs, max_steps=300, max_rhat=None, min_ess=None)  # doctest: +SKIP
+    >>> res.E_z()                                                              # doctest: +SKIP
+    """
+    from .estimate import estimate, input_model
+
+    model = get_model(model)
+    if isinstance(datasets, (str, bytes)) or not isinstance(datasets, Sequence) or len(datasets) < 1:
+        raise TypeError(f"datasets must be a non-empty sequence of Datasets or CSV paths, got {datasets!r}")
+    data = [as_dataset(d) for d in datasets]
+    if labels is None:
+        labels = [_label(d, i) for i, d in enumerate(data)]
+        if len(set(labels)) != len(labels):
+            labels = [str(i + 1) for i in range(len(data))]
+    max_steps = as_int("max_steps", max_steps, minimum=1)
+    check_every = as_int("check_every", check_every, minimum=1)
+    n_tau = as_float("n_tau", n_tau, positive=True)
+    tau_rtol = as_float("tau_rtol", tau_rtol, positive=True)
+    if seed is not None:
+        seed = as_int("seed", seed, minimum=0)
+    t_start = time.perf_counter()
+    comps, ests = [], []
+    for d in data:
+        exc = input_model(d)
+        est = estimate(d, model=model, excitation=exc, **dict(estimate_options or {}))
+        ests.append(est)
+        eps_ref = est.sigma if est.converged and est.sigma is not None and np.isfinite(est.sigma) else None
+        comps.append(LogPosterior.from_data(d, model, priors=priors, constraints=constraints, excitation=exc,
+                                            sigma0=default_sigma0(d.z, eps_ref)))
+    jl = JointLogPosterior(comps, labels=labels)
+    ndim = jl.ndim
+    if n_walkers is None:
+        n_walkers = int(16 * math.ceil(max(32, 2 * ndim) / 16))
+    n_walkers = as_int("n_walkers", n_walkers, minimum=1)
+    if n_walkers < 2 * ndim:
+        raise ValueError(f"n_walkers must be at least 2 * ndim = {2 * ndim}, got {n_walkers}")
+    ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
+    rng = np.random.default_rng(ss_start)
+
+    # start: the per-record estimate that serves all records best
+    def _centre(theta):
+        sims = jl.simulate(theta[None, :])
+        eps = []
+        for c, zs in zip(comps, sims):
+            zs = zs[0]
+            if not np.all(np.isfinite(zs)):
+                return None
+            e2 = float(np.sum((c.z - zs) ** 2 - c.sigma0**2) / np.sum(zs**2))
+            lo, hi = c.prior.bounds["eps"].low, c.prior.bounds["eps"].high
+            eps.append(float(np.clip(math.sqrt(max(e2, 1e-8)), lo * 1.01, hi * 0.99)))
+        return np.r_[theta, eps]
+
+    thetas = [e.params.to_array() for e in ests if e.converged and e.params is not None]
+    if len(comps) > 1 and thetas:
+        thetas.append(_joint_least_squares(jl, thetas))
+    cands = [_centre(th) for th in thetas if th is not None]
+    cands = [c for c in cands if c is not None and np.isfinite(jl(c))]
+    if not cands:
+        raise ValueError("no per-record two-stage estimate gives a finite joint log-posterior; the records may "
+                         "not share a parameter set, or the priors exclude the estimates")
+    centre = max(cands, key=jl)
+    pos = np.empty((0, ndim))
+    for _ in range(200):
+        cand = centre * (1 + 0.01 * rng.standard_normal((n_walkers, ndim)))
+        pos = np.vstack([pos, cand[np.isfinite(jl(cand))]])
+        if pos.shape[0] >= n_walkers:
+            break
+    if pos.shape[0] < n_walkers:
+        raise ValueError("could not place the walkers around the starting point (log-posterior -inf)")
+    pos = pos[:n_walkers]
+
+    if moves is None:
+        moves = default_moves()
+    saved = np.random.get_state()  # noqa: NPY002 -- emcee copies the legacy global generator
+    try:
+        np.random.seed(ss_emcee.generate_state(1, dtype=np.uint32)[0])  # noqa: NPY002
+        sampler = emcee.EnsembleSampler(n_walkers, ndim, jl, moves=moves, vectorize=True)
+    finally:
+        np.random.set_state(saved)  # noqa: NPY002
+    crit = dict(n_tau=n_tau, tau_rtol=tau_rtol, max_rhat=max_rhat, min_ess=min_ess)
+    state = emcee.State(pos)
+    it, tau_prev, done = 0, None, False
+    t0 = time.perf_counter()
+    while not done and it < max_steps:
+        target = min(max_steps, (it // check_every + 1) * check_every)
+        state = sampler.run_mcmc(state, target - it, progress=False, skip_initial_state_check=it > 0)
+        it = target
+        if it % check_every == 0:
+            done, tau_prev, _ = _check(sampler.get_chain(), tau_prev, **crit)
+    wall = time.perf_counter() - t0
+    chain = sampler.get_chain()
+    log_prob = sampler.get_log_prob()
+    tau_all = _tau(chain)
+    burn, tau, thin = _kept_part(chain, tau_all)
+    if done:
+        message = f"converged: {it} steps = {it / np.max(tau_all):.0f} tau (tau = {np.max(tau_all):.1f})"
+    else:
+        message = (f"not converged within max_steps={max_steps}: {it} steps = {it / np.max(tau_all):.1f} tau "
+                   f"(tau = {np.max(tau_all):.1f}); increase max_steps")
+        warnings.warn(message, ConvergenceWarning, stacklevel=2)
+    draws = np.transpose(chain[burn::thin], (1, 0, 2))
+    lp_draws = log_prob[burn::thin].T
+    flat = draws.reshape(-1, ndim)
+    sizes = [c.n_samples for c in comps]
+    edges = np.r_[0, np.cumsum(sizes)]
+    slices = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+    ll = None
+    if log_likelihood:
+        ll = np.concatenate(jl.log_likelihood_pointwise(flat), axis=1).reshape(n_walkers, -1, int(edges[-1]))
+    attrs = {"model": model.name, "names": list(jl.names), "records": list(jl.labels), "burn": burn, "thin": thin,
+             "n_steps": it, "n_walkers": n_walkers, "converged": bool(done), "message": message, "seed": seed,
+             "wall_s": wall, "setup_s": t0 - t_start}
+    idata = _arviz.build_inference_data(
+        names=jl.names, draws=draws, log_prob=lp_draws, acceptance=np.full(lp_draws.shape, np.nan),
+        z_obs=np.concatenate([c.z for c in comps]), t=np.concatenate([d.t for d in data]),
+        x=np.concatenate([d.x for d in data]), log_likelihood=ll, attrs=attrs,
+    )
+    return JointPosteriorResult(idata=idata, names=jl.names, log_posterior=jl, chain=chain, tau=tau, burn=burn,
+                                thin=thin, n_steps=it, n_walkers=n_walkers, converged=bool(done), message=message,
+                                wall_s=wall, estimates=ests, record_slices=slices, datasets=data)

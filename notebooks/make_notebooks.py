@@ -1,0 +1,329 @@
+"""Write the tutorial notebooks (without outputs) from the cells below.
+
+Run from the repository root: ``python notebooks/make_notebooks.py``. The
+notebooks are executed by ``tests/test_notebooks.py``; they keep their chains
+short so that all four run in a few minutes on two cores. For converged
+results raise ``MAX_STEPS`` (or drop it: the sampler's default stopping rule
+runs to 50 autocorrelation times with R-hat <= 1.01 and ESS >= 1000).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+HERE = Path(__file__).resolve().parent
+
+SETUP = """\
+import warnings
+
+import bayes_bw
+from bayes_bw.exceptions import ConvergenceWarning
+
+# short chains keep the notebook quick; they end before the stopping rule is met
+warnings.simplefilter("ignore", ConvergenceWarning)
+print("bayes_bw", bayes_bw.__version__)"""
+
+NB01 = [
+    ("md", """\
+# 01 -- Reproducing Tables 2-4 of the paper
+
+Section 3.4 of the reference paper identifies the present model (Eq. 6) from simulated records of the
+canonical case (`c=0.05, m=0.6, alpha=1, beta=0.8, gamma=0.2, n=3`, 3 Hz harmonic input, Eq. 15 noise on
+x and z) with its two-stage estimator. `bayes_bw.reproduce` re-runs those studies: each table prints the
+paper's row, our one-seed row and, because the paper's row is a single noise realisation, the median
+absolute relative error over several seeds.
+
+This notebook uses 3 seeds and only the shipped estimator (`"default"`) to stay fast; the command line
+`bayes-bw reproduce table2 --seeds 20` runs the full study with all three estimators."""),
+    ("code", SETUP),
+    ("code", """\
+from bayes_bw.reproduce import PAPER_TRUTH, table2, table3, table4
+
+SEEDS = 3
+METHODS = ("default",)"""),
+    ("md", """\
+## Table 2 -- noise level (3 Hz; 1, 2, 5, 10 %)"""),
+    ("code", """\
+t2 = table2(seeds=SEEDS, methods=METHODS)
+print(t2.format())"""),
+    ("md", """\
+## Table 3 -- excitation frequency (1, 3, 5, 7 Hz at 5 %)"""),
+    ("code", """\
+t3 = table3(seeds=SEEDS, methods=METHODS)
+print(t3.format())"""),
+    ("md", """\
+## Table 4 -- initial guess of (m, n) (3 Hz at 1 %)
+
+The paper's start `(m0, n0) = (0.8, 3)` diverges (its row has `beta = 94`). The multi-start fit keeps the
+best converged fit over the eight starts."""),
+    ("code", """\
+t4 = table4(seeds=SEEDS, methods=METHODS)
+print(t4.format())"""),
+    ("md", """\
+## Side by side: median error of ours against the paper's single row"""),
+    ("code", """\
+import pandas as pd
+
+names = list(PAPER_TRUTH)
+rows = []
+for tab in (t2, t3, t4):
+    for row in tab.rows:
+        label = ", ".join(f"{k}={v:g}" for k, v in row["setting"].items())
+        rows.append({"table": tab.name, "setting": label,
+                     **{f"paper {k}": e for k, e in zip(names, row["paper_error"])},
+                     **{f"ours {k}": e for k, e in zip(names, row["ours"]["default"]["median_error"])}})
+df = pd.DataFrame(rows).set_index(["table", "setting"])
+(100 * df).round(2)  # absolute relative error, %"""),
+]
+
+NB02 = [
+    ("md", """\
+# 02 -- Fitting an experiment: from a CSV to the posterior and a report
+
+A record is a CSV file with columns `t, x, z` (time, displacement, restoring force; an optional JSON
+sidecar holds units and provenance). Here we take the bundled 3 Hz record made with the Table 5
+parameters, write it out as a CSV as a user would have it, and go through the whole pipeline:
+
+1. read the CSV,
+2. the two-stage estimate of Section 3.3 (`bayes_bw.estimate.estimate`),
+3. the posterior of theta and the Eq. 15 noise level eps (`bayes_bw.sampler.sample`, emcee),
+4. plots, the run directory, and the self-contained HTML report."""),
+    ("code", SETUP),
+    ("code", """\
+import tempfile
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+
+from bayes_bw import load_dataset, read_csv, relative_error_Ez
+from bayes_bw.estimate import estimate
+from bayes_bw.plots import corner_plot, loop_plot, trace_plot
+from bayes_bw.report import write_report
+from bayes_bw.sampler import sample
+
+work = Path(tempfile.mkdtemp(prefix="bayes_bw_nb02_"))
+csv_path = load_dataset("table5_3hz").to_csv(work / "experiment.csv")
+print(csv_path)
+print(csv_path.read_text().splitlines()[:4])"""),
+    ("md", "## 1. Read the record"),
+    ("code", """\
+data = read_csv(csv_path)
+print(data.n_samples, "samples; fundamental", data.fundamental, "Hz")
+fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+ax[0].plot(data.t, data.x, lw=0.8)
+ax[0].set(xlabel="t", ylabel="x")
+ax[1].plot(data.x, data.z, ".", ms=2)
+ax[1].set(xlabel="x", ylabel="z")
+fig.tight_layout()"""),
+    ("md", "## 2. Two-stage estimate (Section 3.3)"),
+    ("code", """\
+est = estimate(data, model="present")
+print(est.message)
+print(est.params)
+print(f"E_z (Eq. 16) of the estimate: {100 * est.E_z:.2f} %")"""),
+    ("md", """\
+## 3. Posterior
+
+The walkers start in a ball around the estimate. `MAX_STEPS` is short here; drop it for the default
+stopping rule (chain longer than 50 autocorrelation times, R-hat <= 1.01, ESS >= 1000)."""),
+    ("code", """\
+MAX_STEPS = 800
+res = sample(data, "present", start=est, max_steps=MAX_STEPS, seed=0, progress=False)
+print(res.message)
+res.summary()[["mean", "sd", "hdi_low", "hdi_high", "ess_bulk", "r_hat"]]"""),
+    ("code", """\
+theta = res.posterior_mean().to_array()
+z_hat = res.log_posterior.simulate(theta[None, :])[0]
+print(f"E_z of the posterior mean: {100 * relative_error_Ez(data.z, z_hat):.2f} %")
+print("paper, Table 5 (3 Hz):", dict(zip(res.param_names, (0.0240, 0.7973, 0.8300, 0.1265, -0.0352, 5.1540))))"""),
+    ("md", "## 4. Plots"),
+    ("code", "loop_plot(res)"),
+    ("code", "corner_plot(res)"),
+    ("code", "trace_plot(res)"),
+    ("md", """\
+## 5. Run directory and report
+
+`PosteriorResult.save` writes what `bayes-bw fit` writes (posterior.nc, summary.json/csv, estimate.json,
+plots); `write_report` turns it into one self-contained `report.html` (plots embedded) with diagnostics in
+plain language. The command line does all of this in one step:
+`bayes-bw fit experiment.csv -o run`."""),
+    ("code", """\
+run_dir = work / "run"
+files = res.save(run_dir)
+report = write_report(run_dir, data=data)
+print(sorted(p.name for p in run_dir.iterdir()))
+print(report, f"{report.stat().st_size / 1e3:.0f} kB")"""),
+]
+
+NB03 = [
+    ("md", """\
+# 03 -- Model comparison: Bouc-Wen, coupled and present; single and joint fits
+
+Part 1 fits the Bouc-Wen (Eq. 2), coupled (Eq. 5) and present (Eq. 6) models to the bundled swept-sine
+record (made with the Table 6 parameters of the present model) and ranks them by E_z (Eq. 16) and by
+PSIS-LOO. The paper reports E_z = 12.44 % (Bouc-Wen) against 6.41 % (present) on its experiment.
+
+Part 2 asks the question behind Table 5: does *one* parameter set explain the 3, 5 and 7 Hz records
+together? A joint posterior (shared theta, one noise level per record) is compared with the
+per-frequency fits."""),
+    ("code", SETUP),
+    ("code", """\
+import matplotlib.pyplot as plt
+
+from bayes_bw import load_dataset
+from bayes_bw.compare import compare_models
+
+MAX_STEPS = 300  # short chains; raise for converged posteriors
+sweep = load_dataset("swept_sine_table6")
+print(sweep.n_samples, "samples; truth", sweep.truth["params"])"""),
+    ("md", "## Part 1 -- three models, one record"),
+    ("code", """\
+cmp = compare_models(sweep, models=("bw", "coupled", "present"),
+                     sample_kwargs={"max_steps": MAX_STEPS, "max_rhat": None, "min_ess": None}, seed=0)
+print(cmp.format())"""),
+    ("code", "cmp.table().round(3)"),
+    ("md", """\
+**On LOO.** Pointwise LOO treats the samples as exchangeable. The residuals of a hysteresis fit are
+autocorrelated (the `residual_acf1` column), so the standard error `dse` of an `elpd` difference is too
+small and LOO over-states the evidence; a gap of many `dse` is still a consistent ranking signal.
+Blocked or leave-future-out cross-validation would be the rigorous test. Pareto k > 0.7 (column
+`pareto_k_bad`) marks samples whose importance weights are unreliable."""),
+    ("code", """\
+fig, axes = plt.subplots(1, len(cmp.fits), figsize=(4 * len(cmp.fits), 3.5), sharey=True)
+for ax, (name, fit) in zip(axes, cmp.fits.items()):
+    theta = fit.posterior.posterior_mean().to_array()
+    z_hat = fit.posterior.log_posterior.simulate(theta[None, :])[0]
+    ax.plot(sweep.x, sweep.z, ".", ms=1, color="0.6", label="data")
+    ax.plot(sweep.x, z_hat, lw=0.5, label="posterior mean")
+    ax.set_title(f"{name}: E_z = {100 * fit.Ez_posterior:.2f} %")
+    ax.set_xlabel("x")
+axes[0].set_ylabel("z")
+axes[0].legend()
+fig.tight_layout()"""),
+    ("md", """\
+## Part 2 -- one parameter set for 3, 5 and 7 Hz?
+
+Per-frequency posteriors first, then the joint posterior (`bayes_bw.joint.sample_joint`). A theta that
+serves all records keeps each record's E_z near its per-frequency value and each `eps_d` near that
+record's noise level; a misfit inflates both."""),
+    ("code", """\
+from bayes_bw import relative_error_Ez
+from bayes_bw.joint import sample_joint
+from bayes_bw.sampler import sample
+
+records = [load_dataset(f"table5_{f}hz") for f in (3, 5, 7)]
+single = {}
+for rec in records:
+    res = sample(rec, "present", max_steps=MAX_STEPS, max_rhat=None, min_ess=None, seed=0, progress=False)
+    th = res.posterior_mean().to_array()
+    single[rec.name] = (res, relative_error_Ez(rec.z, res.log_posterior.simulate(th[None, :])[0]))
+joint = sample_joint(records, "present", max_steps=2 * MAX_STEPS, max_rhat=None, min_ess=None, seed=0)
+print(joint.message)
+joint.summary()[["mean", "sd", "hdi_low", "hdi_high", "r_hat"]]"""),
+    ("code", """\
+import pandas as pd
+
+names = list(joint.log_posterior.param_names)
+ez_joint = joint.E_z()
+rows = {}
+for rec in records:
+    res, ez = single[rec.name]
+    s = res.summary()
+    rows[f"{rec.name} alone"] = {**{k: s.loc[k, "mean"] for k in names}, "eps": s.loc["eps", "mean"],
+                                 "E_z %": 100 * ez}
+js = joint.summary()
+for rec in records:
+    rows[f"{rec.name} joint"] = {**{k: js.loc[k, "mean"] for k in names}, "eps": js.loc[f"eps_{rec.name}", "mean"],
+                                 "E_z %": 100 * ez_joint[rec.name]}
+pd.DataFrame(rows).T.round(4)"""),
+    ("md", """\
+Read the table: when the joint rows have E_z well above the per-frequency rows (which sit at the noise
+level of about 2 %), or a joint `eps_d` far above the per-frequency `eps`, no single parameter set
+explains the three frequencies -- the finding of Table 5. Under such a misfit the multiplicative noise
+model of Eq. 15 lets one record's `eps_d` grow until that record is treated as noise (it can reach the
+upper prior bound, 1.0): read `eps_d` as a misfit indicator, not as a noise estimate. The joint chain here
+is short; its R-hat shows whether the walkers agree."""),
+]
+
+NB04 = [
+    ("md", """\
+# 04 -- Sensitivity to the initial m: the two-stage estimator versus the posterior
+
+Table 4 of the paper starts the two-stage estimator from eight initial guesses `(m0, n0)` on the 3 Hz,
+1 % noise record; from `(0.8, 3)` its Levenberg-Marquardt stage ended at beta = 94, gamma = -94, n = 46.
+`bayes_bw.sensitivity.initial_m_sensitivity` repeats the study with the paper's two stages (`paper`) and
+the shipped estimator (`refined`), and carries it on to the posterior: a chain started from each
+estimate, compared across starts."""),
+    ("code", SETUP),
+    ("code", """\
+from bayes_bw import load_dataset
+from bayes_bw.estimate import TABLE4_GRID
+from bayes_bw.reproduce import PAPER_TABLE4
+from bayes_bw.sensitivity import initial_m_sensitivity, sensitivity_plot
+
+data = load_dataset("harmonic_3hz_1pct")
+names = list(data.truth["params"])
+print(data.n_samples, "samples; truth", data.truth)"""),
+    ("md", """\
+## Levenberg-Marquardt from every start of Table 4 (estimates only)"""),
+    ("code", """\
+est_only = initial_m_sensitivity(data, grid=TABLE4_GRID, m0_extra=(0.9, 1.0), posterior_from=())
+tab = est_only.table()
+cols = ["m0", "n0"] + [f"{mode}_{k}" for mode in ("paper", "refined") for k in ("m", "beta", "n")]
+cols += ["paper_converged", "refined_converged", "paper_E_z", "refined_E_z"]
+side = tab[cols].copy()
+side["paper table 4 (m, beta, n)"] = [
+    str(tuple(PAPER_TABLE4[(m0, n0)][i] for i in (1, 3, 5))) if (m0, n0) in PAPER_TABLE4 else "--"
+    for m0, n0 in zip(tab.m0, tab.n0)]
+side"""),
+    ("md", """\
+## The posterior from several starts
+
+Short chains (`MAX_STEPS`) from the paper-mode estimate of three starts, including `(0.8, 3)` (the paper's
+failure) and `m0 = 1`. A failed estimate starts the walkers from prior draws. The agreement line gives
+the largest standardised difference of posterior means across starts and the R-hat of the starts."""),
+    ("code", """\
+MAX_STEPS = 500
+post = initial_m_sensitivity(data, grid=[(0.6, 1.0), (0.8, 3.0)], m0_extra=(1.0,), posterior_from=("paper",),
+                             sample_kwargs={"max_steps": MAX_STEPS, "max_rhat": None, "min_ess": None})
+print(post.format())"""),
+    ("code", "sensitivity_plot(post)"),
+    ("md", """\
+Read the outputs: the Levenberg-Marquardt result can depend on the start and on the estimator, and the
+estimates of the two modes differ by more than their scatter across starts; the posteriors started
+from different points agree within their standard deviations (up to the Monte Carlo error of these
+short chains). The command line runs the full study: `bayes-bw sensitivity --help`."""),
+]
+
+NOTEBOOKS = {
+    "01_reproduce_paper": NB01,
+    "02_fit_an_experiment": NB02,
+    "03_model_comparison": NB03,
+    "04_initial_m_sensitivity": NB04,
+}
+
+
+def build(cells) -> nbformat.NotebookNode:
+    nb = new_notebook()
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.metadata["language_info"] = {"name": "python"}
+    nb.cells = [new_markdown_cell(src) if kind == "md" else new_code_cell(src) for kind, src in cells]
+    for i, cell in enumerate(nb.cells):  # stable ids: regenerating gives identical files
+        cell["id"] = f"cell-{i:02d}"
+    return nb
+
+
+def main() -> None:
+    for name, cells in NOTEBOOKS.items():
+        nb = build(cells)
+        nbformat.validate(nb)
+        path = HERE / f"{name}.ipynb"
+        nbformat.write(nb, path)
+        print(path)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,225 @@
+"""Calibration of the posterior: coverage of the true values over replicated synthetic records.
+
+For each setting, ``R`` records are simulated from a fixed truth with Eq. 15
+noise on both x and z (seeds ``SEED0 + i``), each is sampled with
+:func:`bayes_bw.sampler.sample` from its default start (the two-stage
+estimate), and for every coordinate (c, m, alpha, beta, gamma, n, eps) we count
+how many of the central 50 % and 90 % credible intervals (posterior quantiles
+0.25/0.75 and 0.05/0.95 of the kept draws) contain the truth.
+
+Acceptance band
+---------------
+If the intervals are calibrated, the count of one cell (coordinate x level)
+is Binomial(R, p) with p = 0.5 or 0.9 (replicates are independent). Each
+setting tests 7 x 2 = 14 cells; with a family-wise false-alarm rate
+``ALPHA_FAMILY`` = 0.02 per setting, Bonferroni gives a per-cell two-sided
+level a = 0.02 / 14 = 1.43e-3, and the band is ``[lo, hi]`` with
+``lo = binom.ppf(a / 2, R, p)`` (so P(X < lo) < a / 2) and
+``hi = binom.isf(a / 2, R, p)`` (P(X > hi) <= a / 2), computed in
+:func:`band`. At R = 60 this is [46, 60] for 90 % and [18, 42] for 50 %.
+
+What R = 60 can detect (one cell, at that band): a true 90 %-interval
+coverage of 75 % is flagged with probability 0.55, of 70 % with 0.84, of
+60 % with 0.995; a true 50 %-interval coverage of 25 % with 0.78. (Values from
+``binom.cdf(lo - 1, R, p_true)``; :func:`test_band_power` recomputes them.)
+So these tests catch gross miscalibration -- intervals too narrow by a
+factor of about 1.5 or more, as in the negative control -- not a few
+percent of shortfall; the ``benchmarks/coverage_vs_noise.py`` and
+``benchmarks/sbc.py`` scripts are the finer tools.
+
+Chain length and Monte Carlo error of the endpoints
+---------------------------------------------------
+The sampler's stopping rule is relaxed to ``n_tau = 30``, ``min_ess = 300``,
+no R-hat condition, ``max_steps = 1500`` (about 900 steps of 32 walkers at
+tau ~ 27 on the canonical case). With an effective sample size of 300, an
+estimated 5 % quantile carries a Monte Carlo error in probability mass of
+sqrt(0.05 * 0.95 / 300) = 0.013, so the mass inside one replicate's 90 %
+interval is 0.90 +/- 0.018; this spreads the per-replicate coverage but
+shifts its expectation only by O(1 / ESS) (for empirical quantiles of n
+independent draws the expected mass is about 0.9 (n - 1) / (n + 1), i.e.
+0.894 at n = 300), well inside the band, which at R = 60 reaches down to
+46 / 60 = 0.77. Runs that stop at ``max_steps`` without meeting the
+relaxed rule are kept (dropping them would select on the data) and counted
+in the printed table.
+
+Negative control
+----------------
+The canonical records are sampled again with the noise level fixed at half
+its true value (``eps=EPS / 2``): the likelihood is then too sharp and the
+intervals about half as wide, so the expected 90 % coverage is about
+P(|Z| < 1.645 / 2) = 0.59 and the 50 % coverage 0.26. The test asserts that
+the band flags it (for every parameter at the 90 % level).
+
+Measured cost (2 cores): see ``docs/calibration.md``; the three runs of R
+sample 180 chains in one process, sharing the compiled kernel.
+"""
+
+import time
+import warnings
+from functools import cache
+
+import numpy as np
+import pytest
+from scipy.stats import binom, norm
+
+from bayes_bw import CANONICAL_TRUTH, harmonic, synthetic
+from bayes_bw.exceptions import ConvergenceWarning
+from bayes_bw.sampler import sample
+
+pytestmark = pytest.mark.calibration
+
+NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
+LEVELS = (0.5, 0.9)
+#: Replicates per setting.
+R = 60
+#: Family-wise false-alarm rate of one setting (14 cells, Bonferroni).
+ALPHA_FAMILY = 0.02
+#: Noise level of Eq. 15 (on x and z).
+EPS = 0.02
+#: Record seeds are SEED0 + i; sampler seeds are i.
+SEED0 = 5000
+#: Relaxed stopping rule (see the module notes).
+RUN = dict(n_walkers=32, max_steps=1500, check_every=100, n_tau=30.0, tau_rtol=0.05,
+           max_rhat=None, min_ess=300.0, progress=False, log_likelihood=False)
+
+#: Paper Table 5, present model, 3 Hz (experimental identification).
+TABLE5_3HZ = dict(c=0.0240, m=0.7973, alpha=0.8300, beta=0.1265, gamma=-0.0352, n=5.1540)
+
+SETTINGS = {
+    # Section 3.4 truth, x0 = 1, 3 Hz, 200 Hz sampling, 10 cycles.
+    "canonical": (CANONICAL_TRUTH, (1.0, 3.0)),
+    # Table 5 at 3 Hz; x0 = 2 so that the loop reaches its slip plateau.
+    "table5_3hz": (TABLE5_3HZ, (2.0, 3.0)),
+}
+
+
+def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:
+    """Acceptance band ``[lo, hi]`` of a Binomial(n_rep, p) count at two-sided level ``alpha_cell``."""
+    lo = int(binom.ppf(alpha_cell / 2, n_rep, p))
+    hi = int(binom.isf(alpha_cell / 2, n_rep, p))
+    return lo, hi
+
+
+def alpha_cell(n_cells: int) -> float:
+    return ALPHA_FAMILY / n_cells
+
+
+def central_intervals(flat: np.ndarray, level: float) -> np.ndarray:
+    """Central interval of each column of ``flat`` (draws, ndim) -> (ndim, 2)."""
+    q = (1 - level) / 2
+    return np.quantile(flat, [q, 1 - q], axis=0).T
+
+
+def run_replicates(setting: str, n_rep: int, eps_fixed: float | None = None, eps: float = EPS,
+                   seed0: int = SEED0, run_opts=None):
+    """Sample ``n_rep`` replicated records of ``setting``.
+
+    Returns
+    -------
+    hits : ndarray of bool, shape (n_rep, ndim, len(LEVELS))
+    info : dict
+        ``names``, ``ess_min`` (n_rep,), ``converged`` (n_rep,), ``wall_s`` (n_rep,).
+    """
+    truth, (amp, freq) = SETTINGS[setting]
+    ex = harmonic(amp, freq)
+    names = NAMES if eps_fixed is None else NAMES[:6]
+    true = np.array([truth[k] for k in NAMES[:6]] + ([eps] if eps_fixed is None else []))
+    opts = dict(RUN)
+    opts.update(run_opts or {})
+    hits = np.zeros((n_rep, len(names), len(LEVELS)), dtype=bool)
+    ess_min = np.zeros(n_rep)
+    converged = np.zeros(n_rep, dtype=bool)
+    wall = np.zeros(n_rep)
+    for i in range(n_rep):
+        data = synthetic("present", truth, ex, noise=eps, seed=seed0 + i)
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            res = sample(data, eps=eps_fixed, seed=i, **opts)
+        wall[i] = time.perf_counter() - t0
+        assert tuple(res.names) == names
+        flat = res.flat_samples()
+        for j, level in enumerate(LEVELS):
+            iv = central_intervals(flat, level)
+            hits[i, :, j] = (iv[:, 0] <= true) & (true <= iv[:, 1])
+        ess_min[i] = float(np.min(res.summary()["ess_bulk"]))
+        converged[i] = res.converged
+    return hits, dict(names=names, ess_min=ess_min, converged=converged, wall_s=wall)
+
+
+@cache
+def _cached(setting: str, eps_fixed: float | None):
+    return run_replicates(setting, R, eps_fixed=eps_fixed)
+
+
+def coverage_table(hits: np.ndarray, names, title: str) -> str:
+    n_rep = hits.shape[0]
+    a = alpha_cell(len(names) * len(LEVELS))
+    lines = [f"{title}: R = {n_rep}, per-cell alpha = {a:.3g}"]
+    for j, level in enumerate(LEVELS):
+        lo, hi = band(n_rep, level, a)
+        cells = " ".join(f"{n}={hits[:, i, j].sum()}" for i, n in enumerate(names))
+        lines.append(f"  {int(level * 100)} %: band [{lo}, {hi}]  {cells}")
+    return "\n".join(lines)
+
+
+def outside_band(hits: np.ndarray) -> np.ndarray:
+    """Boolean (ndim, levels): the count lies outside its band."""
+    n_rep, ndim, _ = hits.shape
+    a = alpha_cell(ndim * len(LEVELS))
+    out = np.zeros((ndim, len(LEVELS)), dtype=bool)
+    for j, level in enumerate(LEVELS):
+        lo, hi = band(n_rep, level, a)
+        k = hits[:, :, j].sum(axis=0)
+        out[:, j] = (k < lo) | (k > hi)
+    return out
+
+
+def test_band_power():
+    """The band and the power statements of the module docstring."""
+    a = alpha_cell(14)
+    assert band(R, 0.9, a) == (46, 60)
+    assert band(R, 0.5, a) == (18, 42)
+    lo90, _ = band(R, 0.9, a)
+    lo50, _ = band(R, 0.5, a)
+    # P(X < lo) for a calibrated cell is below a / 2 (the band's definition).
+    assert binom.cdf(lo90 - 1, R, 0.9) <= a / 2
+    assert binom.cdf(lo50 - 1, R, 0.5) <= a / 2
+    np.testing.assert_allclose(binom.cdf(lo90 - 1, R, 0.75), 0.55, atol=0.005)
+    np.testing.assert_allclose(binom.cdf(lo90 - 1, R, 0.70), 0.84, atol=0.005)
+    np.testing.assert_allclose(binom.cdf(lo90 - 1, R, 0.60), 0.995, atol=0.005)
+    np.testing.assert_allclose(binom.cdf(lo50 - 1, R, 0.25), 0.78, atol=0.005)
+    # The negative control's expected coverages (intervals half as wide).
+    assert 2 * norm.cdf(norm.ppf(0.95) / 2) - 1 < 0.6
+    assert binom.cdf(lo90 - 1, R, 2 * norm.cdf(norm.ppf(0.95) / 2) - 1) > 0.99
+
+
+@pytest.mark.parametrize("setting", list(SETTINGS))
+def test_coverage(setting):
+    """Central 50 % / 90 % intervals contain the truth at the nominal rate (binomial band)."""
+    hits, info = _cached(setting, None)
+    print()
+    print(coverage_table(hits, info["names"], setting))
+    print(f"  min bulk ESS: median {np.median(info['ess_min']):.0f}, min {info['ess_min'].min():.0f}; "
+          f"relaxed rule met in {int(info['converged'].sum())}/{R}; "
+          f"wall {info['wall_s'].sum():.0f} s")
+    out = outside_band(hits)
+    bad = [f"{info['names'][i]}@{int(LEVELS[j] * 100)}%" for i, j in zip(*np.nonzero(out))]
+    assert not bad, f"coverage outside the binomial band for {bad}\n" + coverage_table(hits, info["names"], setting)
+
+
+def test_negative_control_half_eps_is_flagged():
+    """Fixing eps at half its true value must be detected as miscalibrated."""
+    hits, info = _cached("canonical", EPS / 2)
+    print()
+    print(coverage_table(hits, info["names"], "canonical, eps fixed at eps_true / 2"))
+    print(f"  wall {info['wall_s'].sum():.0f} s")
+    out = outside_band(hits)
+    assert out.any(), "the negative control was not flagged"
+    j90 = LEVELS.index(0.9)
+    assert out[:, j90].all(), (f"90 % coverage not flagged for "
+                               f"{[n for n, o in zip(info['names'], out[:, j90]) if not o]}")
+    # Under-coverage, not over-coverage.
+    n_rep = hits.shape[0]
+    lo, _ = band(n_rep, 0.9, alpha_cell(len(info["names"]) * len(LEVELS)))
+    assert np.all(hits[:, :, j90].sum(axis=0) < lo)

@@ -13,12 +13,12 @@ is silenced here.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
+
+from ._io import atomic_path
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", FutureWarning)
@@ -225,16 +225,8 @@ def compare(idatas: dict, ic: str = "loo"):
 def to_netcdf(idata, path) -> Path:
     """Write ``idata`` to ``path`` atomically (temporary file in the same folder, then ``os.replace``)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        idata.to_netcdf(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        idata.to_netcdf(str(tmp))
     return path
 
 

@@ -17,14 +17,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._io import write_text_atomic
 from ._validation import as_1d, as_float, as_time
 from .excitation import Excitation, detect_fundamental, fourier_fit, measured
 from .models import get_model, z_from_force
@@ -326,20 +325,7 @@ def synthetic(model, params, excitation: Excitation, noise: float = 0.0, seed: i
 # --------------------------------------------------------------------------
 # Files
 # --------------------------------------------------------------------------
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+_atomic_write_text = write_text_atomic
 
 
 def sidecar_path(path) -> Path:

@@ -8,12 +8,12 @@ line. :func:`save_plots` writes all three as PNG files, atomically.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+
+from ._io import atomic_path
 
 __all__ = ["corner_plot", "trace_plot", "loop_plot", "save_plots", "truth_vector", "PLOT_FILES"]
 
@@ -169,16 +169,8 @@ def loop_plot(result, *, prob: float = 0.9, n_draws: int | None = 400, seed: int
 
 
 def _save_atomic(fig: Figure, path: Path, dpi: int) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

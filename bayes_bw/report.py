@@ -56,10 +56,8 @@ import html
 import io
 import json
 import math
-import os
 import platform
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,6 +66,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from . import _arviz
+from ._io import write_text_atomic
 from .data import Dataset, read_csv, relative_error_Ez
 from .models import get_model
 
@@ -1267,26 +1266,7 @@ def render_report(run: RunRecord) -> str:
     return re.sub(r"\bE_z\b", "E<sub>z</sub>", page)
 
 
-def _write_atomic(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the report the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def write_text_atomic(path, text: str) -> Path:
-    """Write ``text`` to ``path`` (UTF-8) through a temporary file in the same folder and ``os.replace``."""
-    return _write_atomic(Path(path), text)
+_write_atomic = write_text_atomic
 
 
 def write_report(run_dir, path=None, *, data=None) -> Path:

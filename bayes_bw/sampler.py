@@ -48,10 +48,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 import warnings
@@ -64,6 +62,7 @@ import emcee
 import numpy as np
 
 from . import _arviz
+from ._io import write_text_atomic
 from ._validation import as_float, as_int
 from .data import Dataset
 from .exceptions import ConvergenceWarning
@@ -294,18 +293,7 @@ def _json_default(obj):
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def _write_text(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+_write_text = write_text_atomic
 
 
 # --------------------------------------------------------------------------

@@ -128,7 +128,7 @@ def test_images_are_embedded_png_and_nothing_is_external(report):
 
 
 def test_report_is_written_atomically(run_dir, data, monkeypatch, tmp_path):
-    import bayes_bw.report as rep
+    import bayes_bw._io as io_
 
     target = tmp_path / "r.html"
     target.write_text("previous report")
@@ -136,7 +136,7 @@ def test_report_is_written_atomically(run_dir, data, monkeypatch, tmp_path):
     def failing_replace(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(rep.os, "replace", failing_replace)
+    monkeypatch.setattr(io_.os, "replace", failing_replace)
     with pytest.raises(OSError, match="disk full"):
         write_report(run_dir, target, data=data)
     assert target.read_text() == "previous report"

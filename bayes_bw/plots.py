@@ -153,10 +153,12 @@ def loop_plot(result, *, prob: float = 0.9, n_draws: int | None = 400, seed: int
     else:
         fig = ax.figure
     x_obs = result.data.x if result.data is not None else exc.x
-    ax.plot(x_obs, lp.z, ".", ms=2.5, color="0.55", label="data", zorder=1)
+    # opaque light band under the data: translucent fills of the ~2 branches per cycle
+    # would stack into a solid colour over a record of many cycles
     for i, seg in enumerate(_monotone_segments(exc.xdot)):
-        ax.fill_between(exc.x[seg], q[0][seg], q[2][seg], color="tab:red", alpha=0.25, lw=0,
-                        label=f"{prob:.0%} predictive band" if i == 0 else None, zorder=2)
+        ax.fill_between(exc.x[seg], q[0][seg], q[2][seg], color="#f6c3c3", lw=0,
+                        label=f"{prob:.0%} predictive band" if i == 0 else None, zorder=1)
+    ax.plot(x_obs, lp.z, ".", ms=2.5, color="0.45", label="data", zorder=2)
     ax.plot(exc.x, q[1], color="tab:red", lw=1.0, label="predictive median", zorder=3)
     data = result.data
     if show_truth and data is not None and data.z_true is not None and data.x_true is not None:

@@ -869,15 +869,27 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         p0 = None
         source = "backend"
     else:
-        if start is None:
-            from .estimate import estimate
+        from .estimate import estimate
 
+        default_est = None
+        if start is None:
             est = estimate(data, model=model, excitation=excitation, z0=z0, **dict(estimate_options or {}))
             start = est
+            if not estimate_options:
+                default_est = est
         elif hasattr(start, "params") and hasattr(start, "converged"):
             est = start
         if sigma0 is None and eps is None:
-            eps_ref = _eps_reference(lp, start)
+            # The floor must depend on the data only, not on where the walkers start
+            # (otherwise posteriors from different starts differ in width): take the
+            # noise level at the default estimate; the start's only if that fit fails.
+            if default_est is None:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    default_est = estimate(data, model=model, excitation=excitation, z0=z0)
+            eps_ref = _eps_reference(lp, default_est)
+            if eps_ref is None:
+                eps_ref = _eps_reference(lp, start)
             if eps_ref is not None:
                 lp = _with_sigma0(lp, default_sigma0(lp.z, eps_ref))
         be = _open_backend(backend, lp, n_walkers)[0] if backend is not None else None

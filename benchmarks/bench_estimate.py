@@ -29,22 +29,12 @@ import time
 import numba
 import numpy as np
 import scipy
+from _machine import cpu_model  # benchmarks/_machine.py
 from scipy import optimize
 
 import bayes_bw
 from bayes_bw import CANONICAL_TRUTH, GeneralizedBoucWen, harmonic, synthetic
 from bayes_bw.estimate import EquationError, estimate, input_model
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def timed(fn, repeats):

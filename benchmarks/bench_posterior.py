@@ -41,16 +41,9 @@ from bayes_bw.sampler import default_moves, sample
 
 def machine() -> str:
     import numba
+    from _machine import cpu_model  # benchmarks/_machine.py
 
-    cpu = platform.processor() or "?"
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    cpu = cpu_model()
     try:
         layer = numba.threading_layer()
     except ValueError:

@@ -31,6 +31,7 @@ import time
 import numba
 import numpy as np
 import scipy
+from _machine import cpu_model  # benchmarks/_machine.py
 from scipy.integrate import solve_ivp
 
 import bayes_bw
@@ -38,17 +39,6 @@ from bayes_bw import CANONICAL_TRUTH, GeneralizedBoucWen, harmonic
 
 SPEED_GOAL = 150.0
 ERROR_GOAL = 1000.0
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def make_rhs(theta, omega, x0):

@@ -1093,6 +1093,18 @@ class MultistartResult:
         }
 
 
+def start_pairs(grid=None) -> list[tuple[float, float]]:
+    """Validated ``(m0, n0)`` starts; ``None`` gives the paper's Table 4 grid."""
+    pairs = []
+    for item in list(TABLE4_GRID if grid is None else grid):
+        try:
+            m0, n0 = item
+        except (TypeError, ValueError):
+            raise ValueError(f"grid entries must be (m0, n0) pairs, got {item!r}") from None
+        pairs.append((as_float("m0", m0, positive=True), as_float("n0", n0, positive=True)))
+    return pairs
+
+
 def multistart(data: Dataset, model="present", grid=None, **kwargs) -> MultistartResult:
     """Run :func:`estimate` from a grid of initial ``(m0, n0)``; keep the best converged fit.
 
@@ -1126,16 +1138,9 @@ def multistart(data: Dataset, model="present", grid=None, **kwargs) -> Multistar
     (8, True)
     """
     model = get_model(model)
-    g = list(TABLE4_GRID if grid is None else grid)
-    if not g:
+    pairs = start_pairs(grid)
+    if not pairs:
         raise ValueError("grid must hold at least one (m0, n0) pair")
-    pairs = []
-    for item in g:
-        try:
-            m0, n0 = item
-        except (TypeError, ValueError):
-            raise ValueError(f"grid entries must be (m0, n0) pairs, got {item!r}") from None
-        pairs.append((as_float("m0", m0, positive=True), as_float("n0", n0, positive=True)))
     if kwargs.get("excitation") is None:
         _check_data(data, None)
         kwargs["excitation"] = input_model(data)

@@ -36,7 +36,7 @@ import numpy as np
 from . import _arviz
 from ._validation import as_float, as_int
 from .data import Dataset
-from .estimate import TABLE4_GRID, estimate, input_model
+from .estimate import estimate, input_model, start_pairs
 from .exceptions import ConvergenceWarning
 from .likelihood import default_sigma0
 from .models import get_model
@@ -280,14 +280,7 @@ class SensitivityResult:
 
 
 def _parse_grid(grid, m0_extra):
-    g = list(TABLE4_GRID if grid is None else grid)
-    pairs = []
-    for item in g:
-        try:
-            m0, n0 = item
-        except (TypeError, ValueError):
-            raise ValueError(f"grid entries must be (m0, n0) pairs, got {item!r}") from None
-        pairs.append((as_float("m0", m0, positive=True), as_float("n0", n0, positive=True)))
+    pairs = start_pairs(grid)
     for m0 in m0_extra or ():
         p = (as_float("m0_extra", m0, positive=True), 3.0)
         if p not in pairs:

@@ -197,6 +197,48 @@ def test_table2_one_percent_every_parameter_within_two_percent_but_gamma(table2_
     assert med["gamma"] <= (0.674 + 3 * 0.176) * sd, f"median |err| of gamma {med['gamma']:.4f}, sd {sd:.4f}"
 
 
+def test_one_percent_scatter_is_that_of_an_efficient_estimator():
+    """At 1 % noise on z the default estimator reaches the Cramer--Rao bound.
+
+    Independent truth: the linearised covariance of weighted least squares
+    with the default weights ``1 / max(|z|, 0.01 max|z|)^2`` under the true
+    Eq. 15 noise (``var_k = eps^2 z_k^2``), the sandwich ``A^-1 B A^-1`` with
+    ``A = J^T W J`` and ``B = J^T W Sigma W J``, ``J = dz/dtheta`` at the truth.
+
+    1. Its standard deviations are within 5 % of the Cramer--Rao bound for
+       every parameter but beta (the weight floor costs beta 17 %: 0.68 %
+       against 0.58 %), so no estimator can do much better.
+    2. The scatter of 20 seeds matches it: for unbiased Gaussian errors,
+       ``20 rms^2 / sd^2`` is chi-square with 20 degrees of freedom; the
+       two-sided band at family alpha 0.01 with Bonferroni over 6 parameters
+       is rms / sd in [0.54, 1.51].
+    3. Hence the 2 % target for gamma at 1 % is out of reach: sd 3.2 %, so
+       the expected median |error| of 20 draws is 0.674 sd = 2.2 %.
+    """
+    from scipy import stats
+
+    model = get_model("present")
+    exc = harmonic(1.0, 3.0)
+    z = model.simulate(CANONICAL_TRUTH, exc).z
+    J = OutputError(model, exc, z).jacobian(TRUTH)
+    var = (0.01 * z) ** 2
+    W = 1.0 / np.maximum(np.abs(z), 0.01 * np.max(np.abs(z))) ** 2
+    A = np.linalg.inv(J.T @ (W[:, None] * J))
+    sandwich = np.sqrt(np.diag(A @ (J.T @ ((W * W * var)[:, None] * J)) @ A)) / TRUTH
+    crlb = np.sqrt(np.diag(np.linalg.inv(J.T @ (J / var[:, None])))) / TRUTH
+    eff = dict(zip(NAMES, sandwich / crlb))
+    assert all(1 - 1e-9 < v < 1.05 for k, v in eff.items() if k != "beta"), eff
+    assert eff["beta"] < 1.2, eff
+
+    errs = np.array([estimate(synthetic(model, CANONICAL_TRUTH, exc, noise=0.01, seed=s, noise_on="z"))
+                     .params.to_array() / TRUTH - 1 for s in SEEDS])
+    ratio = np.sqrt(np.mean(errs**2, axis=0)) / sandwich
+    a = 0.01 / 6
+    lo, hi = np.sqrt(stats.chi2.ppf([a / 2, 1 - a / 2], len(SEEDS)) / len(SEEDS))
+    assert np.all((ratio > lo) & (ratio < hi)), dict(zip(NAMES, ratio.round(2)))
+    assert 0.674 * sandwich[NAMES.index("gamma")] > 0.02
+
+
 def test_covariance_matches_the_scatter_over_seeds():
     # The covariance accounts for the output noise (Eq. 15 on z); with noise on z
     # alone it is complete. z-scores (estimate - truth) / std: for a calibrated

@@ -128,8 +128,10 @@ class Dataset:
             generalised cross-validation (measured on 20 s records at 200 Hz of
             the default sweep and rail profile: velocity error 6 % rms at 2 %
             noise, 8-11 % at 5 %, as good as the best Savitzky--Golay window,
-            which changes with the noise level). A measured ``xdot`` (and ``xddot``)
-            column is used as is in every case.
+            which changes with the noise level). The number of harmonics of a
+            Fourier series is chosen by the BIC unless ``harmonics`` is given.
+            A measured ``xdot`` (and ``xddot``) column is used as is in every
+            case.
         **options
             Passed to :func:`~bayes_bw.excitation.measured` (``harmonics``,
             ``window``, ``polyorder``, ``fundamental``, ...).
@@ -143,7 +145,8 @@ class Dataset:
                 method = "fourier"
                 options["fundamental"] = self.fundamental
             else:
-                f0, r2 = periodicity_check(self.t, self.x, harmonics=options.get("harmonics", 5))
+                h = options.get("harmonics", "bic")
+                f0, r2 = periodicity_check(self.t, self.x, harmonics=5 if isinstance(h, str) else h)
                 if f0 is not None:
                     method = "fourier"
                     options["fundamental"] = f0

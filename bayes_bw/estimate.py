@@ -56,7 +56,7 @@ from . import _kernels
 from ._validation import as_float, as_int
 from .data import Dataset, relative_error_Ez
 from .exceptions import ConvergenceWarning
-from .excitation import Excitation
+from .excitation import Excitation, select_harmonics
 from .models import HysteresisModel, Parameters, get_model
 
 __all__ = [
@@ -452,54 +452,13 @@ class OutputError:
 # --------------------------------------------------------------------------
 # the input model
 # --------------------------------------------------------------------------
-#: Largest number of harmonics tried by :func:`select_harmonics`.
-MAX_HARMONICS = 10
-
-
-def select_harmonics(t, x, fundamental: float, max_harmonics: int = MAX_HARMONICS) -> int:
-    """Number of harmonics of a Fourier input model, chosen by the BIC.
-
-    ``BIC(H) = N ln(RSS_H / N) + (2H + 1) ln N`` for the least-squares Fourier
-    series with ``H`` harmonics of ``fundamental``; the smallest BIC wins.
-
-    Notes
-    -----
-    Every harmonic fitted to pure noise adds its share of the noise to the
-    derivatives, weighted by its order: the five harmonics of the plain default
-    give a velocity error about 7 times that of one harmonic when the input is
-    a sine with Eq. 15 noise. Measured on the Section 3.4 input (20 seeds each):
-    the BIC picks one harmonic at 1, 5 and 10 % noise, and three when a 1 %
-    third harmonic is added at 5 % noise.
-    """
-    t = np.asarray(t, dtype=float)
-    x = np.asarray(x, dtype=float)
-    N = t.size
-    hmax = int(max(1, min(max_harmonics, (N - 1) // 2 - 1)))
-    # nested models: one QR of [1, cos w t, sin w t, cos 2w t, ...]; the residual
-    # sum of squares of the first 2H + 1 columns follows from Q^T x
-    w = 2 * np.pi * float(fundamental) * (t - t[0])
-    cols = [np.ones(N)]
-    for h in range(1, hmax + 1):
-        cols += [np.cos(h * w), np.sin(h * w)]
-    q, _ = np.linalg.qr(np.column_stack(cols))
-    proj = (q.T @ x) ** 2
-    total = float(x @ x)
-    floor = max(1e-30 * float(np.sum((x - x.mean()) ** 2)), np.finfo(float).tiny)
-    best, best_h = math.inf, 1
-    for H in range(1, hmax + 1):
-        rss = max(total - float(np.sum(proj[: 2 * H + 1])), floor)
-        bic = N * math.log(rss / N) + (2 * H + 1) * math.log(N)
-        if bic < best - 1e-9:
-            best, best_h = bic, H
-    return best_h
-
-
 def input_model(data: Dataset, **options) -> Excitation:
     """The input model the estimator uses by default: :meth:`Dataset.excitation`.
 
-    When that is a Fourier series (a periodic record) and ``harmonics`` is not
-    given, the number of harmonics is chosen by :func:`select_harmonics`.
-    ``options`` are passed to :meth:`Dataset.excitation`.
+    A Fourier series for a periodic record, with its number of harmonics
+    chosen by the BIC (:func:`~bayes_bw.excitation.select_harmonics`) unless
+    ``harmonics`` is given; a smoothing spline otherwise. ``options`` are
+    passed to :meth:`Dataset.excitation`.
 
     Examples
     --------
@@ -510,15 +469,7 @@ def input_model(data: Dataset, **options) -> Excitation:
     >>> exc.info["method"], exc.info["harmonics"]
     ('fourier', 1)
     """
-    exc = data.excitation(**options)
-    if exc.info.get("method") == "fourier" and "harmonics" not in options and data.xdot is None:
-        f0 = float(exc.info["fundamental"])
-        H = select_harmonics(data.t, data.x, f0)
-        if H != exc.info.get("harmonics"):
-            opts = {k: v for k, v in options.items() if k not in ("method", "fundamental")}
-            exc = data.excitation(method="fourier", fundamental=f0, harmonics=H, **opts)
-        exc.info["harmonics_selected_by"] = "bic"
-    return exc
+    return data.excitation(**options)
 
 
 # --------------------------------------------------------------------------

@@ -35,7 +35,7 @@ x when the record passes the periodicity check -- so the CSV alone is enough),
 a smoothing spline chosen by generalised cross-validation otherwise, and a
 measured ``xdot`` column as is. The error of that input model is not
 propagated: on the canonical case at 5 % noise (one Fourier harmonic, chosen by
-the BIC of :func:`bayes_bw.estimate.input_model`) it changes the simulated z at
+the BIC of :func:`bayes_bw.excitation.select_harmonics`) it changes the simulated z at
 the truth by 0.08--0.48 % of the rms of z (six seeds), against an output noise
 of 5 % of |z|, and by 0.04--0.37 % next to the zero crossings of z, where
 ``sigma0`` covers it.

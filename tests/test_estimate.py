@@ -391,6 +391,13 @@ def test_input_model_selects_one_harmonic_for_a_noisy_sine_and_three_for_a_disto
     assert select_harmonics(t, x, 3.0) == 3
     exc = input_model(_canonical(0.05, seed=5))
     assert exc.info["method"] == "fourier" and exc.info["harmonics"] == 1
+    # the same input model wherever it is built: Dataset.excitation, measured, the likelihood
+    d = _canonical(0.05, seed=5)
+    assert d.excitation().info["harmonics"] == 1 and d.excitation().info["harmonics_selected_by"] == "bic"
+    assert d.excitation(harmonics=5).info["harmonics"] == 5
+    from bayes_bw.likelihood import LogPosterior
+
+    np.testing.assert_array_equal(LogPosterior.from_data(d).excitation.xdot, exc.xdot)
 
 
 # --------------------------------------------------------------------------

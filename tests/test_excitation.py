@@ -326,7 +326,7 @@ class TestMeasured:
         r2 = []
         for seed in range(seeds):
             n1 = np.random.default_rng(seed).standard_normal(N)
-            exc = measured(ref.t, ref.x + eps * np.abs(ref.x) * n1, method="fourier", fundamental=3.0)
+            exc = measured(ref.t, ref.x + eps * np.abs(ref.x) * n1, method="fourier", fundamental=3.0, harmonics=5)
             r2.append(np.mean((exc.xdot - ref.xdot) ** 2) / np.mean(ref.xdot**2))
         r2 = np.array(r2)
         # measured: 1.88 % for seed 0, sqrt(mean ratio^2) = 2.15 % over 20 seeds (theory 2.03 %)
@@ -376,6 +376,8 @@ class TestMeasured:
             ("ok", "ok", dict(window=3), ValueError, "window must be >= 4"),
             ("ok", "ok", dict(polyorder=1), ValueError, "polyorder must be >= 2"),
             ("ok", "ok", dict(method="fourier", fundamental=-3.0), ValueError, "fundamental must be > 0"),
+            ("ok", "ok", dict(method="fourier", fundamental=3.0, harmonics="aic"), ValueError,
+             "harmonics must be a positive integer or 'bic', got 'aic'"),
             ("ok", "ok", dict(method="fourier", fundamental=3.0, harmonics=60), ValueError,
              "harmonics=60 needs at least 121 samples, got 100"),
             ("ok", "ok", dict(xdot=np.ones(99)), ValueError, r"xdot must have length 100 \(same as t\), got 99"),

@@ -840,16 +840,7 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
     oe = OutputError(model, exc, data.z, z0=z0)
 
     if not refine:
-        reason = None
-        if sol2.status <= 0:
-            reason = f"stage 2: {_STATUS.get(sol2.status, sol2.message)}"
-        else:
-            why = _plausibility(model, th2, box)
-            if why is not None:
-                reason = f"stage 2 diverged: {why}"
-        zfit = oe.simulate(th2)[0] if np.all(np.isfinite(th2)) else np.full(data.n_samples, np.nan)
-        if reason is None and not np.all(np.isfinite(zfit)):
-            reason = "the simulation at the stage-2 estimate blows up (non-finite z)"
+        reason, zfit = _failure_reason(model, oe, sol2, box, "stage 2", "diverged: ")
         cov = None
         if reason is None:
             cov = _covariance(ee.jacobian(th2), ee.residual(th2))
@@ -917,16 +908,7 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
             sol3 = run(th3, w, "relative weights", from_label)
             nfev += int(sol3.nfev)
             th3 = sol3.x
-    reason = None
-    if sol3.status <= 0:
-        reason = f"stage 3: {_STATUS.get(sol3.status, sol3.message)}"
-    else:
-        why = _plausibility(model, th3, box)
-        if why is not None:
-            reason = f"stage 3: {why}"
-    zfit = oe.simulate(th3)[0] if np.all(np.isfinite(th3)) else np.full(data.n_samples, np.nan)
-    if reason is None and not np.all(np.isfinite(zfit)):
-        reason = "the simulation at the final estimate blows up (non-finite z)"
+    reason, zfit = _failure_reason(model, oe, sol3, box, "stage 3")
     r3 = oe.residual(th3)
     dof = max(r3.size - len(names), 1)
     sigma = float(np.sqrt(r3 @ r3 / dof)) if reason is None else None
@@ -934,6 +916,26 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
     return _result(model, exc, data, th3, stage1, stage2, cov, reason, form, True, sigma, zfit,
                    float(np.linalg.norm(r3)), nfev, stages, start, t_start,
                    f"three stages; stage 3 from the {from_label} estimate ({_STATUS.get(sol3.status, '')})")
+
+
+def _failure_reason(model, oe, sol, box, stage, diverged=""):
+    """Why the end point of ``stage`` is not an estimate (None if it is), and its simulated z.
+
+    Checked in order: the optimiser's status, the plausibility of the point
+    (inside and off ``box``, finite, positive exponents), the simulation there.
+    """
+    th = sol.x
+    reason = None
+    if sol.status <= 0:
+        reason = f"{stage}: {_STATUS.get(sol.status, sol.message)}"
+    else:
+        why = _plausibility(model, th, box)
+        if why is not None:
+            reason = f"{stage} {diverged}{why}" if diverged else f"{stage}: {why}"
+    zfit = oe.simulate(th)[0] if np.all(np.isfinite(th)) else np.full(oe.z.size, np.nan)
+    if reason is None and not np.all(np.isfinite(zfit)):
+        reason = f"the simulation at the {stage} estimate blows up (non-finite z)"
+    return reason, zfit
 
 
 def _params_or_none(model, theta):

@@ -82,14 +82,14 @@ def as_time(t) -> np.ndarray:
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0])
         raise ValueError(
-            f"t must be strictly increasing; t[{i + 1}] = {t[i + 1]!r} follows t[{i}] = {t[i]!r}"
+            f"t must be strictly increasing; t[{i + 1}] = {float(t[i + 1])!r} follows t[{i}] = {float(t[i])!r}"
         )
     step = (t[-1] - t[0]) / (t.size - 1)
     dev = np.max(np.abs(dt - step)) / step
     if dev > 1e-6:
         i = int(np.argmax(np.abs(dt - step)))
         raise ValueError(
-            f"t must be evenly sampled; step t[{i + 1}] - t[{i}] = {dt[i]!r} differs from the "
-            f"mean step {step!r} by {dev:.2%}"
+            f"t must be evenly sampled; step t[{i + 1}] - t[{i}] = {float(dt[i])!r} differs from the "
+            f"mean step {float(step)!r} by {dev:.2%}"
         )
     return t

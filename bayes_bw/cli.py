@@ -475,7 +475,9 @@ def _add_estimate(sub):
                    help="equation-error form of stages 1-2")
     p.add_argument("--no-refine", action="store_true", help="skip stage 3 (output-error refinement)")
     p.add_argument("--paper", action="store_true",
-                   help="the paper's procedure: derivative form, unbounded LM, no refinement")
+                   help="the paper's procedure: derivative form, unbounded LM, no refinement "
+                        "(biased: gamma +48 %% and n -12.5 %% on the noise-free canonical record; "
+                        "for comparison with the paper)")
     p.add_argument("--weights", default="relative", choices=["relative", "none"], help="stage-3 weights")
     p.add_argument("--multistart", action="store_true",
                    help="run from every (m0, n0) of the paper's Table 4 and keep the best converged fit")

@@ -714,7 +714,10 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
     paper : bool
         The paper's procedure: derivative form, unbounded Levenberg--Marquardt
         (``method="lm"``), no refinement. Overrides ``form``, ``refine`` and
-        ``bounds``.
+        ``bounds``. Its converged estimates minimise the paper's residual, which
+        the Savitzky--Golay ``zdot`` biases: on the noise-free canonical record
+        gamma comes out 48 % high and n 12.5 % low. Use it to compare with the
+        paper's tables, not as an estimate.
     weights : {"relative", "none"} or array_like, shape (N,)
         Stage-3 weights. ``"relative"``: one unweighted fit, then a refit with
         ``w_k = 1 / max(|z_fit,k|, weight_floor max|z_fit|)``, consistent with
@@ -840,7 +843,7 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
     oe = OutputError(model, exc, data.z, z0=z0)
 
     if not refine:
-        reason, zfit = _failure_reason(model, oe, sol2, box, "stage 2", "diverged: ")
+        reason, zfit = _failure_reason(model, oe, sol2, box, "stage 2", "diverged: ", bounded=bnd is not None)
         cov = None
         if reason is None:
             cov = _covariance(ee.jacobian(th2), ee.residual(th2))
@@ -908,7 +911,7 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
             sol3 = run(th3, w, "relative weights", from_label)
             nfev += int(sol3.nfev)
             th3 = sol3.x
-    reason, zfit = _failure_reason(model, oe, sol3, box, "stage 3")
+    reason, zfit = _failure_reason(model, oe, sol3, box, "stage 3", bounded=bnd is not None)
     r3 = oe.residual(th3)
     dof = max(r3.size - len(names), 1)
     sigma = float(np.sqrt(r3 @ r3 / dof)) if reason is None else None
@@ -918,11 +921,21 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
                    f"three stages; stage 3 from the {from_label} estimate ({_STATUS.get(sol3.status, '')})")
 
 
-def _failure_reason(model, oe, sol, box, stage, diverged=""):
+#: A fit whose E_z (Eq. 16) exceeds this explains too little of z to be an estimate.
+MAX_E_Z = 0.5
+#: Fraction of a parameter's range within which an end point counts as stuck at a bound.
+NEAR_BOUND = 0.01
+
+
+def _failure_reason(model, oe, sol, box, stage, diverged="", bounded=False):
     """Why the end point of ``stage`` is not an estimate (None if it is), and its simulated z.
 
-    Checked in order: the optimiser's status, the plausibility of the point
-    (inside and off ``box``, finite, positive exponents), the simulation there.
+    Checked in order: the optimiser's status; the plausibility of the point
+    (inside and off ``box``, finite, positive exponents); for a bounded fit,
+    whether it stopped next to a bound that its Gauss--Newton step would cross
+    (the constrained optimum is on the bound, where trust-region reflective
+    steps stall a little inside); the simulation there, and whether it
+    explains z at all (E_z <= :data:`MAX_E_Z`).
     """
     th = sol.x
     reason = None
@@ -930,12 +943,38 @@ def _failure_reason(model, oe, sol, box, stage, diverged=""):
         reason = f"{stage}: {_STATUS.get(sol.status, sol.message)}"
     else:
         why = _plausibility(model, th, box)
+        if why is None and bounded:
+            why = _stuck_at_bound(model, sol, box)
         if why is not None:
             reason = f"{stage} {diverged}{why}" if diverged else f"{stage}: {why}"
     zfit = oe.simulate(th)[0] if np.all(np.isfinite(th)) else np.full(oe.z.size, np.nan)
     if reason is None and not np.all(np.isfinite(zfit)):
         reason = f"the simulation at the {stage} estimate blows up (non-finite z)"
+    if reason is None:
+        ez = relative_error_Ez(oe.z, zfit)
+        if ez > MAX_E_Z:
+            reason = (f"{stage}: the fit explains too little of z (E_z = {ez:.0%} > {MAX_E_Z:.0%}); "
+                      "the model does not describe this record")
     return reason, zfit
+
+
+def _stuck_at_bound(model, sol, box) -> str | None:
+    """A parameter within :data:`NEAR_BOUND` of its range from a bound its Gauss--Newton step crosses."""
+    lo, hi = box
+    J, r = np.asarray(sol.jac, dtype=float), np.asarray(sol.fun, dtype=float)
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
+        return None
+    d = np.sqrt(np.sum(J * J, axis=0))
+    d[d == 0] = 1.0
+    step = np.linalg.lstsq(J / d, -r, rcond=None)[0] / d
+    for i, k in enumerate(model.param_names):
+        span = hi[i] - lo[i]
+        v, nxt = sol.x[i], sol.x[i] + step[i]
+        if v - lo[i] <= NEAR_BOUND * span and nxt < lo[i]:
+            return f"{k} = {v:.5g} is held at its bound {lo[i]:g} (the fit would go below it)"
+        if hi[i] - v <= NEAR_BOUND * span and nxt > hi[i]:
+            return f"{k} = {v:.5g} is held at its bound {hi[i]:g} (the fit would go above it)"
+    return None
 
 
 def _params_or_none(model, theta):

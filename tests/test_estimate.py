@@ -317,6 +317,53 @@ def test_estimate_on_a_bound_is_reported_as_failure():
     assert not res.converged and "n = 2 is at its bound 2" in res.message
 
 
+@pytest.mark.parametrize("seed", [6, 7])
+def test_a_fit_held_just_inside_a_bound_is_reported_as_failure(seed):
+    # 10 % noise, two stages: the equation error's optimum lies at n < 0.5 (its
+    # errors-in-variables bias); TRF stops 3e-4 and 4e-3 inside the bound,
+    # where a bare edge test (1e-6 of the range) passes it as converged.
+    with pytest.warns(ConvergenceWarning, match="held at its bound"):
+        res = estimate(_canonical(0.10, seed=seed), refine=False)
+    assert not res.converged and "n = 0.50" in res.message and "would go below it" in res.message
+    # the same records refined: an interior optimum, accepted
+    assert estimate(_canonical(0.10, seed=seed)).converged
+
+
+def test_an_interior_estimate_next_to_a_bound_is_accepted():
+    # a truth just inside the default bounds of n (0.5, 10): an optimum 0.3 %
+    # of the range from the bound is not "held" there, since its step stays inside
+    model = get_model("present")
+    truth = dict(CANONICAL_TRUTH, n=0.53)
+    res = estimate(synthetic(model, truth, harmonic(1.0, 3.0), noise=0.01, seed=2))
+    assert res.converged, res.message
+    assert abs(res.params["n"] / 0.53 - 1) < 0.05
+
+
+def test_a_fit_that_explains_nothing_is_reported_as_failure():
+    # an optimiser end point that is plausible (the truth, inside the bounds)
+    # but simulates z of the wrong sign: E_z = |z - (-z)| / |z| = 2 > MAX_E_Z
+    from types import SimpleNamespace
+
+    from bayes_bw.estimate import MAX_E_Z, _failure_reason
+
+    model = get_model("present")
+    exc = harmonic(1.0, 3.0)
+    z = model.simulate(CANONICAL_TRUTH, exc).z
+    sol = SimpleNamespace(x=TRUTH.copy(), status=1, message="")
+    box = tuple(np.array([model.default_bounds[k][i] for k in NAMES]) for i in (0, 1))
+    reason, _ = _failure_reason(model, OutputError(model, exc, -z), sol, box, "stage 3")
+    assert reason == (f"stage 3: the fit explains too little of z (E_z = 200% > {MAX_E_Z:.0%}); "
+                      "the model does not describe this record")
+    assert _failure_reason(model, OutputError(model, exc, z), sol, box, "stage 3")[0] is None
+    # garbage records end in a failure, whichever check catches them first
+    d = _canonical(0.01, seed=3)
+    rng = np.random.default_rng(1)
+    for junk in (0.5 * rng.standard_normal(d.n_samples), np.full(d.n_samples, 0.3), np.roll(d.z, 33)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            assert not estimate(Dataset(t=d.t, x=d.x, z=junk)).converged
+
+
 def test_absurd_paper_mode_estimate_is_reported_as_failure():
     # the paper's Table 4 failure mode: unbounded LM to beta ~ 1e2 or worse
     with warnings.catch_warnings():

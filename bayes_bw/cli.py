@@ -352,6 +352,8 @@ def _posterior_run(args, data, start) -> int:
         print(f"  {name:6s} {row['mean']:10.4g} {row['sd']:10.3g} [{row['hdi_low']:10.4g}, {row['hdi_high']:10.4g}]"
               f" {row['ess_bulk']:9.0f} {row['r_hat']:7.4f}")
     print(f"  wrote {', '.join(sorted(p.name for p in paths.values()))} in {out}")
+    if res.removed_stale:
+        print(f"  removed {', '.join(res.removed_stale)} of an earlier run in {out}")
     return 0
 
 

@@ -132,6 +132,8 @@ class PosteriorResult:
     data : Dataset or None
     resumed : bool
         The run continued a chain found in the HDF5 backend.
+    removed_stale : list of str
+        Files of an earlier run removed by the last :meth:`save`.
     """
 
     idata: Any
@@ -156,6 +158,7 @@ class PosteriorResult:
     seed: int | None = None
     data: Dataset | None = None
     resumed: bool = False
+    removed_stale: list = field(default_factory=list)
 
     @property
     def ndim(self) -> int:
@@ -256,6 +259,12 @@ class PosteriorResult:
         With ``estimate=True``, ``estimate.json`` is added when the result
         holds a two-stage estimate with a ``to_dict`` method.
 
+        A run directory holds one run. Files of an earlier run that this one
+        does not write (any of :data:`RUN_FILES`: ``estimate.json``, the
+        plots, ``report.html``) are removed once the new files are in place,
+        so that ``bayes-bw report`` never shows one run's estimate beside
+        another's posterior; their names are in :attr:`removed_stale`.
+
         Returns
         -------
         dict
@@ -278,11 +287,23 @@ class PosteriorResult:
             from .plots import save_plots
 
             out.update(save_plots(self, directory))
+        written = {p.name for p in out.values()}
+        self.removed_stale = []
+        for name in RUN_FILES:
+            path = directory / name
+            if name not in written and path.is_file():
+                path.unlink()
+                self.removed_stale.append(name)
         return out
 
     def __repr__(self) -> str:
         return (f"PosteriorResult(model={self.model.name!r}, n_walkers={self.n_walkers}, n_steps={self.n_steps}, "
                 f"tau={np.max(self.tau):.1f}, converged={self.converged})")
+
+
+#: The files of a run directory (:meth:`PosteriorResult.save`, ``bayes-bw fit`` and ``report``).
+RUN_FILES = ("posterior.nc", "summary.json", "summary.csv", "estimate.json", "corner.png", "trace.png",
+             "loop.png", "report.html")
 
 
 def _json_default(obj):

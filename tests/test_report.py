@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bayes_bw import CANONICAL_TRUTH, _arviz, harmonic, relative_error_Ez, synthetic
+from bayes_bw import CANONICAL_TRUTH, _arviz, harmonic, read_csv, relative_error_Ez, synthetic
 from bayes_bw.cli import main
 from bayes_bw.estimate import estimate, input_model
 from bayes_bw.exceptions import ConvergenceWarning
@@ -228,6 +228,26 @@ def test_stuck_walker_and_failed_estimate_are_reported(run_dir, data, tmp_path):
     assert not diags["two-stage estimate"].ok and "stage 2 did not converge" in diags["two-stage estimate"].message
     text = write_report(bad, data=data).read_text()
     assert "Stuck walkers" in text and "did not converge" in text
+
+
+def test_a_new_run_in_the_same_directory_removes_the_files_of_the_earlier_one(run_dir, tmp_path, capsys):
+    """estimate.json, report.html and the plots of an earlier run never sit beside a new posterior."""
+    from bayes_bw.sampler import RUN_FILES
+
+    out = tmp_path / "run"
+    shutil.copytree(run_dir, out)
+    write_report(out)
+    before = {p.name for p in out.iterdir()}
+    assert before == set(RUN_FILES)
+    path = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=9).to_csv(tmp_path / "d.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        rc = main(["sample", str(path), "-o", str(out), "--max-steps", "100", "--no-plots", "--seed", "1"])
+    assert rc == 0
+    assert {p.name for p in out.iterdir()} == {"posterior.nc", "summary.json", "summary.csv"}
+    printed = capsys.readouterr().out
+    assert f"removed estimate.json, corner.png, trace.png, loop.png, report.html of an earlier run in {out}" in printed
+    load_run(out, data=read_csv(path))  # the run directory now describes d.csv alone
 
 
 # -- loading --------------------------------------------------------------------------------------------------

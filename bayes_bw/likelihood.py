@@ -6,23 +6,33 @@ simulated restoring force ``z_k(theta)`` of a model, each measured sample is
 therefore
 
 .. math:: \\tilde z_k \\sim \\mathcal N\\bigl(z_k(\\theta),\\;
-          \\varepsilon^2 z_k(\\theta)^2 + \\sigma_0^2\\bigr),
+          \\max(\\varepsilon^2 z_k(\\theta)^2, \\sigma_0^2)\\bigr),
 
 independently over ``k``. The floor ``sigma0`` is not part of Eq. 15: without
 it the variance is zero wherever the simulated ``z`` crosses zero and a single
 sample next to a crossing decides the whole posterior (canonical case at
 eps = 5 %: chi^2/N of the truth 22 without a floor, 1.0 with a floor of
 0.3 % of rms z). It also covers the input-model error next to the crossings
-(next paragraph). The default floor (:func:`default_sigma0`) is 6 % of the
-noise standard deviation at the rms of z, ``0.06 eps_ref rms(z)``, with
-``eps_ref`` the fixed eps or a moment estimate of it at the starting point
-(:func:`bayes_bw.sampler.sample`), and ``0.3 % rms(z)`` when no noise level is
-known. Chosen by measurement on the canonical case at 5 % (six seeds): a
-floor of 0.1 % of rms z doubles the autocorrelation time (tau 50--61 steps
-against 33--41), 1 % biases eps low (posterior mean 2.4 sd below the truth on
-average). A floor fixed at 0.3 % of rms z biased eps low at eps = 1 % (the
-truth 1.2--4.1 sd above the posterior mean on five seeds, theta unaffected),
-hence the scaling with the noise level.
+(next paragraph). The floor replaces the Eq. 15 variance only where that is
+smaller (3 % of the samples of the canonical case), so the noise level is
+learnt from samples whose variance is exactly that of Eq. 15. A floor *added*
+to it, ``eps^2 z^2 + sigma0^2``, puts variance into every sample that the data
+do not have, and the likelihood answers with a smaller eps: at the true
+theta, over 40 records of the canonical case with noise on x and z, the
+maximum-likelihood eps is 0.36 posterior sd below the truth with an added
+floor and 0.12 sd above it with this one (the same at eps = 1, 3, 5 and
+10 %); with the floor left out it is 17--23 sd above, from the input-model
+error next to the crossings. The default floor (:func:`default_sigma0`) is
+6 % of the noise standard deviation at the rms of z, ``0.06 eps_ref rms(z)``,
+with ``eps_ref`` the fixed eps or a moment estimate of it at the starting
+point (:func:`bayes_bw.sampler.sample`), and ``0.3 % rms(z)`` when no noise
+level is known. Chosen by measurement on the canonical case at 5 % (six
+seeds, with the floor added): a floor of 0.1 % of rms z doubles the
+autocorrelation time (tau 50--61 steps against 33--41), 1 % biases eps low
+(posterior mean 2.4 sd below the truth on average). A floor fixed at 0.3 % of
+rms z biased eps low at eps = 1 % (the truth 1.2--4.1 sd above the posterior
+mean on five seeds, theta unaffected), hence the scaling with the noise
+level.
 
 Input noise
 -----------
@@ -395,7 +405,7 @@ class LogPosterior:
 
     .. math:: \\log p = \\log\\pi(\\theta, \\varepsilon) - \\frac12 \\sum_k \\Bigl[
               \\log 2\\pi v_k + \\frac{(\\tilde z_k - z_k(\\theta))^2}{v_k}\\Bigr],
-              \\qquad v_k = \\varepsilon^2 z_k(\\theta)^2 + \\sigma_0^2,
+              \\qquad v_k = \\max(\\varepsilon^2 z_k(\\theta)^2, \\sigma_0^2),
 
     the Eq. 15 output model with the *simulated* ``z_k``. One call simulates
     all in-support rows with one :meth:`~bayes_bw.models.HysteresisModel.simulate_batch`
@@ -503,9 +513,23 @@ class LogPosterior:
             )
         return out
 
+    #: The noise-variance model (recorded with a stored chain, so that a chain
+    #: of another likelihood is not resumed).
+    VARIANCE = "max(eps^2 z^2, sigma0^2)"
+
+    def variance(self, zsim, eps) -> np.ndarray:
+        """Noise variance of each sample, ``max((eps z_sim)^2, sigma0^2)``, shape (W, N).
+
+        ``zsim`` of shape (W, N) (or (N,)) and ``eps`` of shape (W,) (or a float).
+        """
+        zsim = np.atleast_2d(np.asarray(zsim, dtype=float))
+        eps = np.atleast_1d(np.asarray(eps, dtype=float))
+        with np.errstate(over="ignore", invalid="ignore"):
+            return np.maximum((eps[:, None] * zsim) ** 2, self.sigma0**2)
+
     def _pointwise(self, zsim: np.ndarray, eps: np.ndarray) -> np.ndarray:
         with np.errstate(over="ignore", invalid="ignore"):
-            v = (eps[:, None] * zsim) ** 2 + self.sigma0**2
+            v = self.variance(zsim, eps)
             ll = -0.5 * (_LOG_2PI + np.log(v) + (self.z - zsim) ** 2 / v)
         bad = ~np.all(np.isfinite(zsim) & (np.abs(np.nan_to_num(zsim, nan=np.inf)) < _Z_MAX), axis=1)
         ll[bad] = -np.inf
@@ -524,7 +548,7 @@ class LogPosterior:
         """Posterior-predictive draws of the measured z (Eq. 15 noise plus floor), shape (W, N)."""
         _, eps = self.split(coords)
         zsim = self.simulate(coords)
-        sd = np.sqrt((eps[:, None] * zsim) ** 2 + self.sigma0**2)
+        sd = np.sqrt(self.variance(zsim, eps))
         return zsim + sd * rng.standard_normal(zsim.shape)
 
     # -- the callable -------------------------------------------------------

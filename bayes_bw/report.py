@@ -778,7 +778,7 @@ def _predictive_stats(run: RunRecord, prob: float = 0.9) -> dict | None:
         return out
     out["E_z"] = relative_error_Ez(z, z_mean)
     _, eps = lp.split(mean[None])
-    sd = np.sqrt((eps[0] * z_mean) ** 2 + lp.sigma0**2)
+    sd = np.sqrt(lp.variance(z_mean, eps[0])[0])
     out["sd_mean"] = sd
     out["E_z_noise"] = math.sqrt(float(np.sum(sd**2)) / float(np.sum(z**2)))
     out["eps_mean"] = float(eps[0])

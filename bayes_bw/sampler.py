@@ -484,6 +484,7 @@ def _problem_fingerprint(lp: LogPosterior, n_walkers: int) -> dict:
         "names": list(lp.names),
         "n_walkers": int(n_walkers),
         "sigma0": float(lp.sigma0),
+        "variance": lp.VARIANCE,
         "prior": lp.prior.to_dict(),
         "data_sha256": h.hexdigest(),
     }

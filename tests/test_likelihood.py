@@ -113,7 +113,7 @@ def _naive_log_posterior(lp, row):
     z = model.simulate(theta, lp.excitation).z
     total = prior
     for zk, obs in zip(z, lp.z):
-        total += stats.norm.logpdf(obs, loc=zk, scale=math.sqrt(eps**2 * zk**2 + lp.sigma0**2))
+        total += stats.norm.logpdf(obs, loc=zk, scale=math.sqrt(max(eps**2 * zk**2, lp.sigma0**2)))
     return total
 
 
@@ -176,7 +176,7 @@ def test_predictive_noise_follows_eq15(lp):
     row = np.r_[TRUTH, 0.05]
     zs = lp.simulate(row[None])[0]
     draws = lp.predictive(np.repeat(row[None], 200, axis=0), np.random.default_rng(3))
-    u = ((draws - zs) / np.sqrt((0.05 * zs) ** 2 + lp.sigma0**2)).ravel()
+    u = ((draws - zs) / np.sqrt(np.maximum((0.05 * zs) ** 2, lp.sigma0**2))).ravel()
     # 133400 N(0,1) values: mean within 5 sd (5 / sqrt(133400) = 0.014), variance within 5 sd of 1
     assert abs(u.mean()) < 5 / math.sqrt(u.size)
     assert abs(u.var() - 1) < 5 * math.sqrt(2 / u.size)

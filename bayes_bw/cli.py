@@ -456,6 +456,7 @@ examples:
   bayes-bw estimate data.csv --multistart             # the Table 4 grid of (m0, n0), best converged fit
   bayes-bw estimate data.csv --paper                  # the paper's two stages only (derivative form)
   bayes-bw estimate harmonic_3hz_5pct                 # a bundled dataset (bayes-bw datasets)
+  bayes-bw estimate swept_sine_table6 --bootstrap 20  # uncertainty with the input noise (non-periodic input)
 
 exit status: 0 converged, 1 the fit did not converge (the reason is printed), 2 bad input.
 """
@@ -483,6 +484,10 @@ def _add_estimate(sub):
     p.add_argument("--weights", default="relative", choices=["relative", "none"], help="stage-3 weights")
     p.add_argument("--multistart", action="store_true",
                    help="run from every (m0, n0) of the paper's Table 4 and keep the best converged fit")
+    p.add_argument("--bootstrap", type=int, default=0, metavar="B",
+                   help="also run a parametric bootstrap with B replicates (Eq. 15 noise on x and z): "
+                        "the uncertainty with the input noise, which the standard errors leave out")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap replicates")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run_estimate)
 
@@ -507,7 +512,7 @@ def _run_estimate(args) -> int:
     import warnings
 
     from .estimate import estimate, multistart
-    from .exceptions import ConvergenceWarning
+    from .exceptions import ConvergenceWarning, InputNoiseWarning
 
     data = _load_data(args.data)
     kw = dict(form=args.form, refine=not args.no_refine, paper=args.paper, weights=args.weights)
@@ -519,9 +524,28 @@ def _run_estimate(args) -> int:
         else:
             ms = None
             res = estimate(data, args.model, m0=args.m0, n0=args.n0, **kw)
+    boot = None
+    if args.bootstrap:
+        if args.bootstrap < 2:
+            raise UsageError(f"--bootstrap: needs at least 2 replicates, got {args.bootstrap}")
+        if not res.converged:
+            raise UsageError("--bootstrap: the estimate did not converge; there is nothing to bootstrap")
+        from .estimate import bootstrap
+
+        opts = dict(kw) if ms is not None else dict(kw, m0=args.m0, n0=args.n0)
+        if ms is not None:
+            opts.update(m0=ms.grid[ms.results.index(res)][0], n0=ms.grid[ms.results.index(res)][1])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", InputNoiseWarning)
+            boot = bootstrap(data, args.model, replicates=args.bootstrap, seed=args.seed, result=res, **opts)
+        for w in caught:
+            if issubclass(w.category, InputNoiseWarning):
+                print(f"bayes-bw estimate: warning: {_one_line(w.message)}", file=sys.stderr)
     if args.json:
         out = res.to_dict()
         out["data"] = str(args.data)
+        if boot is not None:
+            out["bootstrap"] = {k: v for k, v in boot.to_dict().items() if k != "estimate"}
         if ms is not None:
             out["multistart"] = [
                 {"m0": g[0], "n0": g[1], "params": r.to_dict()["params"], "E_z": r.to_dict()["E_z"],
@@ -536,6 +560,8 @@ def _run_estimate(args) -> int:
             print(ms.table())
             print("best converged start:" if ms.best is not None else "no start converged; smallest E_z:")
         print(res.summary())
+        if boot is not None:
+            print(boot.summary())
     return 0 if res.converged else 1
 
 

@@ -494,3 +494,75 @@ def test_cli_estimate_bad_input_is_one_line_exit_2(tmp_path, capsys):
     assert "m0 must be > 0" in capsys.readouterr().err
     assert main(["estimate", str(tmp_path / "missing.csv")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------
+# parametric bootstrap: the uncertainty with the input noise
+# --------------------------------------------------------------------------
+def test_bootstrap_with_an_exact_input_agrees_with_the_jacobian_standard_errors():
+    """With the input exact and noise on z alone the Jacobian covariance is complete (see
+    test_covariance_matches_the_scatter_over_seeds), so the bootstrap's sd must match it:
+    for B = 40 Gaussian draws, 39 sd^2 / se^2 is chi-square(39); the two-sided band at
+    family alpha 0.01 with Bonferroni over 6 parameters is sd / se in [0.63, 1.45]."""
+    from scipy import stats
+
+    from bayes_bw.estimate import bootstrap
+
+    data = synthetic(get_model("present"), CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=3, noise_on="z")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no InputNoiseWarning either
+        boot = bootstrap(data, replicates=40, seed=1, excitation=harmonic(1.0, 3.0))
+    assert boot.eps_x == 0.0 and abs(boot.eps_z / 0.05 - 1) < 0.1
+    assert boot.n_failed == 0 and boot.draws.shape == (40, 6)
+    a = 0.01 / 6
+    lo, hi = np.sqrt(stats.chi2.ppf([a / 2, 1 - a / 2], 39) / 39)
+    ratio = np.array([boot.std[k] / boot.estimate.std[k] for k in NAMES])
+    assert np.all((ratio > lo) & (ratio < hi)), dict(zip(NAMES, ratio.round(2)))
+
+
+def test_bootstrap_measures_the_input_noise_of_a_sweep():
+    """The Table 6 sweep at 1 % noise on x and z, smoothing-spline input model: the
+    estimate is many Jacobian standard errors from the truth (beta 33, n 24 on seed 0),
+    and the bootstrap says so -- an InputNoiseWarning, and the truth within 3 bootstrap
+    rmse of the estimate for every parameter (3 sd of a calibrated uncertainty)."""
+    from bayes_bw.estimate import bootstrap
+    from bayes_bw.exceptions import InputNoiseWarning
+
+    data = synthetic(get_model("present"), TABLE6, swept_sine(1.0, 10.0, 20.0), noise=0.01, seed=0)
+    with pytest.warns(InputNoiseWarning, match="understates the uncertainty"):
+        boot = bootstrap(data, replicates=10, seed=0)
+    est = boot.estimate
+    truth = np.array([TABLE6[k] for k in NAMES])
+    err = est.params.to_array() - truth
+    se = np.array([est.std[k] for k in NAMES])
+    rmse = np.array([boot.rmse[k] for k in NAMES])
+    assert np.max(np.abs(err) / se) > 10
+    assert np.all(np.abs(err) < 3 * rmse), dict(zip(NAMES, (err / rmse).round(2)))
+    # the noise level on x from fourth differences, not from the smoother's residuals
+    assert abs(boot.eps_x / 0.01 - 1) < 0.1
+    d = boot.to_dict()
+    assert d["replicates"] == 10 and set(d["rmse"]) == set(NAMES) and len(d["cov"]) == 6
+
+
+def test_bootstrap_bad_input():
+    from bayes_bw.estimate import bootstrap
+
+    data = _canonical(0.05, seed=1)
+    with pytest.raises(ValueError, match="replicates must be >= 2"):
+        bootstrap(data, replicates=1)
+    with pytest.raises(TypeError, match="result must be an EstimateResult"):
+        bootstrap(data, result={"c": 1})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        failed = estimate(data, max_nfev=1)
+    with pytest.raises(ValueError, match="did not converge"):
+        bootstrap(data, result=failed)
+
+
+def test_cli_estimate_bootstrap(tmp_path, capsys):
+    path = _canonical(0.05, seed=7).to_csv(tmp_path / "d.csv")
+    assert main(["estimate", str(path), "--bootstrap", "5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["bootstrap"]["replicates"] == 5 and set(out["bootstrap"]["std"]) == set(NAMES)
+    assert main(["estimate", str(path), "--bootstrap", "1"]) == 2
+    assert "--bootstrap: needs at least 2 replicates, got 1" in capsys.readouterr().err

@@ -199,11 +199,12 @@ def attrs(idata) -> dict:
     return out
 
 
-def loo(idata):
-    """PSIS-LOO of ``log_likelihood.z`` (arviz ``loo``)."""
+def loo(idata, pointwise: bool | None = None):
+    """PSIS-LOO of ``log_likelihood.z`` (arviz ``loo``; ``pointwise=None``: arviz's default, which
+    keeps ``loo_i`` and ``pareto_k``)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
-        return az.loo(idata, var_name="z")
+        return az.loo(idata, var_name="z", pointwise=pointwise)
 
 
 def compare(idatas: dict, ic: str = "loo"):

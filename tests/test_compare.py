@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from bayes_bw import load_dataset, relative_error_Ez
+from bayes_bw import _arviz, load_dataset, relative_error_Ez
 from bayes_bw.cli import main
 from bayes_bw.compare import LOO_NOTE, compare_models
 from bayes_bw.exceptions import ConvergenceWarning
@@ -39,8 +39,19 @@ def test_present_beats_bouc_wen_on_swept_sine(swept_comparison):
     assert res.rank_Ez[0] == "present"
     assert res.rank_loo[0] == "present"
     assert pr.elpd_loo > bw.elpd_loo
-    # the gap is large compared with its (optimistic, see LOO_NOTE) standard error
-    assert res.loo_table.loc["bw", "elpd_diff"] > 2 * res.loo_table.loc["bw", "dse"]
+    # The present model predicts most samples better. The elpd difference's standard
+    # error (dse) is no test here: one sample carries 99 % of the variance of the pointwise
+    # differences of these short chains (measured), so a sign test is used instead. Under
+    # "no difference" the share of samples where the present model wins is 1/2 with sd
+    # 1/(2 sqrt(N_eff)), N_eff = N / tau from the autocorrelation of the signs (neighbouring
+    # samples are not independent, see LOO_NOTE); require 4 sd above 1/2 (p < 3e-5).
+    import emcee
+
+    diff = (_arviz.loo(pr.posterior.idata, pointwise=True).loo_i.values
+            - _arviz.loo(bw.posterior.idata, pointwise=True).loo_i.values)
+    signs = np.sign(diff)
+    n_eff = signs.size / emcee.autocorr.integrated_time(signs, quiet=True)[0]
+    assert np.mean(diff > 0) > 0.5 + 4 * 0.5 / math.sqrt(n_eff), (np.mean(diff > 0), n_eff)
 
 
 def test_comparison_numbers_are_consistent(swept_comparison):

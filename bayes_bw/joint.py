@@ -400,12 +400,12 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
         state = sampler.run_mcmc(state, target - it, progress=False, skip_initial_state_check=it > 0)
         it = target
         if it % check_every == 0:
-            done, tau_prev, _ = _check(sampler.get_chain(), tau_prev, **crit)
+            done, tau_prev, _ = _check(sampler.get_chain(), tau_prev, **crit, log_prob=sampler.get_log_prob())
     wall = time.perf_counter() - t0
     chain = sampler.get_chain()
     log_prob = sampler.get_log_prob()
     tau_all = _tau(chain)
-    burn, tau, thin = _kept_part(chain, tau_all)
+    burn, tau, thin = _kept_part(chain, tau_all, log_prob)
     if done:
         message = f"converged: {it} steps = {it / np.max(tau_all):.0f} tau (tau = {np.max(tau_all):.1f})"
     else:

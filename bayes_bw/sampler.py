@@ -30,10 +30,13 @@ in steps, largest over the seven coordinates):
   binds: at 50 tau R-hat was 1.014--1.026 on four seeds (the R-hat of an
   ensemble's walkers falls like tau / chain length), and the runs end at
   70--100 tau.
-* **Burn-in and thinning**: the first ``2 tau`` steps are dropped and the
-  rest is thinned by ``tau / 2`` (tau recomputed on the kept part), giving
-  about ``2 n_walkers (n_steps / tau - 2)`` stored draws; walkers are the
-  chains of the InferenceData.
+* **Burn-in and thinning**: the first ``2 tau`` steps are dropped, or more
+  until the last walker has reached the bulk of the posterior (its
+  log-probability at the median of the second half of the chain; the
+  stopping rule also asks that this happen in the first half), and the rest
+  is thinned by ``tau / 2`` (tau recomputed on the kept part), giving about
+  ``2 n_walkers (n_steps / tau - 2)`` stored draws; walkers are the chains
+  of the InferenceData.
 * **Seeding**: emcee 3.1 copies its random state from numpy's *global*
   generator when the sampler is built (and silently ignores a later
   assignment), so :func:`sample` seeds the global generator just before
@@ -655,20 +658,61 @@ def _tau(chain: np.ndarray) -> np.ndarray:
         return np.asarray(emcee.autocorr.integrated_time(chain, c=5, tol=0, quiet=True), dtype=float)
 
 
-def _kept_part(chain: np.ndarray, tau_all: np.ndarray) -> tuple[int, np.ndarray, int]:
-    """``(burn, tau, thin)``: drop ``2 tau`` steps, recompute tau on the rest, thin by ``tau / 2``."""
+def _arrival(log_prob: np.ndarray) -> int:
+    """Steps until the last walker reaches the bulk of the posterior.
+
+    The bulk: log-probabilities at or above the median of the ensemble over
+    the second half of the chain. A walker that starts far out (a start
+    from a biased estimate, say) and arrives late keeps its early, far-off
+    draws inside a burn-in of ``2 tau``, where they widen the posterior of
+    a few coordinates without moving R-hat much (measured: one of 32 walkers
+    83 kept draws late tripled the sd of c, R-hat 1.009). ``n_steps`` if a
+    walker never arrives.
+    """
+    n = log_prob.shape[0]
+    if n < 2:
+        return 0
+    ref = float(np.median(log_prob[n // 2:]))
+    reached = log_prob >= ref
+    first = np.where(reached.any(axis=0), np.argmax(reached, axis=0), n)
+    return int(np.max(first))
+
+
+def _late_walkers(log_prob: np.ndarray) -> list[int]:
+    """Walkers that reach the bulk (see :func:`_arrival`) only in the second half of the chain, or never."""
+    n = log_prob.shape[0]
+    if n < 2:
+        return []
+    reached = log_prob >= float(np.median(log_prob[n // 2:]))
+    first = np.where(reached.any(axis=0), np.argmax(reached, axis=0), n)
+    return [int(w) for w in np.flatnonzero(first > n // 2)]
+
+
+def _kept_part(chain: np.ndarray, tau_all: np.ndarray,
+               log_prob: np.ndarray | None = None) -> tuple[int, np.ndarray, int]:
+    """``(burn, tau, thin)``: drop ``2 tau`` steps (and at least until every walker
+    has reached the bulk, :func:`_arrival`, when ``log_prob`` is given), recompute
+    tau on the rest, thin by ``tau / 2``. The burn-in is at most half the chain."""
     n_steps = chain.shape[0]
     if not np.all(np.isfinite(tau_all)):
         burn = n_steps // 2
     else:
-        burn = int(min(n_steps // 2, math.ceil(2 * np.max(tau_all))))
+        burn = math.ceil(2 * np.max(tau_all))
+        if log_prob is not None:
+            burn = max(burn, _arrival(log_prob))
+        burn = int(min(n_steps // 2, burn))
     tau = _tau(chain[burn:]) if n_steps - burn >= 2 else tau_all
     thin = max(1, int(np.max(tau) / 2)) if np.all(np.isfinite(tau)) else 1
     return burn, tau, thin
 
 
-def _check(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float, max_rhat, min_ess):
-    """Convergence check at the end of ``chain``; returns ``(done, tau_all, diagnostics)``."""
+def _check(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float, max_rhat, min_ess,
+           log_prob: np.ndarray | None = None):
+    """Convergence check at the end of ``chain``; returns ``(done, tau_all, diagnostics)``.
+
+    With ``log_prob``, every walker must also have reached the bulk of the
+    posterior (:func:`_arrival`) in the first half of the chain.
+    """
     n = chain.shape[0]
     tau_all = _tau(chain)
     diag: dict = {}
@@ -676,11 +720,16 @@ def _check(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float, max_rhat,
         return False, tau_all, diag
     if not (n > n_tau * np.max(tau_all) and np.all(np.abs(tau_all - tau_prev) < tau_rtol * tau_all)):
         return False, tau_all, diag
+    if log_prob is not None:
+        arrival = _arrival(log_prob)
+        diag["arrival"] = arrival
+        if arrival > n // 2:
+            return False, tau_all, diag
     if max_rhat is None and min_ess is None:
         return True, tau_all, diag
-    burn, _, thin = _kept_part(chain, tau_all)
+    burn, _, thin = _kept_part(chain, tau_all, log_prob)
     ess, rh = _arviz.ess_rhat(np.transpose(chain[burn::thin], (1, 0, 2)))
-    diag = {"ess_bulk": float(np.min(ess)), "r_hat": float(np.max(rh))}
+    diag.update(ess_bulk=float(np.min(ess)), r_hat=float(np.max(rh)))
     ok = (max_rhat is None or np.max(rh) <= max_rhat) and (min_ess is None or np.min(ess) >= min_ess)
     return bool(ok), tau_all, diag
 
@@ -950,7 +999,8 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         full = sampler.get_chain()
         prev2 = last_check - check_every
         tp2 = _tau(full[:prev2]) if prev2 >= check_every else None
-        done_at_last, tau_prev, _ = _check(full[:last_check], tp2, **crit)
+        done_at_last, tau_prev, _ = _check(full[:last_check], tp2, **crit,
+                                           log_prob=sampler.get_log_prob()[:last_check])
         done = done_at_last and last_check == it
     setup_s = time.perf_counter() - t_setup
     t0 = time.perf_counter()
@@ -970,7 +1020,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
                     raise KeyboardInterrupt
             it = target
             if it % check_every == 0:
-                done, tau_now, diag = _check(sampler.get_chain(), tau_prev, **crit)
+                done, tau_now, diag = _check(sampler.get_chain(), tau_prev, **crit, log_prob=sampler.get_log_prob())
                 history.append((it, tau_now))
                 if bar is not None:
                     bar.set_postfix_str(f"tau={np.max(tau_now):.1f} ({it / np.max(tau_now):.0f} tau)")
@@ -987,21 +1037,25 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     log_prob = sampler.get_log_prob()
     n_steps = chain.shape[0]
     tau_all = _tau(chain)
-    burn, tau, thin = _kept_part(chain, tau_all)
+    burn, tau, thin = _kept_part(chain, tau_all, log_prob)
     converged = bool(done)
     extra = []
     if max_rhat is not None:
         extra.append(f"R-hat <= {max_rhat:g}")
     if min_ess is not None:
         extra.append(f"ESS bulk >= {min_ess:g}")
-    rule = f"> {n_tau:g} tau, tau settled to {tau_rtol:.0%}" + "".join(", " + e for e in extra)
+    rule = (f"> {n_tau:g} tau, tau settled to {tau_rtol:.0%}, every walker in the bulk by half way"
+            + "".join(", " + e for e in extra))
+    late = _late_walkers(log_prob)
     if converged:
         message = (f"converged: {n_steps} steps = {n_steps / np.max(tau_all):.0f} tau "
                    f"(tau = {np.max(tau_all):.1f}); {rule}")
     else:
         message = (f"not converged within max_steps={max_steps}: {n_steps} steps = "
                    f"{n_steps / np.max(tau_all):.1f} tau (tau = {np.max(tau_all):.1f}); the rule is {rule}; "
-                   "increase max_steps")
+                   + (f"walker(s) {', '.join(map(str, late))} did not reach the bulk of the posterior by half way "
+                      "(another mode, or a start far out); " if late else "")
+                   + "increase max_steps")
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
 
     kept = chain[burn::thin]  # (D, W, ndim)

@@ -337,3 +337,33 @@ def test_cli_bad_input_one_line_exit_2(data, tmp_path, capsys, extra, match):
 def test_cli_missing_file_exit_2(tmp_path, capsys):
     rc = main(["sample", str(tmp_path / "nope.csv"), "-o", str(tmp_path / "run")])
     assert rc == 2 and "not found" in capsys.readouterr().err
+
+
+# -- burn-in: walkers that arrive late -----------------------------------------------
+def test_arrival_is_the_first_step_of_the_last_walker_in_the_bulk():
+    from bayes_bw.sampler import _arrival, _kept_part, _late_walkers
+
+    lp = np.zeros((100, 4))
+    lp[:37, 3] = -50.0  # walker 3 reaches the median of the second half (0) at step 37
+    assert _arrival(lp) == 37 and _late_walkers(lp) == []
+    chain = np.random.default_rng(0).standard_normal((100, 4, 2))
+    burn, _, _ = _kept_part(chain, np.array([3.0, 3.0]), lp)
+    assert burn == 37  # more than 2 tau = 6
+    lp[:80, 2] = -50.0  # walker 2 arrives only at step 80: late
+    assert _arrival(lp) == 80 and _late_walkers(lp) == [2]
+    assert _kept_part(chain, np.array([3.0, 3.0]), lp)[0] == 50  # at most half the chain
+    lp[:, 1] = -50.0  # walker 1 never arrives
+    assert _arrival(lp) == 100 and _late_walkers(lp) == [1, 2]
+
+
+def test_a_walker_stuck_in_another_mode_is_not_converged():
+    # one walker of 32 started at c = 0.079, eps = 0.02 (truth 0.05, 0.01) stays in a secondary mode
+    # (c ~ 0.12); the stopping rule must not call that converged, and the message names the walker
+    data = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.01, seed=21)
+    th = TRUTH.copy()
+    th[6] = 0.01
+    p0 = th * (1 + 0.002 * np.random.default_rng(0).standard_normal((32, 7)))
+    p0[23, 0], p0[23, 6] = 0.079, 0.02
+    with pytest.warns(ConvergenceWarning, match=r"walker\(s\) 23 did not reach the bulk"):
+        res = sample(data, start=p0, seed=3, progress=False, log_likelihood=False, max_steps=3000)
+    assert not res.converged

@@ -408,7 +408,8 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
             if len(rec) != len(header):
                 raise ValueError(f"{path.name}: line {lineno} has {len(rec)} fields, header has {len(header)}")
             try:
-                vals = [float(v) for v in rec]
+                # an empty field is a missing value (pandas writes NaN so): reported with NaN and inf
+                vals = [float(v) if v.strip() else math.nan for v in rec]
             except ValueError:
                 raise ValueError(f"{path.name}: line {lineno} has a non-numeric value: {','.join(rec)!r}") from None
             if not all(math.isfinite(v) for v in vals):
@@ -419,7 +420,7 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
         raise ValueError(f"{path.name}: file is empty (expected a header line t,x,z)")
     if bad:
         shown = ", ".join(bad[:10]) + (", ..." if len(bad) > 10 else "")
-        raise ValueError(f"{path.name}: {len(bad)} row(s) with NaN or inf values at line(s) {shown}")
+        raise ValueError(f"{path.name}: {len(bad)} row(s) with empty, NaN or inf values at line(s) {shown}")
     if not rows:
         raise ValueError(f"{path.name}: no data rows after the header")
     arr = np.array(rows, dtype=float)

@@ -77,7 +77,7 @@ BAD_DATA = [
     ("missing file", None, r"data file not found: '.*nope\.csv'"),
     ("unknown column", "t,x,q\n0,0,0\n0.005,0.1,0.1\n", r"good\.csv: unknown column 'q'; expected columns t, x, z"),
     ("missing column", "t,x\n0,0\n0.005,0.1\n", r"missing column 'z'"),
-    ("NaN rows", _rows(12, nan_lines=(4, 9)), r"2 row\(s\) with NaN or inf values at line\(s\) 4, 9$"),
+    ("NaN rows", _rows(12, nan_lines=(4, 9)), r"2 row\(s\) with empty, NaN or inf values at line\(s\) 4, 9$"),
     ("non-numeric", "t,x,z\n0,0,0\n0.005,abc,0.1\n", r"line 3 has a non-numeric value"),
     ("empty", "", r"file is empty"),
 ]
@@ -122,7 +122,7 @@ BAD_REPORT = [
     (["RUN_FILE"], r"RUN_DIR must be a directory"),
     (["RUN_EMPTY", "--data", "DATA_MISSING"], r"data file not found: '.*nope\.csv'"),
     (["RUN_EMPTY", "--data", "DATA_COLUMNS"], r"unknown column 'q'"),
-    (["RUN_EMPTY", "--data", "DATA_NAN"], r"1 row\(s\) with NaN or inf values at line\(s\) 6$"),
+    (["RUN_EMPTY", "--data", "DATA_NAN"], r"1 row\(s\) with empty, NaN or inf values at line\(s\) 6$"),
     (["RUN_EMPTY", "--data", "harmonic_3hz_55pct"], r"no data file or bundled dataset named 'harmonic_3hz_55pct'"),
 ]
 

@@ -257,7 +257,18 @@ def test_read_csv_reports_nan_rows_with_line_numbers(tmp_path):
     lines[6] = lines[6].split(",")[0] + "," + lines[6].split(",")[1] + ",inf"  # file line 7
     path = _write(tmp_path / "nan.csv", "# a comment line\n" + "\n".join(lines) + "\n")
     # the comment shifts every line by one
-    with pytest.raises(ValueError, match=r"nan.csv: 2 row\(s\) with NaN or inf values at line\(s\) 5, 8"):
+    with pytest.raises(ValueError, match=r"nan.csv: 2 row\(s\) with empty, NaN or inf values at line\(s\) 5, 8"):
+        read_csv(path)
+
+
+def test_read_csv_reports_empty_fields_like_nan(tmp_path):
+    # pandas writes a missing value as an empty field
+    lines = GOOD.splitlines()
+    for i in (2, 5):
+        t, x, z = lines[i].split(",")
+        lines[i] = f"{t},,{z}"
+    path = _write(tmp_path / "gaps.csv", "\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"gaps.csv: 2 row\(s\) with empty, NaN or inf values at line\(s\) 3, 6"):
         read_csv(path)
 
 

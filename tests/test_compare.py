@@ -47,8 +47,10 @@ def test_present_beats_bouc_wen_on_swept_sine(swept_comparison):
     # samples are not independent, see LOO_NOTE); require 4 sd above 1/2 (p < 3e-5).
     import emcee
 
-    diff = (_arviz.loo(pr.posterior.idata, pointwise=True).loo_i.values
-            - _arviz.loo(bw.posterior.idata, pointwise=True).loo_i.values)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # arviz: Pareto k > 0.7, expected here (see above)
+        diff = (_arviz.loo(pr.posterior.idata, pointwise=True).loo_i.values
+                - _arviz.loo(bw.posterior.idata, pointwise=True).loo_i.values)
     signs = np.sign(diff)
     n_eff = signs.size / emcee.autocorr.integrated_time(signs, quiet=True)[0]
     assert np.mean(diff > 0) > 0.5 + 4 * 0.5 / math.sqrt(n_eff), (np.mean(diff > 0), n_eff)

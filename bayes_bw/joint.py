@@ -38,7 +38,7 @@ from .data import relative_error_Ez
 from .exceptions import ConvergenceWarning
 from .likelihood import LogPosterior, as_dataset, default_sigma0
 from .models import get_model
-from .sampler import HDI_PROB, _check, _kept_part, _tau, default_moves
+from .sampler import HDI_PROB, _arrival, _check, _kept_part, _tau, default_moves
 
 __all__ = ["JointLogPosterior", "JointPosteriorResult", "sample_joint"]
 
@@ -405,7 +405,7 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     chain = sampler.get_chain()
     log_prob = sampler.get_log_prob()
     tau_all = _tau(chain)
-    burn, tau, thin = _kept_part(chain, tau_all, log_prob)
+    burn, tau, thin = _kept_part(chain, tau_all, _arrival(log_prob))
     if done:
         message = f"converged: {it} steps = {it / np.max(tau_all):.0f} tau (tau = {np.max(tau_all):.1f})"
     else:

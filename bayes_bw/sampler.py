@@ -658,49 +658,43 @@ def _tau(chain: np.ndarray) -> np.ndarray:
         return np.asarray(emcee.autocorr.integrated_time(chain, c=5, tol=0, quiet=True), dtype=float)
 
 
-def _arrival(log_prob: np.ndarray) -> int:
-    """Steps until the last walker reaches the bulk of the posterior.
+def _first_in_bulk(log_prob: np.ndarray) -> np.ndarray:
+    """Per walker, the first step at which it reaches the bulk of the posterior.
 
     The bulk: log-probabilities at or above the median of the ensemble over
     the second half of the chain. A walker that starts far out (a start
     from a biased estimate, say) and arrives late keeps its early, far-off
     draws inside a burn-in of ``2 tau``, where they widen the posterior of
     a few coordinates without moving R-hat much (measured: one of 32 walkers
-    83 kept draws late tripled the sd of c, R-hat 1.009). ``n_steps`` if a
-    walker never arrives.
+    83 kept draws late tripled the sd of c, R-hat 1.009). ``n_steps`` for a
+    walker that never arrives; all zero for a chain shorter than 2 steps.
     """
     n = log_prob.shape[0]
     if n < 2:
-        return 0
-    ref = float(np.median(log_prob[n // 2:]))
-    reached = log_prob >= ref
-    first = np.where(reached.any(axis=0), np.argmax(reached, axis=0), n)
-    return int(np.max(first))
+        return np.zeros(log_prob.shape[1], dtype=int)
+    reached = log_prob >= float(np.median(log_prob[n // 2:]))
+    return np.where(reached.any(axis=0), np.argmax(reached, axis=0), n)
+
+
+def _arrival(log_prob: np.ndarray) -> int:
+    """Steps until the last walker reaches the bulk (see :func:`_first_in_bulk`)."""
+    return int(np.max(_first_in_bulk(log_prob)))
 
 
 def _late_walkers(log_prob: np.ndarray) -> list[int]:
-    """Walkers that reach the bulk (see :func:`_arrival`) only in the second half of the chain, or never."""
-    n = log_prob.shape[0]
-    if n < 2:
-        return []
-    reached = log_prob >= float(np.median(log_prob[n // 2:]))
-    first = np.where(reached.any(axis=0), np.argmax(reached, axis=0), n)
-    return [int(w) for w in np.flatnonzero(first > n // 2)]
+    """Walkers that reach the bulk only in the second half of the chain, or never."""
+    return [int(w) for w in np.flatnonzero(_first_in_bulk(log_prob) > log_prob.shape[0] // 2)]
 
 
-def _kept_part(chain: np.ndarray, tau_all: np.ndarray,
-               log_prob: np.ndarray | None = None) -> tuple[int, np.ndarray, int]:
-    """``(burn, tau, thin)``: drop ``2 tau`` steps (and at least until every walker
-    has reached the bulk, :func:`_arrival`, when ``log_prob`` is given), recompute
-    tau on the rest, thin by ``tau / 2``. The burn-in is at most half the chain."""
+def _kept_part(chain: np.ndarray, tau_all: np.ndarray, arrival: int = 0) -> tuple[int, np.ndarray, int]:
+    """``(burn, tau, thin)``: drop ``2 tau`` steps, and at least the ``arrival`` of the
+    last walker in the bulk (:func:`_arrival`); recompute tau on the rest, thin by
+    ``tau / 2``. The burn-in is at most half the chain."""
     n_steps = chain.shape[0]
     if not np.all(np.isfinite(tau_all)):
         burn = n_steps // 2
     else:
-        burn = math.ceil(2 * np.max(tau_all))
-        if log_prob is not None:
-            burn = max(burn, _arrival(log_prob))
-        burn = int(min(n_steps // 2, burn))
+        burn = int(min(n_steps // 2, max(math.ceil(2 * np.max(tau_all)), arrival)))
     tau = _tau(chain[burn:]) if n_steps - burn >= 2 else tau_all
     thin = max(1, int(np.max(tau) / 2)) if np.all(np.isfinite(tau)) else 1
     return burn, tau, thin
@@ -720,14 +714,14 @@ def _check(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float, max_rhat,
         return False, tau_all, diag
     if not (n > n_tau * np.max(tau_all) and np.all(np.abs(tau_all - tau_prev) < tau_rtol * tau_all)):
         return False, tau_all, diag
+    arrival = 0 if log_prob is None else _arrival(log_prob)
     if log_prob is not None:
-        arrival = _arrival(log_prob)
         diag["arrival"] = arrival
         if arrival > n // 2:
             return False, tau_all, diag
     if max_rhat is None and min_ess is None:
         return True, tau_all, diag
-    burn, _, thin = _kept_part(chain, tau_all, log_prob)
+    burn, _, thin = _kept_part(chain, tau_all, arrival)
     ess, rh = _arviz.ess_rhat(np.transpose(chain[burn::thin], (1, 0, 2)))
     diag.update(ess_bulk=float(np.min(ess)), r_hat=float(np.max(rh)))
     ok = (max_rhat is None or np.max(rh) <= max_rhat) and (min_ess is None or np.min(ess) >= min_ess)
@@ -1037,7 +1031,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     log_prob = sampler.get_log_prob()
     n_steps = chain.shape[0]
     tau_all = _tau(chain)
-    burn, tau, thin = _kept_part(chain, tau_all, log_prob)
+    burn, tau, thin = _kept_part(chain, tau_all, _arrival(log_prob))
     converged = bool(done)
     extra = []
     if max_rhat is not None:

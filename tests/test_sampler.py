@@ -347,11 +347,11 @@ def test_arrival_is_the_first_step_of_the_last_walker_in_the_bulk():
     lp[:37, 3] = -50.0  # walker 3 reaches the median of the second half (0) at step 37
     assert _arrival(lp) == 37 and _late_walkers(lp) == []
     chain = np.random.default_rng(0).standard_normal((100, 4, 2))
-    burn, _, _ = _kept_part(chain, np.array([3.0, 3.0]), lp)
+    burn, _, _ = _kept_part(chain, np.array([3.0, 3.0]), _arrival(lp))
     assert burn == 37  # more than 2 tau = 6
     lp[:80, 2] = -50.0  # walker 2 arrives only at step 80: late
     assert _arrival(lp) == 80 and _late_walkers(lp) == [2]
-    assert _kept_part(chain, np.array([3.0, 3.0]), lp)[0] == 50  # at most half the chain
+    assert _kept_part(chain, np.array([3.0, 3.0]), _arrival(lp))[0] == 50  # at most half the chain
     lp[:, 1] = -50.0  # walker 1 never arrives
     assert _arrival(lp) == 100 and _late_walkers(lp) == [1, 2]
 

@@ -532,9 +532,8 @@ def _run_estimate(args) -> int:
             raise UsageError("--bootstrap: the estimate did not converge; there is nothing to bootstrap")
         from .estimate import bootstrap
 
-        opts = dict(kw) if ms is not None else dict(kw, m0=args.m0, n0=args.n0)
-        if ms is not None:
-            opts.update(m0=ms.grid[ms.results.index(res)][0], n0=ms.grid[ms.results.index(res)][1])
+        m0, n0 = (args.m0, args.n0) if ms is None else ms.grid[ms.results.index(res)]
+        opts = dict(kw, m0=m0, n0=n0)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", InputNoiseWarning)
             boot = bootstrap(data, args.model, replicates=args.bootstrap, seed=args.seed, result=res, **opts)

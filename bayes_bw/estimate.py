@@ -1349,8 +1349,7 @@ def bootstrap(data: Dataset, model="present", *, replicates: int = 20, seed: int
                          "bootstrap")
     exc = result.excitation
     exact_input = estimate_options.get("excitation") is not None
-    theta = result.params.to_array()
-    z_hat = model.simulate_batch(theta[None, :], exc)[0]
+    z_hat = result.z_fit  # the simulation at the estimate (with the estimate's z0)
     eps_z = _relative_noise(data.z, z_hat)
     eps_x = 0.0 if exact_input else _relative_noise_differences(data.x, exc.x)
     prov = {} if data.fundamental is None else {"fundamental": data.fundamental}

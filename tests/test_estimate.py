@@ -227,6 +227,7 @@ def test_one_percent_scatter_is_that_of_an_efficient_estimator():
     sandwich = np.sqrt(np.diag(A @ (J.T @ ((W * W * var)[:, None] * J)) @ A)) / TRUTH
     crlb = np.sqrt(np.diag(np.linalg.inv(J.T @ (J / var[:, None])))) / TRUTH
     eff = dict(zip(NAMES, sandwich / crlb))
+    # deterministic numbers (no noise draw): 1.004-1.041 for five parameters, 1.171 for beta
     assert all(1 - 1e-9 < v < 1.05 for k, v in eff.items() if k != "beta"), eff
     assert eff["beta"] < 1.2, eff
 
@@ -538,7 +539,12 @@ def test_bootstrap_measures_the_input_noise_of_a_sweep():
     rmse = np.array([boot.rmse[k] for k in NAMES])
     assert np.max(np.abs(err) / se) > 10
     assert np.all(np.abs(err) < 3 * rmse), dict(zip(NAMES, (err / rmse).round(2)))
-    # the noise level on x from fourth differences, not from the smoother's residuals
+    # The noise level on x from fourth differences, not from the smoother's residuals
+    # (0.0078 for 0.01). Tolerance: d4 = e_k - 4 e_k+1 + 6 e_k+2 - 4 e_k+3 + e_k+4 has
+    # variance 70 var(e) and lag correlations -0.8, 0.4, -0.11, 0.014, so the sum of d4^2
+    # over N = 4000 samples has relative sd sqrt(2 (1 + 2 sum rho^2) / N) = 3.6 % and eps
+    # 1.8 % (somewhat more with the |x| weighting); the signal adds (omega dt)^4 <= 1 % of
+    # x at 10 Hz. 10 % is about 4.5 sd beyond that leakage.
     assert abs(boot.eps_x / 0.01 - 1) < 0.1
     d = boot.to_dict()
     assert d["replicates"] == 10 and set(d["rmse"]) == set(NAMES) and len(d["cov"]) == 6

@@ -9,7 +9,7 @@ Three stages, each starting from the previous one:
    analytic Jacobian of Appendix A (corrected, see :class:`EquationError`);
    bounded (trust-region reflective) by default, plain LM in the paper mode.
 3. **Output-error refinement**: least squares of the simulated ``z`` (the
-   compiled kernel of :mod:`bayes_bw._kernels`) against the measured ``z``,
+   compiled kernel of :mod:`bayes_bw.models._kernels`) against the measured ``z``,
    started from both the stage-2 and the stage-1 estimate (the better end
    point is kept), then refitted with weights for the relative noise of Eq. 15.
 
@@ -52,12 +52,11 @@ import numba
 import numpy as np
 from scipy import optimize, signal
 
-from . import _kernels
 from ._validation import as_float, as_int
 from .data import Dataset, relative_error_Ez
 from .exceptions import ConvergenceWarning, InputNoiseWarning
 from .excitation import Excitation, select_harmonics
-from .models import HysteresisModel, Parameters, get_model
+from .models import HysteresisModel, Parameters, _kernels, get_model
 
 __all__ = [
     "estimate",

@@ -55,7 +55,7 @@ MAX_SUBSTEPS = 32
 
 
 class IntegrationGrid(NamedTuple):
-    """The grid on which the kernels integrate (see :mod:`bayes_bw._kernels`)."""
+    """The grid on which the kernels integrate (see :mod:`bayes_bw.models._kernels`)."""
 
     h: np.ndarray  # (M,) step lengths
     v_node: np.ndarray  # (M + 1,) velocity at the nodes

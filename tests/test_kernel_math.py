@@ -16,7 +16,7 @@ import numba
 import numpy as np
 import pytest
 
-from bayes_bw import _kernels
+from bayes_bw.models import _kernels
 
 EPS = 2.0**-52  # spacing of doubles at 1
 LN2 = decimal.Decimal(2).ln(decimal.Context(prec=40))

@@ -17,7 +17,6 @@ from bayes_bw import (
     CoupledBoucWen,
     GeneralizedBoucWen,
     Parameters,
-    _kernels,
     get_model,
     harmonic,
     rail_unevenness,
@@ -25,7 +24,7 @@ from bayes_bw import (
     swept_sine,
     z_from_force,
 )
-from bayes_bw.models import MODELS, RETRY_FACTOR
+from bayes_bw.models import MODELS, RETRY_FACTOR, _kernels
 
 SIX = ("c", "m", "alpha", "beta", "gamma", "n")
 BW4 = ("alpha", "beta", "gamma", "n")

@@ -23,11 +23,11 @@ from bayes_bw import (
     BoucWen,
     CoupledBoucWen,
     GeneralizedBoucWen,
-    _kernels,
     harmonic,
     swept_sine,
 )
 from bayes_bw.excitation import IntegrationGrid
+from bayes_bw.models import _kernels
 
 TOL = 1e-6
 

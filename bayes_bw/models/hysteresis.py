@@ -2,7 +2,7 @@
 
 Three models, each a specification that knows its parameter names, default
 bounds and equations, and simulates through the compiled kernels of
-:mod:`bayes_bw._kernels`:
+:mod:`bayes_bw.models._kernels`:
 
 * :class:`BoucWen` -- Eq. 2, ``theta = (alpha, beta, gamma, n)``;
 * :class:`CoupledBoucWen` -- Eq. 5, ``theta = (c, m, alpha, beta, gamma, n)``,
@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .._validation import as_float
+from ..excitation import Excitation
 from . import _kernels
-from ._validation import as_float
-from .excitation import Excitation
 
 __all__ = [
     "Parameters",

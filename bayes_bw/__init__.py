@@ -15,13 +15,7 @@ import os
 # value set by the user wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from importlib.metadata import PackageNotFoundError, version  # noqa: E402
-
-try:
-    __version__ = version("bayes_bw")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
-
+from ._version import __version__  # noqa: E402
 from .data import Dataset, read_csv, relative_error_Ez, synthetic, write_csv
 from .datasets import list_datasets, load_dataset
 from .estimate import EstimateResult, MultistartResult, multistart  # bayes_bw.estimate.estimate: the fit

@@ -304,7 +304,7 @@ def synthetic(model, params, excitation: Excitation, noise: float = 0.0, seed: i
         x = x + eps * np.abs(x) * n1
     if noise_on in ("both", "z"):
         z = z + eps * np.abs(z) * n2
-    from . import __version__
+    from ._version import __version__
 
     provenance = {
         "generator": "bayes_bw.synthetic",

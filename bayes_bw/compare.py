@@ -209,7 +209,7 @@ class ComparisonResult:
         Each ``DIR/<model>/`` is a run directory (:meth:`PosteriorResult.save`)
         that ``bayes-bw report`` can render.
         """
-        from .report import write_text_atomic
+        from ._io import write_text_atomic
 
         directory = Path(directory)
         if directory.exists() and not directory.is_dir():

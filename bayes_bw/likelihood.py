@@ -517,6 +517,11 @@ class LogPosterior:
     #: of another likelihood is not resumed).
     VARIANCE = "max(eps^2 z^2, sigma0^2)"
 
+    def describe(self) -> dict:
+        """The likelihood as text (stored with a run and shown by its report): ``name``, ``formula``, ``noise``."""
+        return {"name": "conditional", "formula": "z~_k ~ N(z_k(theta), max(eps^2 z_k(theta)^2, sigma0^2))",
+                "noise": "eq15"}
+
     def variance(self, zsim, eps) -> np.ndarray:
         """Noise variance of each sample, ``max((eps z_sim)^2, sigma0^2)``, shape (W, N).
 

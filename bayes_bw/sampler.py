@@ -277,6 +277,7 @@ class PosteriorResult:
         if directory.exists() and not directory.is_dir():
             raise ValueError(f"output directory {str(directory)!r} exists and is not a directory")
         directory.mkdir(parents=True, exist_ok=True)
+        self.idata.posterior.attrs["likelihood"] = json.dumps(self.log_posterior.describe())
         out = {"posterior": self.to_netcdf(directory / "posterior.nc")}
         summ = self.summary_dict(hdi_prob)
         out["summary_json"] = _write_text(directory / "summary.json", json.dumps(summ, indent=2) + "\n")

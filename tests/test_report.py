@@ -9,6 +9,7 @@ about 0.09) piles against the upper bound.
 from __future__ import annotations
 
 import base64
+import html
 import json
 import math
 import os
@@ -319,3 +320,67 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     # and the figures are not broken-image placeholders: coloured pixels (the red/blue of the plots) exist
     sat = column.max(axis=2) - column.min(axis=2)
     assert np.mean(sat > 0.3) > 1e-3
+
+
+# -- what the report states, and what a hostile run directory cannot make it do ------------------------------
+def _set_posterior_attr(run_dir: Path, key: str, value) -> None:
+    idata = _arviz.from_netcdf(run_dir / "posterior.nc")
+    if value is None:
+        del idata.posterior.attrs[key]
+    else:
+        idata.posterior.attrs[key] = value
+    _arviz.to_netcdf(idata, run_dir / "posterior.nc")
+
+
+def test_likelihood_line_is_the_one_the_run_recorded(run_dir, data, report, tmp_path):
+    """The run stores LogPosterior.describe(); the report prints that text, and says so when a run has none."""
+    from bayes_bw.likelihood import LogPosterior
+
+    described = LogPosterior.from_data(data).describe()
+    stored = json.loads(str(_arviz.from_netcdf(run_dir / "posterior.nc").posterior.attrs["likelihood"]))
+    assert stored == described
+    text = report[1]
+    assert html.escape(described["formula"]) in text and "max(" in described["formula"]
+    assert "ε² zₖ(θ)² + σ₀²" not in text  # the hand-typed formula of earlier reports
+    old = tmp_path / "old"
+    shutil.copytree(run_dir, old)
+    _set_posterior_attr(old, "likelihood", None)  # a run written before runs recorded their likelihood
+    old_text = " ".join(write_report(old, data=data).read_text().split())
+    assert "does not record its likelihood" in old_text
+    assert html.escape(described["formula"]) not in old_text
+
+
+def test_hostile_run_files_are_escaped_and_foreign_files_not_embedded(run_dir, data, tmp_path):
+    """Markup in estimate.json and in posterior.nc attributes is shown as text; a corner.png that is a
+    symlink to a file outside the run directory is not read (the report draws its own corner plot)."""
+    bad = tmp_path / "hostile"
+    shutil.copytree(run_dir, bad)
+    est = json.loads((bad / "estimate.json").read_text())
+    est.update(nfev="<script>alert(1)</script>", message='"><img src=x onerror=alert(2)>')
+    (bad / "estimate.json").write_text(json.dumps(est))
+    _set_posterior_attr(bad, "likelihood", json.dumps({"name": "<b>bold</b>", "formula": "<script>f</script>",
+                                                       "noise": "eq15"}))
+    secret = tmp_path / "secret.png"
+    secret.write_bytes(PNG_MAGIC + b"private bytes outside the run directory" * 50)
+    (bad / "corner.png").unlink()
+    (bad / "corner.png").symlink_to(secret)
+    text = write_report(bad, data=data).read_text()
+    p = _parse(text)
+    assert p.errors == [] and p.open == []
+    assert "<script" not in text.lower() and "<img src=x" not in text and "<b>bold</b>" not in text
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text and "&lt;b&gt;bold&lt;/b&gt;" in text
+    assert base64.b64encode(secret.read_bytes())[:200].decode() not in text
+    assert "corner.png in the run directory is not a regular file" in " ".join(text.split())
+    assert len([t for t, _ in p.tags if t == "img"]) == 5  # the corner plot drawn instead
+
+
+def test_diagnostics_does_not_import_the_report():
+    """The checks are statistics: bayes_bw.diagnostics sits below the report, the sampler and the plots."""
+    import ast
+
+    import bayes_bw.diagnostics as diag
+
+    tree = ast.parse(Path(diag.__file__).read_text())
+    imported = {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert not {m for m in imported if m.lstrip(".").split(".")[0] in ("report", "sampler", "plots", "cli")}

@@ -33,17 +33,19 @@ import emcee
 import numpy as np
 
 from . import _arviz
-from ._validation import as_float, as_int
+from ._run import KeptDraws, RunLog, default_moves, kept_draws, run_until_rule, seeded_ensemble
+from ._validation import as_int
 from .data import relative_error_Ez
+from .diagnostics import StoppingRule, late_walkers
 from .exceptions import ConvergenceWarning
-from .likelihood import LogPosterior, as_dataset, default_sigma0
+from .likelihood import LogDensity, LogPosterior, as_dataset, default_sigma0
 from .models import get_model
-from .sampler import HDI_PROB, _arrival, _check, _kept_part, _tau, default_moves
+from .results import PosteriorDraws
 
 __all__ = ["JointLogPosterior", "JointPosteriorResult", "sample_joint"]
 
 
-class JointLogPosterior:
+class JointLogPosterior(LogDensity):
     """Log-posterior of several records with a shared theta and one eps per record.
 
     Parameters
@@ -97,10 +99,6 @@ class JointLogPosterior:
         self.names = self.param_names + tuple(f"eps_{s}" for s in labels)
 
     @property
-    def ndim(self) -> int:
-        return self._k + len(self.components)
-
-    @property
     def n_records(self) -> int:
         return len(self.components)
 
@@ -122,21 +120,10 @@ class JointLogPosterior:
         """Per record, the pointwise log-likelihood, a list of arrays of shape (W, N_d)."""
         return [c.log_likelihood_pointwise(self.component_coords(coords, d)) for d, c in enumerate(self.components)]
 
-    def __call__(self, coords):
-        """Log-posterior of each row (shape (W, ndim) -> (W,); (ndim,) -> float)."""
-        arr = np.asarray(coords, dtype=float)
-        single = arr.ndim == 1
-        arr = np.atleast_2d(arr)
-        if arr.shape[1] != self.ndim:
-            raise ValueError(f"coords must have {self.ndim} columns ({', '.join(self.names)}), got {arr.shape[1]}")
-        lp = self.log_prior(arr)
-        ok = np.isfinite(lp)
-        if np.any(ok):
-            sub = arr[ok]
-            for d, c in enumerate(self.components):
-                lp[ok] += c.log_likelihood(self.component_coords(sub, d))
-        lp[~np.isfinite(lp)] = -np.inf
-        return float(lp[0]) if single else lp
+    def _add_log_likelihood(self, lp, coords) -> np.ndarray:
+        for d, c in enumerate(self.components):
+            lp = lp + c.log_likelihood(self.component_coords(coords, d))
+        return lp
 
     def simulate(self, theta) -> list[np.ndarray]:
         """Simulated z of each record at ``theta`` rows, a list of arrays of shape (W, N_d)."""
@@ -149,7 +136,7 @@ class JointLogPosterior:
 
 
 @dataclass(eq=False)
-class JointPosteriorResult:
+class JointPosteriorResult(PosteriorDraws):
     """Result of :func:`sample_joint`.
 
     Attributes
@@ -194,26 +181,6 @@ class JointPosteriorResult:
     @property
     def model(self):
         return self.log_posterior.model
-
-    @property
-    def draws(self) -> np.ndarray:
-        """Kept draws, shape (n_walkers, n_draws, ndim)."""
-        return _arviz.posterior_array(self.idata, self.names)
-
-    def flat_samples(self) -> np.ndarray:
-        d = self.draws
-        return d.reshape(-1, d.shape[-1])
-
-    def posterior_mean(self):
-        """Posterior mean of the shared parameters (a :class:`~bayes_bw.models.Parameters`)."""
-        k = len(self.log_posterior.param_names)
-        return self.model.params(self.flat_samples()[:, :k].mean(axis=0))
-
-    def summary(self, hdi_prob: float = HDI_PROB):
-        """arviz summary (pandas DataFrame) of every coordinate, with ``tau``."""
-        df = _arviz.summary(self.idata, self.names, hdi_prob=hdi_prob)
-        df["tau"] = self.tau
-        return df
 
     def E_z(self, theta=None) -> dict:
         """Eq. 16 of each record at ``theta`` (default: the posterior mean), ``label -> fraction``."""
@@ -316,9 +283,31 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     >>> res = sample_joint(recs, max_steps=300, max_rhat=None, min_ess=None)  # doctest: +SKIP
     >>> res.E_z()                                                              # doctest: +SKIP
     """
-    from .estimate import estimate, input_model
-
+    t_start = time.perf_counter()
     model = get_model(model)
+    data, labels = _records(datasets, labels)
+    rule = StoppingRule.validated(max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
+                                  max_rhat=max_rhat, min_ess=min_ess)
+    if seed is not None:
+        seed = as_int("seed", seed, minimum=0)
+    jl, ests = _build_joint_log_posterior(data, model, labels, priors=priors, constraints=constraints,
+                                          estimate_options=estimate_options)
+    n_walkers = _check_n_walkers(n_walkers, jl.ndim)
+    ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
+    pos = _start_ball(jl, _start_centre(jl, ests), n_walkers, np.random.default_rng(ss_start))
+    sampler = seeded_ensemble(n_walkers, jl, default_moves() if moves is None else moves, ss_emcee)
+    setup_s = time.perf_counter() - t_start
+    log = run_until_rule(sampler, emcee.State(pos), rule)
+    kept = kept_draws(sampler)
+    message = rule.message(log.done, kept.n_steps, kept.tau_all, late_walkers(kept.log_prob))
+    if not log.done:
+        warnings.warn(message, ConvergenceWarning, stacklevel=2)
+    return _joint_result(jl, data, ests, kept, log, message=message, seed=seed, setup_s=setup_s,
+                         log_likelihood=log_likelihood)
+
+
+def _records(datasets, labels) -> tuple[list, list]:
+    """The records as Datasets and their labels (names, else 1, 2, ...)."""
     if isinstance(datasets, (str, bytes)) or not isinstance(datasets, Sequence) or len(datasets) < 1:
         raise TypeError(f"datasets must be a non-empty sequence of Datasets or CSV paths, got {datasets!r}")
     data = [as_dataset(d) for d in datasets]
@@ -326,13 +315,14 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
         labels = [_label(d, i) for i, d in enumerate(data)]
         if len(set(labels)) != len(labels):
             labels = [str(i + 1) for i in range(len(data))]
-    max_steps = as_int("max_steps", max_steps, minimum=1)
-    check_every = as_int("check_every", check_every, minimum=1)
-    n_tau = as_float("n_tau", n_tau, positive=True)
-    tau_rtol = as_float("tau_rtol", tau_rtol, positive=True)
-    if seed is not None:
-        seed = as_int("seed", seed, minimum=0)
-    t_start = time.perf_counter()
+    return data, labels
+
+
+def _build_joint_log_posterior(data: list, model, labels, *, priors, constraints,
+                               estimate_options) -> tuple[JointLogPosterior, list]:
+    """Per record: the estimator's input model, the two-stage estimate and the floor at its noise level."""
+    from .estimate import estimate, input_model
+
     comps, ests = [], []
     for d in data:
         exc = input_model(d)
@@ -341,94 +331,76 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
         eps_ref = est.sigma if est.converged and est.sigma is not None and np.isfinite(est.sigma) else None
         comps.append(LogPosterior.from_data(d, model, priors=priors, constraints=constraints, excitation=exc,
                                             sigma0=default_sigma0(d.z, eps_ref)))
-    jl = JointLogPosterior(comps, labels=labels)
-    ndim = jl.ndim
+    return JointLogPosterior(comps, labels=labels), ests
+
+
+def _check_n_walkers(n_walkers, ndim: int) -> int:
     if n_walkers is None:
         n_walkers = int(16 * math.ceil(max(32, 2 * ndim) / 16))
     n_walkers = as_int("n_walkers", n_walkers, minimum=1)
     if n_walkers < 2 * ndim:
         raise ValueError(f"n_walkers must be at least 2 * ndim = {2 * ndim}, got {n_walkers}")
-    ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
-    rng = np.random.default_rng(ss_start)
+    return n_walkers
 
-    # start: the per-record estimate that serves all records best
-    def _centre(theta):
-        sims = jl.simulate(theta[None, :])
-        eps = []
-        for c, zs in zip(comps, sims):
-            zs = zs[0]
-            if not np.all(np.isfinite(zs)):
-                return None
-            e2 = float(np.sum((c.z - zs) ** 2 - c.sigma0**2) / np.sum(zs**2))
-            lo, hi = c.prior.bounds["eps"].low, c.prior.bounds["eps"].high
-            eps.append(float(np.clip(math.sqrt(max(e2, 1e-8)), lo * 1.01, hi * 0.99)))
-        return np.r_[theta, eps]
 
+def _with_noise_levels(jl: JointLogPosterior, theta: np.ndarray) -> np.ndarray | None:
+    """``(theta, eps_1 .. eps_D)`` with each eps at its moment estimate at theta (None on a blow-up)."""
+    eps = []
+    for c, zs in zip(jl.components, jl.simulate(theta[None, :])):
+        zs = zs[0]
+        if not np.all(np.isfinite(zs)):
+            return None
+        e2 = float(np.sum((c.z - zs) ** 2 - c.sigma0**2) / np.sum(zs**2))
+        lo, hi = c.prior.bounds["eps"].low, c.prior.bounds["eps"].high
+        eps.append(float(np.clip(math.sqrt(max(e2, 1e-8)), lo * 1.01, hi * 0.99)))
+    return np.r_[theta, eps]
+
+
+def _start_centre(jl: JointLogPosterior, ests: list) -> np.ndarray:
+    """The per-record estimate (or their joint least-squares fit) with the highest joint log-posterior."""
     thetas = [e.params.to_array() for e in ests if e.converged and e.params is not None]
-    if len(comps) > 1 and thetas:
+    if jl.n_records > 1 and thetas:
         thetas.append(_joint_least_squares(jl, thetas))
-    cands = [_centre(th) for th in thetas if th is not None]
+    cands = [_with_noise_levels(jl, th) for th in thetas if th is not None]
     cands = [c for c in cands if c is not None and np.isfinite(jl(c))]
     if not cands:
         raise ValueError("no per-record two-stage estimate gives a finite joint log-posterior; the records may "
                          "not share a parameter set, or the priors exclude the estimates")
-    centre = max(cands, key=jl)
-    pos = np.empty((0, ndim))
+    return max(cands, key=jl)
+
+
+def _start_ball(jl: JointLogPosterior, centre: np.ndarray, n_walkers: int, rng: np.random.Generator) -> np.ndarray:
+    """Walkers in a 1 % ball around ``centre``, every one with a finite log-posterior."""
+    pos = np.empty((0, jl.ndim))
     for _ in range(200):
-        cand = centre * (1 + 0.01 * rng.standard_normal((n_walkers, ndim)))
+        cand = centre * (1 + 0.01 * rng.standard_normal((n_walkers, jl.ndim)))
         pos = np.vstack([pos, cand[np.isfinite(jl(cand))]])
         if pos.shape[0] >= n_walkers:
             break
     if pos.shape[0] < n_walkers:
         raise ValueError("could not place the walkers around the starting point (log-posterior -inf)")
-    pos = pos[:n_walkers]
+    return pos[:n_walkers]
 
-    if moves is None:
-        moves = default_moves()
-    saved = np.random.get_state()  # noqa: NPY002 -- emcee copies the legacy global generator
-    try:
-        np.random.seed(ss_emcee.generate_state(1, dtype=np.uint32)[0])  # noqa: NPY002
-        sampler = emcee.EnsembleSampler(n_walkers, ndim, jl, moves=moves, vectorize=True)
-    finally:
-        np.random.set_state(saved)  # noqa: NPY002
-    crit = dict(n_tau=n_tau, tau_rtol=tau_rtol, max_rhat=max_rhat, min_ess=min_ess)
-    state = emcee.State(pos)
-    it, tau_prev, done = 0, None, False
-    t0 = time.perf_counter()
-    while not done and it < max_steps:
-        target = min(max_steps, (it // check_every + 1) * check_every)
-        state = sampler.run_mcmc(state, target - it, progress=False, skip_initial_state_check=it > 0)
-        it = target
-        if it % check_every == 0:
-            done, tau_prev, _ = _check(sampler.get_chain(), tau_prev, **crit, log_prob=sampler.get_log_prob())
-    wall = time.perf_counter() - t0
-    chain = sampler.get_chain()
-    log_prob = sampler.get_log_prob()
-    tau_all = _tau(chain)
-    burn, tau, thin = _kept_part(chain, tau_all, _arrival(log_prob))
-    if done:
-        message = f"converged: {it} steps = {it / np.max(tau_all):.0f} tau (tau = {np.max(tau_all):.1f})"
-    else:
-        message = (f"not converged within max_steps={max_steps}: {it} steps = {it / np.max(tau_all):.1f} tau "
-                   f"(tau = {np.max(tau_all):.1f}); increase max_steps")
-        warnings.warn(message, ConvergenceWarning, stacklevel=2)
-    draws = np.transpose(chain[burn::thin], (1, 0, 2))
-    lp_draws = log_prob[burn::thin].T
-    flat = draws.reshape(-1, ndim)
-    sizes = [c.n_samples for c in comps]
-    edges = np.r_[0, np.cumsum(sizes)]
+
+def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws, log: RunLog, *, message: str,
+                  seed, setup_s: float, log_likelihood: bool) -> JointPosteriorResult:
+    """The InferenceData (records concatenated) and the result."""
+    n_walkers = kept.chain.shape[1]
+    edges = np.r_[0, np.cumsum([c.n_samples for c in jl.components])]
     slices = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
     ll = None
     if log_likelihood:
-        ll = np.concatenate(jl.log_likelihood_pointwise(flat), axis=1).reshape(n_walkers, -1, int(edges[-1]))
-    attrs = {"model": model.name, "names": list(jl.names), "records": list(jl.labels), "burn": burn, "thin": thin,
-             "n_steps": it, "n_walkers": n_walkers, "converged": bool(done), "message": message, "seed": seed,
-             "wall_s": wall, "setup_s": t0 - t_start}
+        ll = np.concatenate(jl.log_likelihood_pointwise(kept.flat), axis=1).reshape(n_walkers, -1, int(edges[-1]))
+    attrs = {"model": jl.model.name, "names": list(jl.names), "records": list(jl.labels), "burn": kept.burn,
+             "thin": kept.thin, "n_steps": kept.n_steps, "n_walkers": n_walkers, "converged": log.done,
+             "message": message, "seed": seed, "wall_s": log.wall_s, "setup_s": setup_s,
+             "likelihood": jl.components[0].name}
     idata = _arviz.build_inference_data(
-        names=jl.names, draws=draws, log_prob=lp_draws, acceptance=np.full(lp_draws.shape, np.nan),
-        z_obs=np.concatenate([c.z for c in comps]), t=np.concatenate([d.t for d in data]),
+        names=jl.names, draws=kept.draws, log_prob=kept.lp_draws, acceptance=np.full(kept.lp_draws.shape, np.nan),
+        z_obs=np.concatenate([c.z for c in jl.components]), t=np.concatenate([d.t for d in data]),
         x=np.concatenate([d.x for d in data]), log_likelihood=ll, attrs=attrs,
     )
-    return JointPosteriorResult(idata=idata, names=jl.names, log_posterior=jl, chain=chain, tau=tau, burn=burn,
-                                thin=thin, n_steps=it, n_walkers=n_walkers, converged=bool(done), message=message,
-                                wall_s=wall, estimates=ests, record_slices=slices, datasets=data)
+    return JointPosteriorResult(idata=idata, names=jl.names, log_posterior=jl, chain=kept.chain, tau=kept.tau,
+                                burn=kept.burn, thin=kept.thin, n_steps=kept.n_steps, n_walkers=n_walkers,
+                                converged=log.done, message=message, wall_s=log.wall_s, estimates=ests,
+                                record_slices=slices, datasets=data)

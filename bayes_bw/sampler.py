@@ -44,280 +44,61 @@ in steps, largest over the seven coordinates):
   backend the random state is stored with every step and a resumed run
   continues it: an interrupted and resumed run reproduces the uninterrupted
   chain exactly.
+
+Layout: :func:`sample` is a sequence of named steps -- validate the options,
+build the log-posterior (:mod:`bayes_bw.likelihood`), choose the start (the
+two-stage estimate, the variance floor, :func:`initial_positions`) or resume
+the HDF5 backend (:mod:`bayes_bw._backend`), run until the stopping rule
+(:mod:`bayes_bw._run`, :mod:`bayes_bw.diagnostics`), burn-in and thinning,
+and the result (:mod:`bayes_bw.results`).
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import signal
-import sys
-import threading
 import time
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
-import emcee
 import numpy as np
 
 from . import _arviz
-from ._io import write_text_atomic
+from ._backend import (  # noqa: F401 -- the private names are re-exported for older imports
+    HDF5_GROUP,
+    BufferedHDFBackend,
+    open_backend,
+    read_start,
+    record_start,
+    stored_problem,
+)
+from ._backend import check_backend_path as _check_backend_path  # noqa: F401
+from ._backend import open_backend as _open_backend  # noqa: F401
+from ._backend import problem_fingerprint as _problem_fingerprint  # noqa: F401
+from ._backend import stored_problem as _stored_problem  # noqa: F401
+from ._run import DeferredInterrupt as _DeferredInterrupt  # noqa: F401
+from ._run import KeptDraws, RunLog, default_moves, kept_draws, moves_with_weights, run_until_rule, seeded_ensemble
+from ._run import moves_with_weights as _moves_with_weights  # noqa: F401
+from ._run import progress_bar as _progress_bar  # noqa: F401
 from ._validation import as_float, as_int
 from .data import Dataset
+from .diagnostics import StoppingRule, late_walkers
+from .diagnostics import arrival as _arrival  # noqa: F401
+from .diagnostics import check_convergence as _check  # noqa: F401
+from .diagnostics import first_in_bulk as _first_in_bulk  # noqa: F401
+from .diagnostics import integrated_time as _tau  # noqa: F401
+from .diagnostics import kept_part as _kept_part  # noqa: F401
+from .diagnostics import late_walkers as _late_walkers  # noqa: F401
+from .diagnostics import step_acceptance as _step_acceptance  # noqa: F401
 from .exceptions import ConvergenceWarning
 from .excitation import Excitation
 from .likelihood import LogPosterior, as_dataset, default_sigma0
 from .models import HysteresisModel, Parameters, get_model
+from .results import HDI_PROB, RUN_FILES, PosteriorResult, _json_default, _write_text  # noqa: F401
 
-__all__ = ["sample", "PosteriorResult", "default_moves", "initial_positions", "BufferedHDFBackend", "HDF5_GROUP"]
-
-#: Name of the group emcee's HDF5 backend writes to.
-HDF5_GROUP = "bayes_bw"
-#: Default credible mass of the intervals of the summary.
-HDI_PROB = 0.9
-
-
-def default_moves():
-    """The move mixture chosen by measurement (see the module notes)."""
-    return [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
-
-
-# --------------------------------------------------------------------------
-# The result
-# --------------------------------------------------------------------------
-@dataclass(eq=False)
-class PosteriorResult:
-    """Result of :func:`sample`.
-
-    Attributes
-    ----------
-    idata : arviz.InferenceData
-        ``posterior`` (burn-in removed, thinned; walkers as chains),
-        ``sample_stats`` (``lp``, ``acceptance_rate``), ``observed_data``
-        (``z``), ``constant_data`` (``t``, ``x``, ``x_model``),
-        ``log_likelihood`` (pointwise, on the kept draws) and, on request,
-        ``posterior_predictive``.
-    names : tuple of str
-        Sampled coordinates: the model's parameters, then ``eps`` unless fixed.
-    model : HysteresisModel
-    log_posterior : LogPosterior
-        The target, with the input model it conditioned on.
-    chain : ndarray, shape (n_steps, n_walkers, ndim)
-        Every step, burn-in included.
-    log_prob : ndarray, shape (n_steps, n_walkers)
-    tau : ndarray, shape (ndim,)
-        Integrated autocorrelation time (steps) of the kept part of the chain.
-    burn, thin : int
-        Steps dropped at the start; thinning of the rest.
-    n_steps, n_walkers : int
-    acceptance : ndarray, shape (n_walkers,)
-        Acceptance fraction of each walker over the whole run.
-    converged : bool
-        The stopping rule was met (chain longer than ``n_tau`` tau, tau settled).
-    message : str
-    wall_s : float
-        Wall time of the sampling, seconds (of this call, for a resumed run).
-    start : ndarray, shape (n_walkers, ndim)
-        Initial walker positions (of the first run of a resumed chain: the
-        first step's predecessor is not stored, so this is the state the run
-        began from).
-    start_source : str
-        ``"estimate"``, ``"point"``, ``"walkers"``, ``"prior"`` or ``"backend"``.
-    estimate : object or None
-        The two-stage estimate used for the start, when one was run.
-    tau_history : list of (int, ndarray)
-        ``(iteration, tau)`` at every check.
-    seed : int or None
-    data : Dataset or None
-    resumed : bool
-        The run continued a chain found in the HDF5 backend.
-    removed_stale : list of str
-        Files of an earlier run removed by the last :meth:`save`.
-    """
-
-    idata: Any
-    names: tuple
-    model: HysteresisModel
-    log_posterior: LogPosterior
-    chain: np.ndarray
-    log_prob: np.ndarray
-    tau: np.ndarray
-    burn: int
-    thin: int
-    n_steps: int
-    n_walkers: int
-    acceptance: np.ndarray
-    converged: bool
-    message: str
-    wall_s: float
-    start: np.ndarray
-    start_source: str
-    estimate: Any = None
-    tau_history: list = field(default_factory=list)
-    seed: int | None = None
-    data: Dataset | None = None
-    resumed: bool = False
-    removed_stale: list = field(default_factory=list)
-
-    @property
-    def ndim(self) -> int:
-        return len(self.names)
-
-    @property
-    def param_names(self) -> tuple[str, ...]:
-        return tuple(self.model.param_names)
-
-    @property
-    def draws(self) -> np.ndarray:
-        """Kept draws, shape (n_walkers, n_draws, ndim)."""
-        return _arviz.posterior_array(self.idata, self.names)
-
-    def flat_samples(self) -> np.ndarray:
-        """Kept draws of every walker, shape (n_walkers * n_draws, ndim)."""
-        d = self.draws
-        return d.reshape(-1, d.shape[-1])
-
-    def posterior_mean(self) -> Parameters:
-        """Posterior mean of the model parameters."""
-        return self.model.params(self.flat_samples()[:, : len(self.param_names)].mean(axis=0))
-
-    def summary(self, hdi_prob: float = HDI_PROB):
-        """Posterior summary, a pandas DataFrame indexed by coordinate name.
-
-        Columns ``mean, sd, hdi_low, hdi_high`` (the ``hdi_prob`` highest
-        density interval), ``mcse_mean, mcse_sd, ess_bulk, ess_tail, r_hat``
-        (arviz, walkers as chains), ``tau`` (steps) and ``acceptance`` (mean
-        acceptance fraction of the run, the same on every row).
-        """
-        hdi_prob = as_float("hdi_prob", hdi_prob)
-        if not 0 < hdi_prob < 1:
-            raise ValueError(f"hdi_prob must be in (0, 1), got {hdi_prob!r}")
-        df = _arviz.summary(self.idata, self.names, hdi_prob=hdi_prob)
-        df["tau"] = self.tau
-        df["acceptance"] = float(np.mean(self.acceptance))
-        return df
-
-    def summary_dict(self, hdi_prob: float = HDI_PROB) -> dict:
-        """The summary as a JSON-serialisable dict (the CLI's ``summary.json``)."""
-        df = self.summary(hdi_prob)
-        keys = ("mean", "sd", "hdi_low", "hdi_high", "ess_bulk", "ess_tail", "r_hat", "mcse_mean", "tau")
-        params = {name: {k: float(df.loc[name, k]) for k in keys} for name in self.names}
-        return {
-            "model": self.model.name,
-            "params": params,
-            "hdi_prob": hdi_prob,
-            "tau": float(np.max(self.tau)),
-            "tau_per_param": {n: float(t) for n, t in zip(self.names, self.tau)},
-            "n_steps": int(self.n_steps),
-            "n_walkers": int(self.n_walkers),
-            "burn": int(self.burn),
-            "thin": int(self.thin),
-            "n_draws": int(self.draws.shape[0] * self.draws.shape[1]),
-            "acceptance": float(np.mean(self.acceptance)),
-            "converged": bool(self.converged),
-            "message": self.message,
-            "wall_s": float(self.wall_s),
-            "sigma0": float(self.log_posterior.sigma0),
-            "eps_fixed": self.log_posterior.prior.eps_fixed,
-            "start": self.start_source,
-            "seed": self.seed,
-            "input_model": dict(self.log_posterior.excitation.info),
-        }
-
-    def predictive(self, n_draws: int | None = 400, seed: int | None = 0, noise: bool = True) -> np.ndarray:
-        """Posterior-predictive z at the samples, shape (n_draws, N).
-
-        Uses the stored ``posterior_predictive`` group when present, else
-        simulates a seeded random subset of ``n_draws`` kept draws (all when
-        None). ``noise=False`` gives the noise-free model z of the draws.
-        """
-        stored = _arviz.group_array(self.idata, "posterior_predictive")
-        if noise and stored is not None:
-            arr = stored.reshape(-1, stored.shape[-1])
-            if n_draws is not None and n_draws < arr.shape[0]:
-                arr = arr[np.random.default_rng(seed).choice(arr.shape[0], n_draws, replace=False)]
-            return arr
-        flat = self.flat_samples()
-        rng = np.random.default_rng(seed)
-        if n_draws is not None and n_draws < flat.shape[0]:
-            flat = flat[rng.choice(flat.shape[0], n_draws, replace=False)]
-        if noise:
-            return self.log_posterior.predictive(flat, rng)
-        return self.log_posterior.simulate(flat)
-
-    def to_netcdf(self, path) -> Path:
-        """Write the InferenceData to ``path`` atomically."""
-        return _arviz.to_netcdf(self.idata, path)
-
-    def save(self, directory, *, plots: bool = True, estimate: bool = True,
-             hdi_prob: float = HDI_PROB) -> dict[str, Path]:
-        """Write a run directory: ``posterior.nc``, ``summary.json``, ``summary.csv`` and the plots.
-
-        Every file is written to a temporary name in ``directory`` and renamed
-        into place, so an interrupted write never leaves a truncated file.
-        With ``estimate=True``, ``estimate.json`` is added when the result
-        holds a two-stage estimate with a ``to_dict`` method.
-
-        A run directory holds one run. Files of an earlier run that this one
-        does not write (any of :data:`RUN_FILES`: ``estimate.json``, the
-        plots, ``report.html``) are removed once the new files are in place,
-        so that ``bayes-bw report`` never shows one run's estimate beside
-        another's posterior; their names are in :attr:`removed_stale`.
-
-        Returns
-        -------
-        dict
-            ``name -> path`` of every file written.
-        """
-        directory = Path(directory)
-        if directory.exists() and not directory.is_dir():
-            raise ValueError(f"output directory {str(directory)!r} exists and is not a directory")
-        directory.mkdir(parents=True, exist_ok=True)
-        out = {"posterior": self.to_netcdf(directory / "posterior.nc")}
-        summ = self.summary_dict(hdi_prob)
-        out["summary_json"] = _write_text(directory / "summary.json", json.dumps(summ, indent=2) + "\n")
-        df = self.summary(hdi_prob)
-        df.index.name = "param"
-        out["summary_csv"] = _write_text(directory / "summary.csv", df.to_csv(float_format="%.10g"))
-        if estimate and self.estimate is not None and hasattr(self.estimate, "to_dict"):
-            out["estimate"] = _write_text(directory / "estimate.json",
-                                          json.dumps(self.estimate.to_dict(), indent=2, default=_json_default) + "\n")
-        if plots:
-            from .plots import save_plots
-
-            out.update(save_plots(self, directory))
-        written = {p.name for p in out.values()}
-        self.removed_stale = []
-        for name in RUN_FILES:
-            path = directory / name
-            if name not in written and path.is_file():
-                path.unlink()
-                self.removed_stale.append(name)
-        return out
-
-    def __repr__(self) -> str:
-        return (f"PosteriorResult(model={self.model.name!r}, n_walkers={self.n_walkers}, n_steps={self.n_steps}, "
-                f"tau={np.max(self.tau):.1f}, converged={self.converged})")
-
-
-#: The files of a run directory (:meth:`PosteriorResult.save`, ``bayes-bw fit`` and ``report``).
-RUN_FILES = ("posterior.nc", "summary.json", "summary.csv", "estimate.json", "corner.png", "trace.png",
-             "loop.png", "report.html")
-
-
-def _json_default(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-_write_text = write_text_atomic
+__all__ = ["sample", "PosteriorResult", "default_moves", "initial_positions", "BufferedHDFBackend", "HDF5_GROUP",
+           "RUN_FILES"]
 
 
 # --------------------------------------------------------------------------
@@ -363,33 +144,57 @@ def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Ge
     source : str
         ``"estimate"``, ``"point"``, ``"walkers"`` or ``"prior"``.
     """
-    k = len(lp.prior.param_names)
-    ndim = lp.ndim
-    sample_eps = lp.prior.eps_fixed is None
-    lo, hi = lp.prior.low, lp.prior.high
     if isinstance(start, str):
         if start != "prior":
             raise ValueError(f"start must be an estimate, a point, walker positions or 'prior', got {start!r}")
         return _finite_prior_draws(lp, n_walkers, rng), "prior"
     if isinstance(start, np.ndarray) and start.ndim == 2:
-        pos = np.asarray(start, dtype=float)
-        if pos.shape != (n_walkers, ndim):
-            raise ValueError(f"start positions must have shape ({n_walkers}, {ndim}) "
-                             f"(n_walkers, {', '.join(lp.names)}), got {pos.shape}")
-        vals = lp(pos)
-        if not np.all(np.isfinite(vals)):
-            bad = int(np.flatnonzero(~np.isfinite(vals))[0])
-            raise ValueError(f"start position {bad} has a log-posterior of -inf (outside the prior support "
-                             "or the simulation blows up)")
-        return pos, "walkers"
+        return _given_walkers(lp, start, n_walkers), "walkers"
+    centre, why = _start_centre(lp, start)
+    if centre is not None:
+        pos = _fill_ball(lp, centre, n_walkers, rng, scale)
+        if pos is not None:
+            return pos, centre.source
+        why = "no finite log-posterior near the starting point"
+    warnings.warn(f"{why}; starting the walkers from prior draws", ConvergenceWarning, stacklevel=3)
+    return _finite_prior_draws(lp, n_walkers, rng), "prior"
+
+
+def _given_walkers(lp: LogPosterior, start: np.ndarray, n_walkers: int) -> np.ndarray:
+    """Walker positions given by the caller, checked: right shape, finite log-posterior."""
+    pos = np.asarray(start, dtype=float)
+    if pos.shape != (n_walkers, lp.ndim):
+        raise ValueError(f"start positions must have shape ({n_walkers}, {lp.ndim}) "
+                         f"(n_walkers, {', '.join(lp.names)}), got {pos.shape}")
+    vals = lp(pos)
+    if not np.all(np.isfinite(vals)):
+        bad = int(np.flatnonzero(~np.isfinite(vals))[0])
+        raise ValueError(f"start position {bad} has a log-posterior of -inf (outside the prior support "
+                         "or the simulation blows up)")
+    return pos
+
+
+@dataclass
+class _Centre:
+    """Centre of the start ball: theta (k,), eps (or None: its moment estimate), covariance, source."""
+
+    theta: np.ndarray
+    eps: float | None
+    cov: Any
+    source: str
+
+
+def _start_centre(lp: LogPosterior, start) -> tuple[_Centre | None, str]:
+    """The centre of the start ball, or ``(None, why)`` when the walkers must start from the prior."""
+    k = len(lp.prior.param_names)
+    ndim = lp.ndim
+    sample_eps = lp.prior.eps_fixed is None
+    lo, hi = lp.prior.low, lp.prior.high
     cov = None
     if hasattr(start, "params") and hasattr(start, "converged"):
-        params = start.params
-        if not start.converged or params is None:
-            warnings.warn(f"the two-stage estimate did not converge ({getattr(start, 'message', '')}); "
-                          "starting the walkers from prior draws", ConvergenceWarning, stacklevel=3)
-            return _finite_prior_draws(lp, n_walkers, rng), "prior"
-        centre = lp.model.params(params).to_array()
+        if not start.converged or start.params is None:
+            return None, f"the two-stage estimate did not converge ({getattr(start, 'message', '')})"
+        centre = lp.model.params(start.params).to_array()
         cov = getattr(start, "cov", None)
         source = "estimate"
     else:
@@ -407,9 +212,14 @@ def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Ge
         centre = centre[:k]
     if not lp.prior.in_support(np.r_[centre, [eps0 if eps0 is not None else 0.5 * (lo[-1] + hi[-1])]
                                      if sample_eps else []])[0]:
-        warnings.warn("the starting point lies outside the prior support; starting the walkers from prior draws",
-                      ConvergenceWarning, stacklevel=3)
-        return _finite_prior_draws(lp, n_walkers, rng), "prior"
+        return None, "the starting point lies outside the prior support"
+    return _Centre(centre, eps0, cov, source), ""
+
+
+def _ball_root(lp: LogPosterior, centre: np.ndarray, cov) -> np.ndarray:
+    """Square root of the start ball's covariance (the estimate's, capped; else 1 % of each value)."""
+    k = centre.size
+    lo, hi = lp.prior.low, lp.prior.high
     if cov is not None:
         cov = np.asarray(cov, dtype=float)
         if cov.shape != (k, k) or not np.all(np.isfinite(cov)):
@@ -422,47 +232,50 @@ def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Ge
         f = np.where(sd > cap, cap / np.where(sd > 0, sd, 1.0), 1.0)
         cov = cov * np.outer(f, f)
         w, v = np.linalg.eigh(cov)
-        if np.any(w <= 0):
-            cov = None
-        else:
-            root = v * np.sqrt(w)
-    if cov is None:
-        root = np.diag(0.01 * np.maximum(np.abs(centre), 1e-3 * (hi[:k] - lo[:k])))
+        if np.all(w > 0):
+            return v * np.sqrt(w)
+    return np.diag(0.01 * np.maximum(np.abs(centre), 1e-3 * (hi[:k] - lo[:k])))
+
+
+def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random.Generator,
+               scale: float) -> np.ndarray | None:
+    """Draws of the start ball with a finite log-posterior (None when fewer than 2 in 100 tries)."""
+    k = centre.theta.size
+    sample_eps = lp.prior.eps_fixed is None
+    root = _ball_root(lp, centre.theta, centre.cov)
     if sample_eps:
-        e_hat, e_sd = _noise_start(lp, centre)
-        if eps0 is not None:
-            e_hat = eps0
-        e_hat = float(np.clip(e_hat, lo[k] * 1.01, hi[k] * 0.99))
-    pos = np.empty((n_walkers, ndim))
+        e_hat, e_sd = _noise_start(lp, centre.theta)
+        if centre.eps is not None:
+            e_hat = centre.eps
+        e_hat = float(np.clip(e_hat, lp.prior.low[k] * 1.01, lp.prior.high[k] * 0.99))
+
+    def draw(need):
+        th = centre.theta + scale * rng.standard_normal((need, k)) @ root.T
+        if sample_eps:
+            return np.column_stack([th, e_hat + scale * e_sd * rng.standard_normal(need)])
+        return th
+
+    pos = np.empty((n_walkers, lp.ndim))
     filled = 0
     for _ in range(100):
-        need = n_walkers - filled
-        th = centre + scale * rng.standard_normal((need, k)) @ root.T
-        if sample_eps:
-            ep = e_hat + scale * e_sd * rng.standard_normal(need)
-            cand = np.column_stack([th, ep])
-        else:
-            cand = th
-        cand = cand[np.isfinite(lp(cand))]
-        take = min(need, cand.shape[0])
-        pos[filled : filled + take] = cand[:take]
-        filled += take
+        filled = _take_finite(lp, pos, filled, draw(n_walkers - filled))
         if filled == n_walkers:
-            return pos, source
-    if filled >= 2:  # the ball is mostly outside the support: fill with jittered copies
-        base = pos[:filled]
-        while filled < n_walkers:
-            need = n_walkers - filled
-            cand = base[rng.integers(0, base.shape[0], need)]
-            cand = cand * (1 + 1e-4 * rng.standard_normal(cand.shape))
-            cand = cand[np.isfinite(lp(cand))]
-            take = min(need, cand.shape[0])
-            pos[filled : filled + take] = cand[:take]
-            filled += take
-        return pos, source
-    warnings.warn("no finite log-posterior near the starting point; starting the walkers from prior draws",
-                  ConvergenceWarning, stacklevel=3)
-    return _finite_prior_draws(lp, n_walkers, rng), "prior"
+            return pos
+    if filled < 2:
+        return None
+    base = pos[:filled]  # the ball is mostly outside the support: fill with jittered copies
+    while filled < n_walkers:
+        cand = base[rng.integers(0, base.shape[0], n_walkers - filled)]
+        filled = _take_finite(lp, pos, filled, cand * (1 + 1e-4 * rng.standard_normal(cand.shape)))
+    return pos
+
+
+def _take_finite(lp: LogPosterior, pos: np.ndarray, filled: int, cand: np.ndarray) -> int:
+    """Copy the candidates with a finite log-posterior into ``pos[filled:]``; the new fill count."""
+    cand = cand[np.isfinite(lp(cand))]
+    take = min(pos.shape[0] - filled, cand.shape[0])
+    pos[filled : filled + take] = cand[:take]
+    return filled + take
 
 
 def _finite_prior_draws(lp: LogPosterior, n_walkers: int, rng: np.random.Generator) -> np.ndarray:
@@ -476,122 +289,10 @@ def _finite_prior_draws(lp: LogPosterior, n_walkers: int, rng: np.random.Generat
 
 
 # --------------------------------------------------------------------------
-# Backend helpers
+# The variance floor
 # --------------------------------------------------------------------------
-def _problem_fingerprint(lp: LogPosterior, n_walkers: int) -> dict:
-    h = hashlib.sha256()
-    for arr in (lp.excitation.t, lp.excitation.x, lp.excitation.xdot, lp.z):
-        h.update(np.ascontiguousarray(arr, dtype=float).tobytes())
-    return {
-        "model": lp.model.name,
-        "names": list(lp.names),
-        "n_walkers": int(n_walkers),
-        "sigma0": float(lp.sigma0),
-        "variance": lp.VARIANCE,
-        "prior": lp.prior.to_dict(),
-        "data_sha256": h.hexdigest(),
-    }
-
-
-class BufferedHDFBackend(emcee.backends.HDFBackend):
-    """emcee's ``HDFBackend``, writing the steps in batches.
-
-    emcee's backend opens the file and rewrites the random state at every step,
-    which costs about 4 ms per step on this kind of machine -- more than a
-    compiled step of the canonical case. This subclass keeps the steps in
-    memory and writes ``flush_every`` of them (with the random state after the
-    last one) in one go, and before anything reads the file. The file always
-    holds a consistent chain; :func:`sample` flushes at every convergence check,
-    on Ctrl-C and on any error, so an interrupted run loses no completed step
-    (only a hard kill loses the steps since the last flush). The file format is
-    emcee's: ``emcee.backends.HDFBackend(path, name="bayes_bw")`` reads it.
-    """
-
-    def __init__(self, filename, name: str = HDF5_GROUP, flush_every: int = 100, **kwargs):
-        super().__init__(filename, name=name, **kwargs)
-        self.flush_every = int(flush_every)
-        self._buffer: list = []
-
-    def save_step(self, state, accepted):
-        if state.blobs is not None:
-            raise ValueError("BufferedHDFBackend does not store blobs")
-        self._buffer.append((np.array(state.coords, dtype=float), np.array(state.log_prob, dtype=float),
-                             np.array(accepted, dtype=bool), state.random_state))
-        if len(self._buffer) >= self.flush_every:
-            self.flush()
-
-    def flush(self):
-        """Write the buffered steps."""
-        if not self._buffer:
-            return
-        buf, self._buffer = self._buffer, []
-        n = len(buf)
-        with self.open("a") as f:
-            g = f[self.name]
-            it = int(g.attrs["iteration"])
-            if g["chain"].shape[0] < it + n:
-                g["chain"].resize(it + n, axis=0)
-                g["log_prob"].resize(it + n, axis=0)
-            g["chain"][it : it + n] = np.stack([b[0] for b in buf])
-            g["log_prob"][it : it + n] = np.stack([b[1] for b in buf])
-            g["accepted"][:] += np.sum([b[2] for b in buf], axis=0)
-            for i, v in enumerate(buf[-1][3]):
-                g.attrs[f"random_state_{i}"] = v
-            g.attrs["iteration"] = it + n
-
-    def reset(self, nwalkers, ndim):
-        self._buffer = []
-        super().reset(nwalkers, ndim)
-
-    def grow(self, ngrow, blobs):
-        self.flush()
-        super().grow(ngrow, blobs)
-
-    def get_value(self, name, flat=False, thin=1, discard=0):
-        self.flush()
-        return super().get_value(name, flat=flat, thin=thin, discard=discard)
-
-    @property
-    def iteration(self):
-        return super().iteration + len(self._buffer)
-
-    @property
-    def accepted(self):
-        self.flush()
-        return super().accepted
-
-    @property
-    def random_state(self):
-        self.flush()
-        return super().random_state
-
-
-def _check_backend_path(path) -> Path:
-    path = Path(path)
-    if path.suffix.lower() not in (".h5", ".hdf5"):
-        raise ValueError(f"backend must be an HDF5 file ending in .h5 or .hdf5, got {str(path)!r}")
-    return path
-
-
-def _stored_problem(path) -> dict | None:
-    """The problem description of a chain stored at ``path``, or None (no file, or no step yet)."""
-    path = _check_backend_path(path)
-    if not path.is_file():
-        return None
-    backend = emcee.backends.HDFBackend(str(path), name=HDF5_GROUP, read_only=True)
-    try:
-        if not backend.initialized or backend.iteration == 0:
-            return None
-        with backend.open() as f:
-            stored = f[HDF5_GROUP].attrs.get("bayes_bw_problem")
-    except (OSError, KeyError):
-        raise ValueError(f"backend {str(path)!r} is not an HDF5 chain written by bayes_bw; delete it or choose "
-                         "another file") from None
-    return json.loads(stored) if stored is not None else {}
-
-
 def _with_sigma0(lp: LogPosterior, sigma0: float) -> LogPosterior:
-    return LogPosterior(lp.model, lp.excitation, lp.z, lp.prior, sigma0=sigma0, z0=lp.z0, substeps=lp.substeps)
+    return lp.with_sigma0(sigma0)
 
 
 def _eps_reference(lp: LogPosterior, start) -> float | None:
@@ -627,158 +328,159 @@ def _eps_reference(lp: LogPosterior, start) -> float | None:
     return eps if math.isfinite(eps) and eps > 0 else None
 
 
-def _open_backend(path, lp: LogPosterior, n_walkers: int):
-    """An emcee HDFBackend at ``path``; returns ``(backend, resumed)``."""
-    path = _check_backend_path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    backend = BufferedHDFBackend(str(path), name=HDF5_GROUP)
-    fp = _problem_fingerprint(lp, n_walkers)
-    if path.is_file() and backend.initialized and backend.iteration > 0:
-        with backend.open() as f:
-            stored = f[HDF5_GROUP].attrs.get("bayes_bw_problem")
-        stored = json.loads(stored) if stored is not None else None
-        if stored != fp:
-            what = "unknown" if stored is None else ", ".join(k for k in fp if stored.get(k) != fp[k])
-            raise ValueError(f"backend {str(path)!r} holds a chain of a different problem (differs in: {what}); "
-                             "delete it or choose another file")
-        return backend, True
-    backend.reset(n_walkers, lp.ndim)
-    with backend.open("a") as f:
-        f[HDF5_GROUP].attrs["bayes_bw_problem"] = json.dumps(fp)
-    return backend, False
-
 
 # --------------------------------------------------------------------------
-# Diagnostics
+# The steps of sample
 # --------------------------------------------------------------------------
-def _tau(chain: np.ndarray) -> np.ndarray:
-    """Integrated autocorrelation time per coordinate of ``chain`` (steps, walkers, ndim)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return np.asarray(emcee.autocorr.integrated_time(chain, c=5, tol=0, quiet=True), dtype=float)
+def _validate_options(n_walkers, hdi_prob, seed, **rule) -> tuple[int, StoppingRule, float, int | None]:
+    """``(n_walkers, stopping rule, hdi_prob, seed)`` checked (the error names the argument)."""
+    n_walkers = as_int("n_walkers", n_walkers, minimum=1)
+    rule = StoppingRule.validated(**rule)
+    hdi_prob = as_float("hdi_prob", hdi_prob)
+    if not 0 < hdi_prob < 1:
+        raise ValueError(f"hdi_prob must be in (0, 1), got {hdi_prob!r}")
+    if seed is not None:
+        seed = as_int("seed", seed, minimum=0)
+    return n_walkers, rule, hdi_prob, seed
 
 
-def _first_in_bulk(log_prob: np.ndarray) -> np.ndarray:
-    """Per walker, the first step at which it reaches the bulk of the posterior.
+def _build_log_posterior(data: Dataset, model: HysteresisModel, n_walkers: int, *, excitation, **kw) -> LogPosterior:
+    """The target with the estimator's input model (default), enough walkers for its coordinates."""
+    if excitation is None:
+        from .estimate import input_model
 
-    The bulk: log-probabilities at or above the median of the ensemble over
-    the second half of the chain. A walker that starts far out (a start
-    from a biased estimate, say) and arrives late keeps its early, far-off
-    draws inside a burn-in of ``2 tau``, where they widen the posterior of
-    a few coordinates without moving R-hat much (measured: one of 32 walkers
-    83 kept draws late tripled the sd of c, R-hat 1.009). ``n_steps`` for a
-    walker that never arrives; all zero for a chain shorter than 2 steps.
-    """
-    n = log_prob.shape[0]
-    if n < 2:
-        return np.zeros(log_prob.shape[1], dtype=int)
-    reached = log_prob >= float(np.median(log_prob[n // 2:]))
-    return np.where(reached.any(axis=0), np.argmax(reached, axis=0), n)
+        excitation = input_model(data)
+    lp = LogPosterior.from_data(data, model, excitation=excitation, **kw)
+    if n_walkers < 2 * lp.ndim:
+        raise ValueError(f"n_walkers must be at least 2 * ndim = {2 * lp.ndim} for {lp.ndim} sampled coordinates "
+                         f"({', '.join(lp.names)}), got {n_walkers}")
+    return lp
 
 
-def _arrival(log_prob: np.ndarray) -> int:
-    """Steps until the last walker reaches the bulk (see :func:`_first_in_bulk`)."""
-    return int(np.max(_first_in_bulk(log_prob)))
+@dataclass
+class _Start:
+    """Where the chain starts: the target (with its floor), the backend, positions and their source."""
+
+    lp: LogPosterior
+    backend: Any
+    positions: np.ndarray | None  # None: continue the backend's chain
+    source: str
+    estimate: Any = None
+    resumed: bool = False
 
 
-def _late_walkers(log_prob: np.ndarray) -> list[int]:
-    """Walkers that reach the bulk only in the second half of the chain, or never."""
-    return [int(w) for w in np.flatnonzero(_first_in_bulk(log_prob) > log_prob.shape[0] // 2)]
+def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_floor: bool) -> _Start:
+    """Continue the chain stored in ``backend`` (with the floor it was run with, unless one is given)."""
+    if default_floor:
+        lp = lp.with_sigma0(float(stored.get("sigma0", lp.sigma0)))
+    be, _ = open_backend(backend, lp, n_walkers)
+    return _Start(lp=lp, backend=be, positions=None, source="backend", resumed=True)
 
 
-def _kept_part(chain: np.ndarray, tau_all: np.ndarray, arrival: int = 0) -> tuple[int, np.ndarray, int]:
-    """``(burn, tau, thin)``: drop ``2 tau`` steps, and at least the ``arrival`` of the
-    last walker in the bulk (:func:`_arrival`); recompute tau on the rest, thin by
-    ``tau / 2``. The burn-in is at most half the chain."""
-    n_steps = chain.shape[0]
-    if not np.all(np.isfinite(tau_all)):
-        burn = n_steps // 2
-    else:
-        burn = int(min(n_steps // 2, max(math.ceil(2 * np.max(tau_all)), arrival)))
-    tau = _tau(chain[burn:]) if n_steps - burn >= 2 else tau_all
-    thin = max(1, int(np.max(tau) / 2)) if np.all(np.isfinite(tau)) else 1
-    return burn, tau, thin
+def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_floor: bool, backend,
+           n_walkers: int, seed_seq) -> _Start:
+    """A new chain: the two-stage estimate (default start), the default floor, the start ball, the backend."""
+    from .estimate import estimate
+
+    est = default_est = None
+    fit = dict(model=lp.model, excitation=lp.excitation, z0=lp.z0)
+    if start is None:
+        est = start = estimate(data, **fit, **dict(estimate_options or {}))
+        if not estimate_options:
+            default_est = est
+    elif hasattr(start, "params") and hasattr(start, "converged"):
+        est = start
+    if default_floor:
+        # The floor must depend on the data only, not on where the walkers start
+        # (otherwise posteriors from different starts differ in width): take the
+        # noise level at the default estimate; the start's only if that fit fails.
+        if default_est is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                default_est = estimate(data, **fit)
+        eps_ref = _eps_reference(lp, default_est)
+        if eps_ref is None:
+            eps_ref = _eps_reference(lp, start)
+        if eps_ref is not None:
+            lp = lp.with_sigma0(default_sigma0(lp.z, eps_ref))
+    be = open_backend(backend, lp, n_walkers)[0] if backend is not None else None
+    p0, source = initial_positions(lp, start, n_walkers, np.random.default_rng(seed_seq))
+    if be is not None:
+        record_start(be, p0, source)
+    return _Start(lp=lp, backend=be, positions=p0, source=source, estimate=est)
 
 
-def _check(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float, max_rhat, min_ess,
-           log_prob: np.ndarray | None = None):
-    """Convergence check at the end of ``chain``; returns ``(done, tau_all, diagnostics)``.
+def _initial_state(sampler, start: _Start):
+    """``(emcee state, start positions, source)``; a resumed chain's come from the backend."""
+    import emcee
 
-    With ``log_prob``, every walker must also have reached the bulk of the
-    posterior (:func:`_arrival`) in the first half of the chain.
-    """
-    n = chain.shape[0]
-    tau_all = _tau(chain)
-    diag: dict = {}
-    if tau_prev is None or not np.all(np.isfinite(tau_all)):
-        return False, tau_all, diag
-    if not (n > n_tau * np.max(tau_all) and np.all(np.abs(tau_all - tau_prev) < tau_rtol * tau_all)):
-        return False, tau_all, diag
-    arrival = 0 if log_prob is None else _arrival(log_prob)
-    if log_prob is not None:
-        diag["arrival"] = arrival
-        if arrival > n // 2:
-            return False, tau_all, diag
-    if max_rhat is None and min_ess is None:
-        return True, tau_all, diag
-    burn, _, thin = _kept_part(chain, tau_all, arrival)
-    ess, rh = _arviz.ess_rhat(np.transpose(chain[burn::thin], (1, 0, 2)))
-    diag.update(ess_bulk=float(np.min(ess)), r_hat=float(np.max(rh)))
-    ok = (max_rhat is None or np.max(rh) <= max_rhat) and (min_ess is None or np.min(ess) >= min_ess)
-    return bool(ok), tau_all, diag
+    if start.resumed:
+        positions, source = read_start(start.backend)
+        return sampler.get_last_sample(), positions, source
+    return emcee.State(start.positions), start.positions, start.source
 
 
-def _step_acceptance(chain: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """Whether each walker moved at each step, shape (n_steps, n_walkers).
+def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, converged: bool, message: str,
+               log: RunLog, setup_s: float, source: str, seed, moves, hdi_prob: float) -> dict:
+    """The posterior group's attributes: what was run, how, and how it ended."""
+    from . import __version__
 
-    A proposal equal to the current position has probability zero, so a
-    changed position means an accepted proposal.
-    """
-    prev = np.concatenate([start[None], chain[:-1]], axis=0)
-    return np.any(chain != prev, axis=2)
+    return {
+        "bayes_bw_version": __version__,
+        "model": lp.model.name,
+        "names": list(lp.names),
+        "tau": kept.tau,
+        "burn": kept.burn,
+        "thin": kept.thin,
+        "n_steps": kept.n_steps,
+        "n_walkers": int(kept.chain.shape[1]),
+        "acceptance": sampler.acceptance_fraction,
+        "converged": converged,
+        "message": message,
+        "wall_s": log.wall_s,
+        "setup_s": setup_s,
+        "sigma0": lp.sigma0,
+        "z0": lp.z0,
+        "eps_fixed": lp.prior.eps_fixed,
+        "prior": lp.prior.to_dict(),
+        "input_model": lp.excitation.info,
+        "likelihood": lp.describe(),
+        "start": source,
+        "seed": seed,
+        "moves": [f"{type(m).__name__}:{w:g}" for m, w in moves_with_weights(moves)],
+        "hdi_prob": hdi_prob,
+        "data_name": data.name,
+    }
+
+
+def _build_result(lp: LogPosterior, data: Dataset, start: _Start, sampler, kept: KeptDraws, log: RunLog, *,
+                  start_pos, source: str, message: str, seed, pred_seq, log_likelihood: bool,
+                  posterior_predictive: bool, attrs: dict) -> PosteriorResult:
+    """The InferenceData (with the pointwise log-likelihood and predictive on request) and the result."""
+    n_walkers = kept.chain.shape[1]
+    ll = pp = None
+    if log_likelihood:
+        ll = lp.log_likelihood_pointwise(kept.flat).reshape(n_walkers, -1, lp.n_samples)
+    if posterior_predictive:
+        pp = lp.predictive(kept.flat, np.random.default_rng(pred_seq)).reshape(n_walkers, -1, lp.n_samples)
+    idata = _arviz.build_inference_data(
+        names=lp.names, draws=kept.draws, log_prob=kept.lp_draws, acceptance=kept.acceptance(start_pos),
+        z_obs=lp.z, t=data.t, x=data.x, x_model=lp.excitation.x, log_likelihood=ll, posterior_predictive=pp,
+        attrs=attrs,
+    )
+    return PosteriorResult(
+        idata=idata, names=tuple(lp.names), model=lp.model, log_posterior=lp, chain=kept.chain,
+        log_prob=kept.log_prob, tau=kept.tau, burn=kept.burn, thin=kept.thin, n_steps=kept.n_steps,
+        n_walkers=n_walkers, acceptance=np.asarray(sampler.acceptance_fraction, dtype=float),
+        converged=log.done, message=message, wall_s=log.wall_s, start=np.asarray(start_pos),
+        start_source=source, estimate=start.estimate, tau_history=log.history, seed=seed, data=data,
+        resumed=start.resumed, likelihood=lp.name,
+    )
 
 
 # --------------------------------------------------------------------------
 # sample
 # --------------------------------------------------------------------------
-class _DeferredInterrupt:
-    """Turn the first Ctrl-C (SIGINT) into a flag checked after every step.
-
-    The step in progress is completed (and saved by a backend) and
-    :func:`sample` then raises ``KeyboardInterrupt`` at a step boundary, instead
-    of inside the likelihood (where emcee would print the whole ensemble). A
-    second Ctrl-C interrupts at once. Only installed in the main thread.
-    """
-
-    def __init__(self):
-        self.requested = False
-        self._old = None
-
-    def _handler(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def install(self):
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handler)
-
-    def restore(self):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-            self._old = None
-
-
-def _progress_bar(progress, total: int, initial: int):
-    if progress is None:
-        progress = bool(getattr(sys.stderr, "isatty", lambda: False)())
-    if not progress:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, initial=initial, desc="sampling", unit="step", dynamic_ncols=True, leave=True)
-
-
 def sample(data, model="present", *, priors: Mapping | None = None, constraints="physical",
            eps: float | None = None, sigma0: float | None = None, excitation: Excitation | None = None,
            z0: float = 0.0, start=None, estimate_options: Mapping | None = None, n_walkers: int = 32,
@@ -891,229 +593,34 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     >>> res.summary()[["mean", "sd", "ess_bulk", "r_hat"]]                        # doctest: +SKIP
     """
     t_setup = time.perf_counter()
-    model = get_model(model)
-    data = as_dataset(data)
-    n_walkers = as_int("n_walkers", n_walkers, minimum=1)
-    max_steps = as_int("max_steps", max_steps, minimum=1)
-    check_every = as_int("check_every", check_every, minimum=1)
-    n_tau = as_float("n_tau", n_tau, positive=True)
-    tau_rtol = as_float("tau_rtol", tau_rtol, positive=True)
-    if max_rhat is not None:
-        max_rhat = as_float("max_rhat", max_rhat)
-        if max_rhat <= 1:
-            raise ValueError(f"max_rhat must be > 1 (or None), got {max_rhat!r}")
-    if min_ess is not None:
-        min_ess = as_float("min_ess", min_ess, positive=True)
-    hdi_prob = as_float("hdi_prob", hdi_prob)
-    if not 0 < hdi_prob < 1:
-        raise ValueError(f"hdi_prob must be in (0, 1), got {hdi_prob!r}")
-    if seed is not None:
-        seed = as_int("seed", seed, minimum=0)
-    if excitation is None:
-        from .estimate import input_model
-
-        excitation = input_model(data)
-    lp = LogPosterior.from_data(data, model, priors=priors, constraints=constraints, eps=eps, sigma0=sigma0,
-                                excitation=excitation, z0=z0)
-    ndim = lp.ndim
-    if n_walkers < 2 * ndim:
-        raise ValueError(f"n_walkers must be at least 2 * ndim = {2 * ndim} for {ndim} sampled coordinates "
-                         f"({', '.join(lp.names)}), got {n_walkers}")
-    if moves is None:
-        moves = default_moves()
-    ss = np.random.SeedSequence(seed)
-    ss_start, ss_emcee, ss_pred = ss.spawn(3)
-
-    stored = _stored_problem(backend) if backend is not None else None
-    resumed = stored is not None
-    est = None
-    if resumed:
-        if sigma0 is None and eps is None:  # the floor the chain was run with
-            lp = _with_sigma0(lp, float(stored.get("sigma0", lp.sigma0)))
-        be, _ = _open_backend(backend, lp, n_walkers)
-        p0 = None
-        source = "backend"
+    model, data = get_model(model), as_dataset(data)
+    n_walkers, rule, hdi_prob, seed = _validate_options(
+        n_walkers, hdi_prob, seed, max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
+        max_rhat=max_rhat, min_ess=min_ess)
+    lp = _build_log_posterior(data, model, n_walkers, priors=priors, constraints=constraints, eps=eps,
+                              sigma0=sigma0, excitation=excitation, z0=z0)
+    moves = default_moves() if moves is None else moves
+    ss_start, ss_emcee, ss_pred = np.random.SeedSequence(seed).spawn(3)
+    default_floor = sigma0 is None and eps is None
+    stored = stored_problem(backend) if backend is not None else None
+    if stored is not None:
+        begun = _resume(lp, backend, stored, n_walkers, default_floor)
     else:
-        from .estimate import estimate
-
-        default_est = None
-        if start is None:
-            est = estimate(data, model=model, excitation=excitation, z0=z0, **dict(estimate_options or {}))
-            start = est
-            if not estimate_options:
-                default_est = est
-        elif hasattr(start, "params") and hasattr(start, "converged"):
-            est = start
-        if sigma0 is None and eps is None:
-            # The floor must depend on the data only, not on where the walkers start
-            # (otherwise posteriors from different starts differ in width): take the
-            # noise level at the default estimate; the start's only if that fit fails.
-            if default_est is None:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    default_est = estimate(data, model=model, excitation=excitation, z0=z0)
-            eps_ref = _eps_reference(lp, default_est)
-            if eps_ref is None:
-                eps_ref = _eps_reference(lp, start)
-            if eps_ref is not None:
-                lp = _with_sigma0(lp, default_sigma0(lp.z, eps_ref))
-        be = _open_backend(backend, lp, n_walkers)[0] if backend is not None else None
-        p0, source = initial_positions(lp, start, n_walkers, np.random.default_rng(ss_start))
-        if be is not None:
-            with be.open("a") as f:
-                f[HDF5_GROUP].attrs["bayes_bw_start"] = p0
-                f[HDF5_GROUP].attrs["bayes_bw_start_source"] = source
-
-    # emcee copies numpy's global random state when the sampler is built.
-    saved = np.random.get_state()  # noqa: NPY002 -- emcee reads the legacy global generator
-    try:
-        np.random.seed(ss_emcee.generate_state(1, dtype=np.uint32)[0])  # noqa: NPY002
-        sampler = emcee.EnsembleSampler(n_walkers, ndim, lp, moves=moves, vectorize=True, backend=be)
-    finally:
-        np.random.set_state(saved)  # noqa: NPY002
-
-    it = int(sampler.iteration)
-    if resumed:
-        state = sampler.get_last_sample()
-        with be.open() as f:
-            start_pos = np.array(f[HDF5_GROUP].attrs["bayes_bw_start"])
-            source = str(f[HDF5_GROUP].attrs["bayes_bw_start_source"])
-    else:
-        state = emcee.State(p0)
-        start_pos = p0
-    # The checks happen at fixed multiples of ``check_every``; for a resumed
-    # chain the state of the last check is recomputed from the stored steps,
-    # so that both runs take the same decisions at the same iterations.
-    crit = dict(n_tau=n_tau, tau_rtol=tau_rtol, max_rhat=max_rhat, min_ess=min_ess)
-    tau_prev = None
-    history: list = []
-    done = False
-    last_check = (it // check_every) * check_every
-    if resumed and last_check >= check_every:
-        full = sampler.get_chain()
-        prev2 = last_check - check_every
-        tp2 = _tau(full[:prev2]) if prev2 >= check_every else None
-        done_at_last, tau_prev, _ = _check(full[:last_check], tp2, **crit,
-                                           log_prob=sampler.get_log_prob()[:last_check])
-        done = done_at_last and last_check == it
+        begun = _begin(lp, data, start, estimate_options=estimate_options, default_floor=default_floor,
+                       backend=backend, n_walkers=n_walkers, seed_seq=ss_start)
+    lp = begun.lp
+    sampler = seeded_ensemble(n_walkers, lp, moves, ss_emcee, backend=begun.backend)
+    state, start_pos, source = _initial_state(sampler, begun)
+    done, tau_prev = rule.state_at(sampler.get_chain(), sampler.get_log_prob()) if begun.resumed else (False, None)
     setup_s = time.perf_counter() - t_setup
-    t0 = time.perf_counter()
-    bar = _progress_bar(progress, max_steps, it)
-    diag: dict = {}
-    interrupt = _DeferredInterrupt()
-    try:
-        interrupt.install()
-        while not done and it < max_steps:
-            target = min(max_steps, (it // check_every + 1) * check_every)
-            for new_state in sampler.sample(state, iterations=target - it, progress=False,
-                                            skip_initial_state_check=it > 0):
-                state = new_state
-                if bar is not None:
-                    bar.update(1)
-                if interrupt.requested:
-                    raise KeyboardInterrupt
-            it = target
-            if it % check_every == 0:
-                done, tau_now, diag = _check(sampler.get_chain(), tau_prev, **crit, log_prob=sampler.get_log_prob())
-                history.append((it, tau_now))
-                if bar is not None:
-                    bar.set_postfix_str(f"tau={np.max(tau_now):.1f} ({it / np.max(tau_now):.0f} tau)")
-                tau_prev = tau_now
-    finally:
-        interrupt.restore()
-        if be is not None:
-            be.flush()
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - t0
-
-    chain = sampler.get_chain()
-    log_prob = sampler.get_log_prob()
-    n_steps = chain.shape[0]
-    tau_all = _tau(chain)
-    burn, tau, thin = _kept_part(chain, tau_all, _arrival(log_prob))
-    converged = bool(done)
-    extra = []
-    if max_rhat is not None:
-        extra.append(f"R-hat <= {max_rhat:g}")
-    if min_ess is not None:
-        extra.append(f"ESS bulk >= {min_ess:g}")
-    rule = (f"> {n_tau:g} tau, tau settled to {tau_rtol:.0%}, every walker in the bulk by half way"
-            + "".join(", " + e for e in extra))
-    late = _late_walkers(log_prob)
-    if converged:
-        message = (f"converged: {n_steps} steps = {n_steps / np.max(tau_all):.0f} tau "
-                   f"(tau = {np.max(tau_all):.1f}); {rule}")
-    else:
-        message = (f"not converged within max_steps={max_steps}: {n_steps} steps = "
-                   f"{n_steps / np.max(tau_all):.1f} tau (tau = {np.max(tau_all):.1f}); the rule is {rule}; "
-                   + (f"walker(s) {', '.join(map(str, late))} did not reach the bulk of the posterior by half way "
-                      "(another mode, or a start far out); " if late else "")
-                   + "increase max_steps")
+    log = run_until_rule(sampler, state, rule, done=done, tau_prev=tau_prev, progress=progress,
+                         backend=begun.backend)
+    kept = kept_draws(sampler)
+    message = rule.message(log.done, kept.n_steps, kept.tau_all, late_walkers(kept.log_prob))
+    if not log.done:
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
-
-    kept = chain[burn::thin]  # (D, W, ndim)
-    draws = np.transpose(kept, (1, 0, 2))
-    lp_draws = log_prob[burn::thin].T
-    acc_step = _step_acceptance(chain, start_pos).astype(float)
-    idx = np.arange(burn, n_steps, thin)
-    lo_idx = np.maximum(idx - thin + 1, 0)
-    csum = np.concatenate([np.zeros((1, n_walkers)), np.cumsum(acc_step, axis=0)])
-    acc_draws = ((csum[idx + 1] - csum[lo_idx]) / (idx + 1 - lo_idx)[:, None]).T
-    flat = draws.reshape(-1, ndim)
-    ll = None
-    if log_likelihood:
-        ll = lp.log_likelihood_pointwise(flat).reshape(n_walkers, -1, lp.n_samples)
-    pp = None
-    if posterior_predictive:
-        pp = lp.predictive(flat, np.random.default_rng(ss_pred)).reshape(n_walkers, -1, lp.n_samples)
-    from . import __version__
-
-    attrs = {
-        "bayes_bw_version": __version__,
-        "model": model.name,
-        "names": list(lp.names),
-        "tau": tau,
-        "burn": burn,
-        "thin": thin,
-        "n_steps": n_steps,
-        "n_walkers": n_walkers,
-        "acceptance": sampler.acceptance_fraction,
-        "converged": converged,
-        "message": message,
-        "wall_s": wall,
-        "setup_s": setup_s,
-        "sigma0": lp.sigma0,
-        "z0": lp.z0,
-        "eps_fixed": lp.prior.eps_fixed,
-        "prior": lp.prior.to_dict(),
-        "input_model": lp.excitation.info,
-        "start": source,
-        "seed": seed,
-        "moves": [f"{type(m).__name__}:{w:g}" for m, w in _moves_with_weights(moves)],
-        "hdi_prob": hdi_prob,
-        "data_name": data.name,
-    }
-    idata = _arviz.build_inference_data(
-        names=lp.names, draws=draws, log_prob=lp_draws, acceptance=acc_draws, z_obs=lp.z, t=data.t, x=data.x,
-        x_model=lp.excitation.x, log_likelihood=ll, posterior_predictive=pp, attrs=attrs,
-    )
-    return PosteriorResult(
-        idata=idata, names=tuple(lp.names), model=model, log_posterior=lp, chain=chain, log_prob=log_prob,
-        tau=tau, burn=burn, thin=thin, n_steps=n_steps, n_walkers=n_walkers,
-        acceptance=np.asarray(sampler.acceptance_fraction, dtype=float), converged=converged, message=message,
-        wall_s=wall, start=np.asarray(start_pos), start_source=source, estimate=est, tau_history=history,
-        seed=seed, data=data, resumed=resumed,
-    )
-
-
-def _moves_with_weights(moves):
-    if isinstance(moves, emcee.moves.Move):
-        return [(moves, 1.0)]
-    out = []
-    for m in moves:
-        if isinstance(m, tuple):
-            out.append((m[0], float(m[1])))
-        else:
-            out.append((m, 1.0))
-    return out
+    attrs = _run_attrs(lp, data, kept, sampler, converged=log.done, message=message, log=log, setup_s=setup_s,
+                       source=source, seed=seed, moves=moves, hdi_prob=hdi_prob)
+    return _build_result(lp, data, begun, sampler, kept, log, start_pos=start_pos, source=source, message=message,
+                         seed=seed, pred_seq=ss_pred, log_likelihood=log_likelihood,
+                         posterior_predictive=posterior_predictive, attrs=attrs)

@@ -33,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from . import _arviz
 from ._validation import as_float, as_int
 from .data import Dataset
+from .diagnostics import across_start_rhat
 from .estimate import estimate, input_model, start_pairs
 from .exceptions import ConvergenceWarning
 from .likelihood import default_sigma0
@@ -51,38 +51,6 @@ MODES: dict[str, dict[str, Any]] = {
 
 #: Credible mass of the intervals compared across starts.
 HDI_PROB = 0.9
-
-
-def across_start_rhat(chains: list[np.ndarray]) -> np.ndarray:
-    """Rank-normalised split R-hat with each start's draws as one chain.
-
-    Parameters
-    ----------
-    chains : list of ndarray, each of shape (n_walkers, n_draws, ndim)
-        The kept draws of each start's posterior (walkers as chains, as in
-        :attr:`bayes_bw.sampler.PosteriorResult.draws`).
-
-    Returns
-    -------
-    ndarray, shape (ndim,)
-
-    Notes
-    -----
-    Within a start, the draws are ordered by step (all walkers of the first
-    kept step, then of the next, ...), so the two halves of the split R-hat
-    are the early and the late half of that start's run. Every start is cut
-    to the shortest one. R-hat near 1 says the starts sampled one
-    distribution; a start stuck in another mode raises it.
-    """
-    if len(chains) < 2:
-        raise ValueError(f"across-start R-hat needs at least 2 starts, got {len(chains)}")
-    seqs = [np.transpose(np.asarray(c, dtype=float), (1, 0, 2)).reshape(-1, c.shape[-1]) for c in chains]
-    n = min(s.shape[0] for s in seqs)
-    if n < 4:
-        raise ValueError(f"across-start R-hat needs at least 4 draws per start, got {n}")
-    stacked = np.stack([s[:n] for s in seqs])  # (n_starts, n, ndim)
-    _, rh = _arviz.ess_rhat(stacked)
-    return rh
 
 
 def _agreement(summaries: list, names, chains: list, converged: list) -> dict[str, Any]:
@@ -343,16 +311,40 @@ def initial_m_sensitivity(data: Dataset, model="present", grid=None, *, m0_extra
     >>> len(res.table()), res.failed_starts("paper")
     (2, [])
     """
-    from .sampler import sample
-
     t_start = time.perf_counter()
     model = get_model(model)
     pairs = _parse_grid(grid, m0_extra)
     seed = as_int("seed", seed, minimum=0)
+    posterior_from = _check_posterior_from(posterior_from)
+    kw = _sample_options(sample_kwargs)
+    if not isinstance(data, Dataset):
+        raise TypeError(f"data must be a bayes_bw.Dataset, got {type(data).__name__}")
+    exc = input_model(data)
+    estimates = _estimates(data, model, pairs, exc)
+    if posterior_from and kw.get("sigma0") is None and kw.get("eps") is None:
+        kw = _with_shared_floor(kw, data, estimates["refined"])
+    posteriors, summaries = _posteriors(data, model, estimates, posterior_from, exc, kw, seed)
+    names = next((p[0].names for p in posteriors.values() if p), tuple(model.param_names))
+    agreement = {mode: _agreement(summaries[mode], names, [p.draws for p in posteriors[mode]],
+                                  [p.converged for p in posteriors[mode]])
+                 for mode in posterior_from}
+    return SensitivityResult(
+        grid=pairs, estimates=estimates, posteriors=posteriors, summaries=summaries, agreement=agreement,
+        names=tuple(names), param_names=tuple(model.param_names), truth=_truth(data, model), data_name=data.name,
+        seconds=time.perf_counter() - t_start, sample_kwargs=dict(kw),
+    )
+
+
+def _check_posterior_from(posterior_from) -> tuple:
     posterior_from = tuple(posterior_from)
     bad = [m for m in posterior_from if m not in MODES]
     if bad:
         raise ValueError(f"posterior_from must hold modes from {', '.join(map(repr, MODES))}, got {bad!r}")
+    return posterior_from
+
+
+def _sample_options(sample_kwargs) -> dict:
+    """Keyword arguments of every posterior: quiet, no pointwise log-likelihood, the caller's."""
     kw = {"progress": False, "log_likelihood": False}
     if sample_kwargs is not None:
         if not isinstance(sample_kwargs, Mapping):
@@ -361,30 +353,43 @@ def initial_m_sensitivity(data: Dataset, model="present", grid=None, *, m0_extra
         if reserved:
             raise ValueError(f"sample_kwargs must not set {', '.join(sorted(reserved))} (set per start here)")
         kw.update(sample_kwargs)
-    if not isinstance(data, Dataset):
-        raise TypeError(f"data must be a bayes_bw.Dataset, got {type(data).__name__}")
-    exc = input_model(data)
+    return kw
 
+
+def _estimates(data: Dataset, model, pairs: list, exc) -> dict[str, list]:
+    """``mode -> [estimate from each start]`` (their convergence warnings silenced: failures are the point)."""
     estimates: dict[str, list] = {m: [] for m in MODES}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         for m0, n0 in pairs:
             for mode, opts in MODES.items():
                 estimates[mode].append(estimate(data, model, m0=m0, n0=n0, excitation=exc, **opts))
+    return estimates
 
-    # One variance floor for every start: sample() derives its default sigma0
-    # from the noise level at the start's centre, so posteriors started from
-    # different estimates would otherwise target different distributions (a
-    # paper-mode estimate with E_z = 2.7 % at 1 % noise gives a floor 2.7 times
-    # that of the refined estimate). The floor is the default one at the median
-    # noise level of the converged refined estimates (stage-3 relative rms).
-    if posterior_from and kw.get("sigma0") is None and kw.get("eps") is None:
-        refs = [r.sigma for r in estimates["refined"] if r.converged and r.sigma is not None]
-        if refs:
-            kw["sigma0"] = default_sigma0(data.z, float(np.median(refs)))
+
+def _with_shared_floor(kw: dict, data: Dataset, refined: list) -> dict:
+    """One variance floor for every start.
+
+    sample() derives its default sigma0 from the noise level at the start's
+    centre, so posteriors started from different estimates would otherwise
+    target different distributions (a paper-mode estimate with E_z = 2.7 % at
+    1 % noise gives a floor 2.7 times that of the refined estimate). The floor
+    is the default one at the median noise level of the converged refined
+    estimates (stage-3 relative rms).
+    """
+    refs = [r.sigma for r in refined if r.converged and r.sigma is not None]
+    if refs:
+        kw = dict(kw, sigma0=default_sigma0(data.z, float(np.median(refs))))
+    return kw
+
+
+def _posteriors(data: Dataset, model, estimates: dict, posterior_from: tuple, exc, kw: dict,
+                seed: int) -> tuple[dict, dict]:
+    """``(mode -> [posterior per start], mode -> [its summary])``, each start with its own seed."""
+    from .sampler import sample
+
     posteriors: dict[str, list] = {m: [] for m in MODES}
     summaries: dict[str, list] = {m: [] for m in MODES}
-    names: tuple = ()
     offsets = {"paper": 0, "refined": 1000}
     for mode in posterior_from:
         for i, est in enumerate(estimates[mode]):
@@ -393,23 +398,17 @@ def initial_m_sensitivity(data: Dataset, model="present", grid=None, *, m0_extra
                 post = sample(data, model, start=est, seed=seed + offsets[mode] + i, excitation=exc, **kw)
             posteriors[mode].append(post)
             summaries[mode].append(post.summary(HDI_PROB))
-            names = post.names
-    if not names:
-        names = tuple(model.param_names)
-    agreement = {mode: _agreement(summaries[mode], names, [p.draws for p in posteriors[mode]],
-                                  [p.converged for p in posteriors[mode]])
-                 for mode in posterior_from}
+    return posteriors, summaries
 
-    truth = None
-    if data.truth and data.truth.get("model") == model.name:
-        truth = {k: float(v) for k, v in data.truth["params"].items()}
-        if data.truth.get("eps") is not None:
-            truth["eps"] = float(data.truth["eps"])
-    return SensitivityResult(
-        grid=pairs, estimates=estimates, posteriors=posteriors, summaries=summaries, agreement=agreement,
-        names=tuple(names), param_names=tuple(model.param_names), truth=truth, data_name=data.name,
-        seconds=time.perf_counter() - t_start, sample_kwargs=dict(kw),
-    )
+
+def _truth(data: Dataset, model) -> dict | None:
+    """True values (with eps) of a synthetic record of this model."""
+    if not (data.truth and data.truth.get("model") == model.name):
+        return None
+    truth = {k: float(v) for k, v in data.truth["params"].items()}
+    if data.truth.get("eps") is not None:
+        truth["eps"] = float(data.truth["eps"])
+    return truth
 
 
 def sensitivity_plot(result: SensitivityResult, path=None):

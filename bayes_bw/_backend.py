@@ -1,0 +1,169 @@
+"""The sampler's HDF5 backend: buffered writes, the problem fingerprint, resuming.
+
+A chain is stored in emcee's ``HDFBackend`` format in group :data:`HDF5_GROUP`
+with three attributes of bayes_bw's: ``bayes_bw_problem`` (the JSON
+fingerprint of the problem, :func:`problem_fingerprint`: a chain is resumed
+only by the same problem), ``bayes_bw_start`` and ``bayes_bw_start_source``
+(the walkers' initial positions and where they came from).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import emcee
+import numpy as np
+
+__all__ = ["HDF5_GROUP", "BufferedHDFBackend", "problem_fingerprint", "stored_problem", "open_backend",
+           "record_start", "read_start"]
+
+#: Name of the group emcee's HDF5 backend writes to.
+HDF5_GROUP = "bayes_bw"
+
+
+class BufferedHDFBackend(emcee.backends.HDFBackend):
+    """emcee's ``HDFBackend``, writing the steps in batches.
+
+    emcee's backend opens the file and rewrites the random state at every step,
+    which costs about 4 ms per step on this kind of machine -- more than a
+    compiled step of the canonical case. This subclass keeps the steps in
+    memory and writes ``flush_every`` of them (with the random state after the
+    last one) in one go, and before anything reads the file. The file always
+    holds a consistent chain; :func:`bayes_bw.sampler.sample` flushes at every
+    convergence check, on Ctrl-C and on any error, so an interrupted run loses
+    no completed step (only a hard kill loses the steps since the last flush).
+    The file format is emcee's: ``emcee.backends.HDFBackend(path, name="bayes_bw")``
+    reads it.
+    """
+
+    def __init__(self, filename, name: str = HDF5_GROUP, flush_every: int = 100, **kwargs):
+        super().__init__(filename, name=name, **kwargs)
+        self.flush_every = int(flush_every)
+        self._buffer: list = []
+
+    def save_step(self, state, accepted):
+        if state.blobs is not None:
+            raise ValueError("BufferedHDFBackend does not store blobs")
+        self._buffer.append((np.array(state.coords, dtype=float), np.array(state.log_prob, dtype=float),
+                             np.array(accepted, dtype=bool), state.random_state))
+        if len(self._buffer) >= self.flush_every:
+            self.flush()
+
+    def flush(self):
+        """Write the buffered steps."""
+        if not self._buffer:
+            return
+        buf, self._buffer = self._buffer, []
+        n = len(buf)
+        with self.open("a") as f:
+            g = f[self.name]
+            it = int(g.attrs["iteration"])
+            if g["chain"].shape[0] < it + n:
+                g["chain"].resize(it + n, axis=0)
+                g["log_prob"].resize(it + n, axis=0)
+            g["chain"][it : it + n] = np.stack([b[0] for b in buf])
+            g["log_prob"][it : it + n] = np.stack([b[1] for b in buf])
+            g["accepted"][:] += np.sum([b[2] for b in buf], axis=0)
+            for i, v in enumerate(buf[-1][3]):
+                g.attrs[f"random_state_{i}"] = v
+            g.attrs["iteration"] = it + n
+
+    def reset(self, nwalkers, ndim):
+        self._buffer = []
+        super().reset(nwalkers, ndim)
+
+    def grow(self, ngrow, blobs):
+        self.flush()
+        super().grow(ngrow, blobs)
+
+    def get_value(self, name, flat=False, thin=1, discard=0):
+        self.flush()
+        return super().get_value(name, flat=flat, thin=thin, discard=discard)
+
+    @property
+    def iteration(self):
+        return super().iteration + len(self._buffer)
+
+    @property
+    def accepted(self):
+        self.flush()
+        return super().accepted
+
+    @property
+    def random_state(self):
+        self.flush()
+        return super().random_state
+
+
+def problem_fingerprint(lp, n_walkers: int) -> dict:
+    """The stored identity of a chain: the likelihood's :meth:`~bayes_bw.likelihood.Likelihood.fingerprint`
+    and the ensemble size."""
+    fp = lp.fingerprint()
+    out = {k: fp[k] for k in ("model", "names") if k in fp}
+    out["n_walkers"] = int(n_walkers)
+    out.update(fp)
+    return out
+
+
+def check_backend_path(path) -> Path:
+    path = Path(path)
+    if path.suffix.lower() not in (".h5", ".hdf5"):
+        raise ValueError(f"backend must be an HDF5 file ending in .h5 or .hdf5, got {str(path)!r}")
+    return path
+
+
+def stored_problem(path) -> dict | None:
+    """The problem description of a chain stored at ``path``, or None (no file, or no step yet)."""
+    path = check_backend_path(path)
+    if not path.is_file():
+        return None
+    backend = emcee.backends.HDFBackend(str(path), name=HDF5_GROUP, read_only=True)
+    try:
+        if not backend.initialized or backend.iteration == 0:
+            return None
+        with backend.open() as f:
+            stored = f[HDF5_GROUP].attrs.get("bayes_bw_problem")
+    except (OSError, KeyError):
+        raise ValueError(f"backend {str(path)!r} is not an HDF5 chain written by bayes_bw; delete it or choose "
+                         "another file") from None
+    return json.loads(stored) if stored is not None else {}
+
+
+def open_backend(path, lp, n_walkers: int):
+    """A :class:`BufferedHDFBackend` at ``path``; returns ``(backend, resumed)``.
+
+    A file holding steps of the same problem is resumed; of another problem,
+    a ``ValueError`` naming what differs; otherwise the file is reset and the
+    problem's fingerprint written.
+    """
+    path = check_backend_path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    backend = BufferedHDFBackend(str(path), name=HDF5_GROUP)
+    fp = problem_fingerprint(lp, n_walkers)
+    if path.is_file() and backend.initialized and backend.iteration > 0:
+        with backend.open() as f:
+            stored = f[HDF5_GROUP].attrs.get("bayes_bw_problem")
+        stored = json.loads(stored) if stored is not None else None
+        if stored != fp:
+            what = "unknown" if stored is None else ", ".join(k for k in fp if stored.get(k) != fp[k])
+            raise ValueError(f"backend {str(path)!r} holds a chain of a different problem (differs in: {what}); "
+                             "delete it or choose another file")
+        return backend, True
+    backend.reset(n_walkers, lp.ndim)
+    with backend.open("a") as f:
+        f[HDF5_GROUP].attrs["bayes_bw_problem"] = json.dumps(fp)
+    return backend, False
+
+
+def record_start(backend, positions: np.ndarray, source: str) -> None:
+    """Store the walkers' initial positions with the chain (the first step's predecessor)."""
+    with backend.open("a") as f:
+        f[HDF5_GROUP].attrs["bayes_bw_start"] = positions
+        f[HDF5_GROUP].attrs["bayes_bw_start_source"] = source
+
+
+def read_start(backend) -> tuple[np.ndarray, str]:
+    """``(positions, source)`` stored by :func:`record_start`."""
+    with backend.open() as f:
+        return np.array(f[HDF5_GROUP].attrs["bayes_bw_start"]), str(f[HDF5_GROUP].attrs["bayes_bw_start_source"])

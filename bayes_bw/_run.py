@@ -1,0 +1,189 @@
+"""Running emcee until the stopping rule: the steps :func:`bayes_bw.sampler.sample` and
+:func:`bayes_bw.joint.sample_joint` share.
+
+* :func:`seeded_ensemble`: emcee 3.1 copies its random state from numpy's
+  *global* generator when the sampler is built (and silently ignores a later
+  assignment), so the global generator is seeded just before construction and
+  the caller's global state restored afterwards.
+* :func:`run_until_rule`: steps to the next check, checks, repeats; Ctrl-C is
+  deferred to a step boundary (:class:`DeferredInterrupt`) and a backend is
+  flushed on the way out.
+* :func:`kept_draws`: burn-in and thinning of the finished chain
+  (:func:`bayes_bw.diagnostics.kept_part`) and the draws in arviz's layout.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import emcee
+import numpy as np
+
+from .diagnostics import StoppingRule, arrival, integrated_time, kept_part, step_acceptance
+
+__all__ = ["default_moves", "moves_with_weights", "seeded_ensemble", "DeferredInterrupt", "progress_bar",
+           "RunLog", "run_until_rule", "KeptDraws", "kept_draws"]
+
+
+def default_moves():
+    """The move mixture chosen by measurement (see the notes of :mod:`bayes_bw.sampler`)."""
+    return [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+
+
+def moves_with_weights(moves) -> list[tuple]:
+    """``[(move, weight), ...]`` of emcee's ``moves`` argument."""
+    if isinstance(moves, emcee.moves.Move):
+        return [(moves, 1.0)]
+    out = []
+    for m in moves:
+        if isinstance(m, tuple):
+            out.append((m[0], float(m[1])))
+        else:
+            out.append((m, 1.0))
+    return out
+
+
+def seeded_ensemble(n_walkers: int, log_density, moves, seed_seq: np.random.SeedSequence,
+                    backend=None) -> emcee.EnsembleSampler:
+    """An ``EnsembleSampler`` (vectorized) whose random state comes from ``seed_seq``."""
+    saved = np.random.get_state()  # noqa: NPY002 -- emcee reads the legacy global generator
+    try:
+        np.random.seed(seed_seq.generate_state(1, dtype=np.uint32)[0])  # noqa: NPY002
+        return emcee.EnsembleSampler(n_walkers, log_density.ndim, log_density, moves=moves, vectorize=True,
+                                     backend=backend)
+    finally:
+        np.random.set_state(saved)  # noqa: NPY002
+
+
+class DeferredInterrupt:
+    """Turn the first Ctrl-C (SIGINT) into a flag checked after every step.
+
+    The step in progress is completed (and saved by a backend) and the run
+    then raises ``KeyboardInterrupt`` at a step boundary, instead of inside
+    the likelihood (where emcee would print the whole ensemble). A second
+    Ctrl-C interrupts at once. Only installed in the main thread.
+    """
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def install(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+
+    def restore(self):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
+
+
+def progress_bar(progress, total: int, initial: int):
+    """A tqdm bar (None when off; ``progress=None``: on when stderr is a terminal)."""
+    if progress is None:
+        progress = bool(getattr(sys.stderr, "isatty", lambda: False)())
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, desc="sampling", unit="step", dynamic_ncols=True, leave=True)
+
+
+@dataclass
+class RunLog:
+    """What :func:`run_until_rule` did: the rule met, ``(iteration, tau)`` at every check, seconds."""
+
+    done: bool
+    history: list = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def run_until_rule(sampler: emcee.EnsembleSampler, state, rule: StoppingRule, *, done: bool = False,
+                   tau_prev=None, progress=False, backend=None) -> RunLog:
+    """Step ``sampler`` from ``state`` until ``rule`` is met or ``max_steps`` reached.
+
+    ``done`` and ``tau_prev`` are the state of the last check of a resumed
+    chain (:meth:`~bayes_bw.diagnostics.StoppingRule.state_at`).
+    """
+    it = int(sampler.iteration)
+    log = RunLog(done=done)
+    t0 = time.perf_counter()
+    bar = progress_bar(progress, rule.max_steps, it)
+    interrupt = DeferredInterrupt()
+    try:
+        interrupt.install()
+        while not log.done and it < rule.max_steps:
+            target = rule.next_check(it)
+            for new_state in sampler.sample(state, iterations=target - it, progress=False,
+                                            skip_initial_state_check=it > 0):
+                state = new_state
+                if bar is not None:
+                    bar.update(1)
+                if interrupt.requested:
+                    raise KeyboardInterrupt
+            it = target
+            if it % rule.check_every == 0:
+                log.done, tau_now, _ = rule.check(sampler.get_chain(), tau_prev, log_prob=sampler.get_log_prob())
+                log.history.append((it, tau_now))
+                if bar is not None:
+                    bar.set_postfix_str(f"tau={np.max(tau_now):.1f} ({it / np.max(tau_now):.0f} tau)")
+                tau_prev = tau_now
+    finally:
+        interrupt.restore()
+        if backend is not None:
+            backend.flush()
+        if bar is not None:
+            bar.close()
+    log.wall_s = time.perf_counter() - t0
+    return log
+
+
+@dataclass
+class KeptDraws:
+    """The finished chain and its kept part (burn-in removed, thinned), walkers first."""
+
+    chain: np.ndarray  # (n_steps, n_walkers, ndim), every step
+    log_prob: np.ndarray  # (n_steps, n_walkers)
+    tau_all: np.ndarray  # tau of the whole chain
+    tau: np.ndarray  # tau of the kept part
+    burn: int
+    thin: int
+    draws: np.ndarray  # (n_walkers, n_draws, ndim)
+    lp_draws: np.ndarray  # (n_walkers, n_draws)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.chain.shape[0])
+
+    @property
+    def flat(self) -> np.ndarray:
+        """Kept draws of every walker, shape (n_walkers * n_draws, ndim)."""
+        return self.draws.reshape(-1, self.draws.shape[-1])
+
+    def acceptance(self, start: np.ndarray) -> np.ndarray:
+        """Per walker and kept draw, the fraction of accepted proposals since the previous kept draw."""
+        acc_step = step_acceptance(self.chain, start).astype(float)
+        n_walkers = self.chain.shape[1]
+        idx = np.arange(self.burn, self.n_steps, self.thin)
+        lo_idx = np.maximum(idx - self.thin + 1, 0)
+        csum = np.concatenate([np.zeros((1, n_walkers)), np.cumsum(acc_step, axis=0)])
+        return ((csum[idx + 1] - csum[lo_idx]) / (idx + 1 - lo_idx)[:, None]).T
+
+
+def kept_draws(sampler: emcee.EnsembleSampler) -> KeptDraws:
+    """Burn-in and thinning of the sampler's chain (:func:`~bayes_bw.diagnostics.kept_part`)."""
+    chain = sampler.get_chain()
+    log_prob = sampler.get_log_prob()
+    tau_all = integrated_time(chain)
+    burn, tau, thin = kept_part(chain, tau_all, arrival(log_prob))
+    return KeptDraws(chain=chain, log_prob=log_prob, tau_all=tau_all, tau=tau, burn=burn, thin=thin,
+                     draws=np.transpose(chain[burn::thin], (1, 0, 2)), lp_draws=log_prob[burn::thin].T)

@@ -1,0 +1,31 @@
+"""Likelihoods, noise models and priors: the log-posterior the sampler explores.
+
+* :mod:`~bayes_bw.likelihood.base`: the interface every likelihood implements
+  (:class:`Likelihood`: ``log_likelihood``, ``pointwise``, ``simulate``,
+  ``predictive``, ``describe``, ``fingerprint``), the vectorized call emcee
+  makes (:class:`LogDensity`), and the priors (:class:`Prior`,
+  :class:`BoundedPrior`, :data:`CONSTRAINTS`);
+* :mod:`~bayes_bw.likelihood.noise`: the noise models (Eq. 15 with a variance
+  floor, :class:`Eq15Noise`) and the default floor :func:`default_sigma0`;
+* :mod:`~bayes_bw.likelihood.conditional`: the likelihood conditioned on the
+  input model built from the measured x (:class:`LogPosterior`).
+"""
+
+from .base import CONSTRAINTS, BoundedPrior, Likelihood, LogDensity, Prior, as_dataset
+from .conditional import LogPosterior
+from .noise import DEFAULT_EPS_BOUNDS, SIGMA0_NOISE_REL, SIGMA0_REL, Eq15Noise, default_sigma0
+
+__all__ = [
+    "BoundedPrior",
+    "Prior",
+    "LogPosterior",
+    "Likelihood",
+    "LogDensity",
+    "Eq15Noise",
+    "CONSTRAINTS",
+    "DEFAULT_EPS_BOUNDS",
+    "SIGMA0_REL",
+    "SIGMA0_NOISE_REL",
+    "default_sigma0",
+    "as_dataset",
+]

@@ -1,0 +1,253 @@
+"""The likelihood conditioned on the input model: the log-posterior the sampler explores.
+
+Given the simulated restoring force ``z_k(theta)`` of a model driven by an
+input model built once from the data, each measured sample is Gaussian with
+the variance of the Eq. 15 noise model with its floor
+(:class:`~bayes_bw.likelihood.noise.Eq15Noise`), independently over ``k``.
+
+Input noise
+-----------
+Eq. 15 perturbs the displacement as well, ``x~_k = x_k + eps |x_k| n1_k``, and
+the simulation needs the input *velocity* between samples. This likelihood
+conditions on an input model built once from the data,
+:meth:`bayes_bw.data.Dataset.excitation`: a Fourier series at the fundamental
+for a periodic record (the fundamental from the JSON sidecar, or detected from
+x when the record passes the periodicity check -- so the CSV alone is enough),
+a smoothing spline chosen by generalised cross-validation otherwise, and a
+measured ``xdot`` column as is. The error of that input model is not
+propagated: on the canonical case at 5 % noise (one Fourier harmonic, chosen by
+the BIC of :func:`bayes_bw.excitation.select_harmonics`) it changes the simulated z at
+the truth by 0.08--0.48 % of the rms of z (six seeds), against an output noise
+of 5 % of |z|, and by 0.04--0.37 % next to the zero crossings of z, where
+``sigma0`` covers it.
+
+Parameters and support
+----------------------
+The sampled vector is the model's parameters in the paper's order followed by
+``eps`` unless ``eps`` is fixed. Each parameter has an independent bounded
+prior (:class:`~bayes_bw.likelihood.base.BoundedPrior`: uniform by default,
+log-uniform on request); ``eps`` has a log-uniform (scale-invariant, Jeffreys)
+prior on ``DEFAULT_EPS_BOUNDS``. Optional physical constraints cut the support
+(by default ``alpha > 0`` and ``beta + gamma > 0``, which keep the Bouc--Wen
+loop bounded on loading). Outside the support, or where the simulation blows
+up, the log-posterior is ``-inf`` -- never NaN, which emcee rejects.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping
+
+import numpy as np
+
+from .._validation import as_float
+from ..excitation import Excitation
+from ..models import get_model
+from .base import Likelihood, Prior, as_dataset
+from .noise import Eq15Noise, default_sigma0
+
+__all__ = ["LogPosterior"]
+
+#: Rows simulated per call when computing pointwise values for many draws.
+_BATCH = 512
+
+
+class LogPosterior(Likelihood):
+    """Vectorized, picklable log-posterior of Eq. 15 for emcee (``vectorize=True``).
+
+    The likelihood conditioned on the input model (``name = "conditional"``).
+
+    Parameters
+    ----------
+    model : HysteresisModel or str
+    excitation : Excitation
+        The input model the simulation conditions on (see the module notes).
+    z : array_like, shape (N,)
+        Measured nonlinear restoring force at ``excitation.t``.
+    prior : Prior
+        Must be for the same model.
+    sigma0 : float
+        Variance floor (> 0), in the units of z.
+    z0 : float
+        Initial Bouc--Wen state.
+    substeps : int, optional
+        Runge--Kutta steps per sample interval (default from the excitation).
+
+    Notes
+    -----
+    For coordinates ``(theta, eps)`` (eps omitted when fixed):
+
+    .. math:: \\log p = \\log\\pi(\\theta, \\varepsilon) - \\frac12 \\sum_k \\Bigl[
+              \\log 2\\pi v_k + \\frac{(\\tilde z_k - z_k(\\theta))^2}{v_k}\\Bigr],
+              \\qquad v_k = \\max(\\varepsilon^2 z_k(\\theta)^2, \\sigma_0^2),
+
+    the Eq. 15 output model with the *simulated* ``z_k``. One call simulates
+    all in-support rows with one :meth:`~bayes_bw.models.HysteresisModel.simulate_batch`
+    call; rows outside the support are not simulated.
+
+    Examples
+    --------
+    >>> from bayes_bw import GeneralizedBoucWen, harmonic, synthetic, CANONICAL_TRUTH
+    >>> data = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=1)
+    >>> lp = LogPosterior.from_data(data)
+    >>> coords = np.array([[0.05, 0.6, 1.0, 0.8, 0.2, 3.0, 0.05]])
+    >>> bool(np.isfinite(lp(coords))[0])
+    True
+    """
+
+    name = "conditional"
+    #: The noise-variance model (recorded with a stored chain, so that a chain
+    #: of another likelihood is not resumed).
+    VARIANCE = Eq15Noise.VARIANCE
+
+    def __init__(self, model, excitation: Excitation, z, prior: Prior, *, sigma0: float,
+                 z0: float = 0.0, substeps: int | None = None):
+        self.model = get_model(model)
+        if not isinstance(excitation, Excitation):
+            raise TypeError(f"excitation must be an Excitation, got {type(excitation).__name__}")
+        if not isinstance(prior, Prior):
+            raise TypeError(f"prior must be a bayes_bw.likelihood.Prior, got {type(prior).__name__}")
+        if prior.model != self.model:
+            raise ValueError(f"prior is for model {prior.model.name!r}, not {self.model.name!r}")
+        z = np.asarray(z, dtype=float)
+        if z.shape != (excitation.n_samples,):
+            raise ValueError(f"z must have shape ({excitation.n_samples},) like the excitation, got {z.shape}")
+        if not np.all(np.isfinite(z)):
+            raise ValueError("z has non-finite values; remove or fill them before sampling")
+        self.noise = Eq15Noise(sigma0)
+        self.excitation = excitation
+        self.z = z
+        self.prior = prior
+        self.z0 = as_float("z0", z0)
+        self.substeps = substeps
+        self._k = len(prior.param_names)
+
+    @classmethod
+    def from_data(cls, data, model="present", *, priors: Mapping | None = None, constraints="physical",
+                  eps: float | None = None, sigma0: float | None = None, excitation: Excitation | None = None,
+                  z0: float = 0.0, substeps: int | None = None, eps_ref: float | None = None) -> LogPosterior:
+        """Build the log-posterior of a dataset with the default input model.
+
+        Parameters
+        ----------
+        data : Dataset or path
+        model, priors, constraints, eps
+            See :class:`~bayes_bw.likelihood.Prior`.
+        sigma0 : float, optional
+            Variance floor; default :func:`~bayes_bw.likelihood.default_sigma0`
+            (with ``eps_ref``, or the fixed ``eps``).
+        excitation : Excitation, optional
+            Input model; default ``data.excitation()``.
+        z0, substeps
+            See :class:`LogPosterior`.
+        eps_ref : float, optional
+            A rough noise level setting the default ``sigma0``.
+        """
+        data = as_dataset(data)
+        prior = Prior(model, priors=priors, constraints=constraints, eps=eps)
+        if excitation is None:
+            excitation = data.excitation()
+        elif not isinstance(excitation, Excitation):
+            raise TypeError(f"excitation must be an Excitation, got {type(excitation).__name__}")
+        if excitation.n_samples != data.n_samples:
+            raise ValueError(f"excitation has {excitation.n_samples} samples, data has {data.n_samples}")
+        if sigma0 is None:
+            sigma0 = default_sigma0(data.z, eps if eps is not None else eps_ref)
+        return cls(prior.model, excitation, data.z, prior, sigma0=sigma0, z0=z0, substeps=substeps)
+
+    def with_sigma0(self, sigma0: float) -> LogPosterior:
+        """The same log-posterior with another variance floor."""
+        return LogPosterior(self.model, self.excitation, self.z, self.prior, sigma0=sigma0, z0=self.z0,
+                            substeps=self.substeps)
+
+    @property
+    def sigma0(self) -> float:
+        """Variance floor of the noise model."""
+        return self.noise.sigma0
+
+    def split(self, coords) -> tuple[np.ndarray, np.ndarray]:
+        """``(thetas (W, k), eps (W,))`` from coordinates of shape (W, ndim)."""
+        coords = np.atleast_2d(np.asarray(coords, dtype=float))
+        th = coords[:, : self._k]
+        eps = np.full(coords.shape[0], self.prior.eps_fixed) if self.prior.eps_fixed is not None else coords[:, self._k]
+        return th, eps
+
+    # -- pieces -------------------------------------------------------------
+    def simulate(self, coords) -> np.ndarray:
+        """Simulated z of each row, shape (W, N); NaN rows where the state blows up.
+
+        ``coords`` may have ``ndim`` columns or only the model's ``k`` parameters.
+        """
+        th = np.atleast_2d(np.asarray(coords, dtype=float))[:, : self._k]
+        out = np.empty((th.shape[0], self.n_samples))
+        for lo in range(0, th.shape[0], _BATCH):
+            out[lo : lo + _BATCH] = self.model.simulate_batch(
+                th[lo : lo + _BATCH], self.excitation, z0=self.z0, substeps=self.substeps
+            )
+        return out
+
+    def variance(self, zsim, eps) -> np.ndarray:
+        """Noise variance of each sample, ``max((eps z_sim)^2, sigma0^2)``, shape (W, N).
+
+        ``zsim`` of shape (W, N) (or (N,)) and ``eps`` of shape (W,) (or a float).
+        """
+        return self.noise.variance(zsim, eps)
+
+    def pointwise(self, coords) -> np.ndarray:
+        """Log-likelihood of every sample, shape (W, N) (``-inf`` rows for blow-ups)."""
+        _, eps = self.split(coords)
+        return self.noise.log_density(self.z, self.simulate(coords), eps)
+
+    def predictive(self, coords, rng: np.random.Generator) -> np.ndarray:
+        """Posterior-predictive draws of the measured z (Eq. 15 noise plus floor), shape (W, N)."""
+        _, eps = self.split(coords)
+        return self.noise.draw(self.simulate(coords), eps, rng)
+
+    def _add_log_likelihood(self, lp, coords) -> np.ndarray:
+        # one compiled call for every in-support row (the sampler's hot path)
+        th, eps = self.split(coords)
+        zsim = self.model.simulate_batch(th, self.excitation, z0=self.z0, substeps=self.substeps)
+        return lp + np.sum(self.noise.log_density(self.z, zsim, eps), axis=1)
+
+    # -- what it is ---------------------------------------------------------
+    def describe(self) -> dict:
+        """``name``, ``formula`` (what the code computes), ``noise`` and the settings.
+
+        Examples
+        --------
+        >>> from bayes_bw import harmonic, synthetic, CANONICAL_TRUTH
+        >>> lp = LogPosterior.from_data(synthetic("present", CANONICAL_TRUTH, harmonic(), noise=0.05, seed=1))
+        >>> lp.describe()["formula"]
+        'z~_k ~ N(z_k(theta), max(eps^2 z_k^2, sigma0^2))'
+        """
+        eps = self.prior.eps_fixed
+        return {
+            "name": self.name,
+            "formula": self.noise.formula("z"),
+            "noise": self.noise.name,
+            "variance": self.noise.VARIANCE,
+            "sigma0": float(self.sigma0),
+            "eps": "sampled" if eps is None else float(eps),
+            "input": "conditioned on the input model built from the measured x (its error is not propagated)",
+            "input_model": str(self.excitation.info.get("method", self.excitation.kind)),
+            "z0": float(self.z0),
+            "model": self.model.name,
+        }
+
+    def fingerprint(self) -> dict:
+        """Data hash, model, coordinates, floor, variance model and prior (resume checks)."""
+        h = hashlib.sha256()
+        for arr in (self.excitation.t, self.excitation.x, self.excitation.xdot, self.z):
+            h.update(np.ascontiguousarray(arr, dtype=float).tobytes())
+        return {
+            "model": self.model.name,
+            "names": list(self.names),
+            "sigma0": float(self.sigma0),
+            "variance": self.VARIANCE,
+            "prior": self.prior.to_dict(),
+            "data_sha256": h.hexdigest(),
+        }
+
+    def __repr__(self) -> str:
+        return (f"LogPosterior(model={self.model.name!r}, n_samples={self.n_samples}, "
+                f"sigma0={self.sigma0:.3g}, {self.prior!r})")

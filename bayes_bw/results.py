@@ -1,0 +1,290 @@
+"""The results of the samplers: :class:`PosteriorResult` and the run directory it writes.
+
+:class:`PosteriorDraws` holds the accessors every posterior result shares
+(kept draws, flat samples, posterior mean, the arviz summary); the
+single-record result of :func:`bayes_bw.sampler.sample` and the joint result
+of :func:`bayes_bw.joint.sample_joint` both build on it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _arviz
+from ._io import write_text_atomic
+from ._validation import as_float
+from .data import Dataset
+from .likelihood import LogPosterior
+from .models import HysteresisModel, Parameters
+
+__all__ = ["PosteriorResult", "PosteriorDraws", "RUN_FILES", "HDI_PROB"]
+
+#: Default credible mass of the intervals of the summary.
+HDI_PROB = 0.9
+
+#: The files of a run directory (:meth:`PosteriorResult.save`, ``bayes-bw fit`` and ``report``).
+RUN_FILES = ("posterior.nc", "summary.json", "summary.csv", "estimate.json", "corner.png", "trace.png",
+             "loop.png", "report.html")
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+_write_text = write_text_atomic
+
+
+class PosteriorDraws:
+    """Accessors shared by the posterior results (needs ``idata``, ``names``, ``model``, ``tau``)."""
+
+    idata: Any
+    names: tuple
+    model: HysteresisModel
+    tau: np.ndarray
+
+    @property
+    def ndim(self) -> int:
+        return len(self.names)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return tuple(self.model.param_names)
+
+    @property
+    def draws(self) -> np.ndarray:
+        """Kept draws, shape (n_walkers, n_draws, ndim)."""
+        return _arviz.posterior_array(self.idata, self.names)
+
+    def flat_samples(self) -> np.ndarray:
+        """Kept draws of every walker, shape (n_walkers * n_draws, ndim)."""
+        d = self.draws
+        return d.reshape(-1, d.shape[-1])
+
+    def posterior_mean(self) -> Parameters:
+        """Posterior mean of the model parameters."""
+        return self.model.params(self.flat_samples()[:, : len(self.param_names)].mean(axis=0))
+
+    def summary(self, hdi_prob: float = HDI_PROB):
+        """arviz summary (pandas DataFrame indexed by coordinate name), with ``tau`` (steps).
+
+        Columns ``mean, sd, hdi_low, hdi_high`` (the ``hdi_prob`` highest
+        density interval), ``mcse_mean, mcse_sd, ess_bulk, ess_tail, r_hat``
+        (arviz, walkers as chains) and ``tau``.
+        """
+        df = _arviz.summary(self.idata, self.names, hdi_prob=hdi_prob)
+        df["tau"] = self.tau
+        return df
+
+
+@dataclass(eq=False)
+class PosteriorResult(PosteriorDraws):
+    """Result of :func:`bayes_bw.sampler.sample`.
+
+    Attributes
+    ----------
+    idata : arviz.InferenceData
+        ``posterior`` (burn-in removed, thinned; walkers as chains),
+        ``sample_stats`` (``lp``, ``acceptance_rate``), ``observed_data``
+        (``z``), ``constant_data`` (``t``, ``x``, ``x_model``),
+        ``log_likelihood`` (pointwise, on the kept draws) and, on request,
+        ``posterior_predictive``.
+    names : tuple of str
+        Sampled coordinates: the model's parameters, then ``eps`` unless fixed.
+    model : HysteresisModel
+    log_posterior : LogPosterior
+        The target, with the input model it conditioned on (a
+        :class:`~bayes_bw.likelihood.Likelihood`).
+    chain : ndarray, shape (n_steps, n_walkers, ndim)
+        Every step, burn-in included.
+    log_prob : ndarray, shape (n_steps, n_walkers)
+    tau : ndarray, shape (ndim,)
+        Integrated autocorrelation time (steps) of the kept part of the chain.
+    burn, thin : int
+        Steps dropped at the start; thinning of the rest.
+    n_steps, n_walkers : int
+    acceptance : ndarray, shape (n_walkers,)
+        Acceptance fraction of each walker over the whole run.
+    converged : bool
+        The stopping rule was met (chain longer than ``n_tau`` tau, tau settled).
+    message : str
+    wall_s : float
+        Wall time of the sampling, seconds (of this call, for a resumed run).
+    start : ndarray, shape (n_walkers, ndim)
+        Initial walker positions (of the first run of a resumed chain: the
+        first step's predecessor is not stored, so this is the state the run
+        began from).
+    start_source : str
+        ``"estimate"``, ``"point"``, ``"walkers"``, ``"prior"`` or ``"backend"``.
+    estimate : object or None
+        The two-stage estimate used for the start, when one was run.
+    tau_history : list of (int, ndarray)
+        ``(iteration, tau)`` at every check.
+    seed : int or None
+    data : Dataset or None
+    resumed : bool
+        The run continued a chain found in the HDF5 backend.
+    removed_stale : list of str
+        Files of an earlier run removed by the last :meth:`save`.
+    likelihood : str
+        Name of the likelihood sampled (:attr:`bayes_bw.likelihood.Likelihood.name`).
+    """
+
+    idata: Any
+    names: tuple
+    model: HysteresisModel
+    log_posterior: LogPosterior
+    chain: np.ndarray
+    log_prob: np.ndarray
+    tau: np.ndarray
+    burn: int
+    thin: int
+    n_steps: int
+    n_walkers: int
+    acceptance: np.ndarray
+    converged: bool
+    message: str
+    wall_s: float
+    start: np.ndarray
+    start_source: str
+    estimate: Any = None
+    tau_history: list = field(default_factory=list)
+    seed: int | None = None
+    data: Dataset | None = None
+    resumed: bool = False
+    removed_stale: list = field(default_factory=list)
+    likelihood: str = "conditional"
+
+    def summary(self, hdi_prob: float = HDI_PROB):
+        """Posterior summary, a pandas DataFrame indexed by coordinate name.
+
+        Columns ``mean, sd, hdi_low, hdi_high`` (the ``hdi_prob`` highest
+        density interval), ``mcse_mean, mcse_sd, ess_bulk, ess_tail, r_hat``
+        (arviz, walkers as chains), ``tau`` (steps) and ``acceptance`` (mean
+        acceptance fraction of the run, the same on every row).
+        """
+        hdi_prob = as_float("hdi_prob", hdi_prob)
+        if not 0 < hdi_prob < 1:
+            raise ValueError(f"hdi_prob must be in (0, 1), got {hdi_prob!r}")
+        df = super().summary(hdi_prob)
+        df["acceptance"] = float(np.mean(self.acceptance))
+        return df
+
+    def summary_dict(self, hdi_prob: float = HDI_PROB) -> dict:
+        """The summary as a JSON-serialisable dict (the CLI's ``summary.json``)."""
+        df = self.summary(hdi_prob)
+        keys = ("mean", "sd", "hdi_low", "hdi_high", "ess_bulk", "ess_tail", "r_hat", "mcse_mean", "tau")
+        params = {name: {k: float(df.loc[name, k]) for k in keys} for name in self.names}
+        return {
+            "model": self.model.name,
+            "params": params,
+            "hdi_prob": hdi_prob,
+            "tau": float(np.max(self.tau)),
+            "tau_per_param": {n: float(t) for n, t in zip(self.names, self.tau)},
+            "n_steps": int(self.n_steps),
+            "n_walkers": int(self.n_walkers),
+            "burn": int(self.burn),
+            "thin": int(self.thin),
+            "n_draws": int(self.draws.shape[0] * self.draws.shape[1]),
+            "acceptance": float(np.mean(self.acceptance)),
+            "converged": bool(self.converged),
+            "message": self.message,
+            "wall_s": float(self.wall_s),
+            "sigma0": float(self.log_posterior.sigma0),
+            "eps_fixed": self.log_posterior.prior.eps_fixed,
+            "start": self.start_source,
+            "seed": self.seed,
+            "input_model": dict(self.log_posterior.excitation.info),
+            "likelihood": self.likelihood,
+        }
+
+    def predictive(self, n_draws: int | None = 400, seed: int | None = 0, noise: bool = True) -> np.ndarray:
+        """Posterior-predictive z at the samples, shape (n_draws, N).
+
+        Uses the stored ``posterior_predictive`` group when present, else
+        simulates a seeded random subset of ``n_draws`` kept draws (all when
+        None). ``noise=False`` gives the noise-free model z of the draws.
+        """
+        stored = _arviz.group_array(self.idata, "posterior_predictive")
+        if noise and stored is not None:
+            arr = stored.reshape(-1, stored.shape[-1])
+            if n_draws is not None and n_draws < arr.shape[0]:
+                arr = arr[np.random.default_rng(seed).choice(arr.shape[0], n_draws, replace=False)]
+            return arr
+        flat = self.flat_samples()
+        rng = np.random.default_rng(seed)
+        if n_draws is not None and n_draws < flat.shape[0]:
+            flat = flat[rng.choice(flat.shape[0], n_draws, replace=False)]
+        if noise:
+            return self.log_posterior.predictive(flat, rng)
+        return self.log_posterior.simulate(flat)
+
+    def to_netcdf(self, path) -> Path:
+        """Write the InferenceData to ``path`` atomically.
+
+        The posterior group's attribute ``likelihood`` holds the JSON of the
+        likelihood's :meth:`~bayes_bw.likelihood.Likelihood.describe`.
+        """
+        if self.log_posterior is not None and hasattr(self.log_posterior, "describe"):
+            self.idata.posterior.attrs["likelihood"] = json.dumps(self.log_posterior.describe())
+        return _arviz.to_netcdf(self.idata, path)
+
+    def save(self, directory, *, plots: bool = True, estimate: bool = True,
+             hdi_prob: float = HDI_PROB) -> dict[str, Path]:
+        """Write a run directory: ``posterior.nc``, ``summary.json``, ``summary.csv`` and the plots.
+
+        Every file is written to a temporary name in ``directory`` and renamed
+        into place, so an interrupted write never leaves a truncated file.
+        With ``estimate=True``, ``estimate.json`` is added when the result
+        holds a two-stage estimate with a ``to_dict`` method.
+
+        A run directory holds one run. Files of an earlier run that this one
+        does not write (any of :data:`RUN_FILES`: ``estimate.json``, the
+        plots, ``report.html``) are removed once the new files are in place,
+        so that ``bayes-bw report`` never shows one run's estimate beside
+        another's posterior; their names are in :attr:`removed_stale`.
+
+        Returns
+        -------
+        dict
+            ``name -> path`` of every file written.
+        """
+        directory = Path(directory)
+        if directory.exists() and not directory.is_dir():
+            raise ValueError(f"output directory {str(directory)!r} exists and is not a directory")
+        directory.mkdir(parents=True, exist_ok=True)
+        out = {"posterior": self.to_netcdf(directory / "posterior.nc")}
+        summ = self.summary_dict(hdi_prob)
+        out["summary_json"] = _write_text(directory / "summary.json", json.dumps(summ, indent=2) + "\n")
+        df = self.summary(hdi_prob)
+        df.index.name = "param"
+        out["summary_csv"] = _write_text(directory / "summary.csv", df.to_csv(float_format="%.10g"))
+        if estimate and self.estimate is not None and hasattr(self.estimate, "to_dict"):
+            out["estimate"] = _write_text(directory / "estimate.json",
+                                          json.dumps(self.estimate.to_dict(), indent=2, default=_json_default) + "\n")
+        if plots:
+            from .plots import save_plots
+
+            out.update(save_plots(self, directory))
+        self._remove_stale(directory, {p.name for p in out.values()})
+        return out
+
+    def _remove_stale(self, directory: Path, written: set) -> None:
+        self.removed_stale = []
+        for name in RUN_FILES:
+            path = directory / name
+            if name not in written and path.is_file():
+                path.unlink()
+                self.removed_stale.append(name)
+
+    def __repr__(self) -> str:
+        return (f"PosteriorResult(model={self.model.name!r}, n_walkers={self.n_walkers}, n_steps={self.n_steps}, "
+                f"tau={np.max(self.tau):.1f}, converged={self.converged})")

@@ -447,24 +447,7 @@ def sensitivity_plot(result: SensitivityResult, path=None):
     markers = {"paper": "s", "refined": "o"}
     offs = {"paper": 0.18, "refined": -0.18}
     for ax, k in zip(axes.ravel(), names):
-        # axis range from the posterior intervals and the converged estimates
-        # (a posterior that did not converge, e.g. from prior draws after a
-        # failed fit, is clipped at the edge rather than setting the scale)
-        vals = []
-        for mode in result.posterior_modes:
-            pairs = list(zip(result.posteriors[mode], result.summaries[mode]))
-            conv = [s for p, s in pairs if p.converged] or [s for _, s in pairs]
-            for s in conv:
-                vals += [s.loc[k, "hdi_low"], s.loc[k, "hdi_high"]]
-        if k in result.param_names:
-            for mode in result.modes:
-                vals += [float(r.params[k]) for r in result.estimates[mode] if r.converged]
-        if result.truth and k in result.truth:
-            vals.append(result.truth[k])
-        vals = [v for v in vals if math.isfinite(v)]
-        lo, hi = (min(vals), max(vals)) if vals else (0.0, 1.0)
-        pad = 0.08 * (hi - lo) if hi > lo else 0.05 * max(abs(lo), 1e-3)
-        lo, hi = lo - pad, hi + pad
+        lo, hi = _axis_range(result, k)
         for mode in result.posterior_modes:
             for yi, s in zip(y, result.summaries[mode]):
                 ax.plot([s.loc[k, "hdi_low"], s.loc[k, "hdi_high"]], [yi + offs[mode]] * 2, color=colors[mode],
@@ -494,6 +477,41 @@ def sensitivity_plot(result: SensitivityResult, path=None):
         ax.set_yticks(y)
         ax.set_yticklabels(labels, fontsize=8)
         ax.set_ylabel("start (m0, n0)")
+    _legend(fig, result, colors, markers)
+    title = "Sensitivity to the initial (m0, n0) (Table 4)"
+    if result.data_name:
+        title += f": {result.data_name}"
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.08, 1, 0.97))
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
+def _axis_range(result: SensitivityResult, k: str) -> tuple[float, float]:
+    """x range of coordinate ``k``'s panel: the posterior intervals and the converged estimates.
+
+    A posterior that did not converge (e.g. from prior draws after a failed
+    fit) is clipped at the edge rather than setting the scale.
+    """
+    vals = []
+    for mode in result.posterior_modes:
+        pairs = list(zip(result.posteriors[mode], result.summaries[mode]))
+        conv = [s for p, s in pairs if p.converged] or [s for _, s in pairs]
+        for s in conv:
+            vals += [s.loc[k, "hdi_low"], s.loc[k, "hdi_high"]]
+    if k in result.param_names:
+        for mode in result.modes:
+            vals += [float(r.params[k]) for r in result.estimates[mode] if r.converged]
+    if result.truth and k in result.truth:
+        vals.append(result.truth[k])
+    vals = [v for v in vals if math.isfinite(v)]
+    lo, hi = (min(vals), max(vals)) if vals else (0.0, 1.0)
+    pad = 0.08 * (hi - lo) if hi > lo else 0.05 * max(abs(lo), 1e-3)
+    return lo - pad, hi + pad
+
+
+def _legend(fig, result: SensitivityResult, colors: dict, markers: dict) -> None:
     from matplotlib.lines import Line2D
 
     handles = []
@@ -506,11 +524,3 @@ def sensitivity_plot(result: SensitivityResult, path=None):
                               label=f"posterior {int(100 * result.hdi_prob)} % HDI (from {mode})"))
     handles.append(Line2D([], [], color="k", ls="--", lw=1, label="truth"))
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4), fontsize=8, frameon=False)
-    title = "Sensitivity to the initial (m0, n0) (Table 4)"
-    if result.data_name:
-        title += f": {result.data_name}"
-    fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.08, 1, 0.97))
-    if path is not None:
-        fig.savefig(path, dpi=110)
-    return fig

@@ -1,5 +1,6 @@
 """Priors and the Eq. 15 log-posterior, checked against independent re-implementations."""
 
+import json
 import math
 import pickle
 
@@ -126,6 +127,32 @@ def test_log_posterior_matches_naive_implementation(lp):
     # a single row gives a float, and agrees with the batch
     assert isinstance(lp(rows[0]), float)
     assert lp(rows[0]) == pytest.approx(vec[0], rel=1e-12)
+
+
+def test_describe_states_the_variance_the_code_uses(lp):
+    """describe()'s formula is the one the naive implementation above checks: the floor replaces
+    eps^2 z^2 where that is smaller, it is not added to it."""
+    d = lp.describe()
+    assert json.loads(json.dumps(d)) == d
+    assert (d["name"], d["noise"], d["eps"]) == ("conditional", "eq15", "sampled")
+    assert d["formula"] == "z~_k ~ N(z_k(theta), max(eps^2 z_k^2, sigma0^2))"
+    assert d["sigma0"] == lp.sigma0
+    eps = 0.05
+    zs = np.array([0.0, 0.5 * lp.sigma0 / eps, 10 * lp.sigma0 / eps])
+    np.testing.assert_array_equal(lp.variance(zs, eps)[0], [lp.sigma0**2, lp.sigma0**2, (eps * zs[2]) ** 2])
+
+
+def test_conditional_likelihood_implements_the_interface(lp):
+    from bayes_bw.likelihood import Likelihood
+
+    assert isinstance(lp, Likelihood) and lp.name == "conditional"
+    rows = np.array([np.r_[TRUTH, 0.05], np.r_[TRUTH * 1.01, 0.04]])
+    np.testing.assert_array_equal(lp.pointwise(rows), lp.log_likelihood_pointwise(rows))
+    np.testing.assert_allclose(lp.log_likelihood(rows), lp.pointwise(rows).sum(axis=1), rtol=1e-14)
+    # the fingerprint identifies the problem: the same floor gives the same one, another floor another
+    assert lp.with_sigma0(lp.sigma0).fingerprint() == lp.fingerprint()
+    assert lp.with_sigma0(2 * lp.sigma0).fingerprint()["sigma0"] == 2 * lp.sigma0
+    assert lp.with_sigma0(2 * lp.sigma0).fingerprint()["data_sha256"] == lp.fingerprint()["data_sha256"]
 
 
 def test_pointwise_log_likelihood_sums_to_total(lp):

@@ -252,6 +252,13 @@ def test_netcdf_round_trip_is_atomic(short, tmp_path):
     np.testing.assert_allclose(attrs["tau"], short.tau)
 
 
+def test_the_run_records_its_likelihood(short, tmp_path):
+    """posterior.nc says which likelihood was sampled, in the likelihood's own words."""
+    back = _arviz.attrs(_arviz.from_netcdf(short.to_netcdf(tmp_path / "posterior.nc")))
+    assert back["likelihood"] == short.log_posterior.describe()
+    assert back["likelihood"]["name"] == short.likelihood == short.summary_dict()["likelihood"] == "conditional"
+
+
 def test_fixed_eps_drops_the_coordinate(data):
     res = short_run(data, eps=0.05, seed=2, max_steps=100, log_likelihood=False)
     assert res.names == NAMES[:6] and res.chain.shape[2] == 6

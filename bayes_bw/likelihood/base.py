@@ -60,7 +60,7 @@ class BoundedPrior:
     Examples
     --------
     >>> p = BoundedPrior(1.0, 6.0)
-    >>> float(p.logpdf(2.0)) == -np.log(5.0)
+    >>> bool(float(p.logpdf(2.0)) == -np.log(5.0))
     True
     """
 

@@ -268,7 +268,8 @@ def compare_models(data, models: Sequence = ("bw", "coupled", "present"), *, sam
     >>> res = compare_models(load_dataset("table5_3hz"), sample_kwargs={"max_steps": 200})  # doctest: +SKIP
     >>> print(res)                                                                          # doctest: +SKIP
     """
-    from .estimate import estimate, input_model
+    from .estimate import estimate
+    from .input_model import input_model
     from .sampler import sample
 
     data = as_dataset(data)

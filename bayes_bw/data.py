@@ -25,10 +25,21 @@ import numpy as np
 
 from ._io import write_text_atomic
 from ._validation import as_1d, as_float, as_time
-from .excitation import Excitation, detect_fundamental, fourier_fit, measured
+from .excitation import Excitation
 from .models import get_model, z_from_force
 
-__all__ = ["Dataset", "synthetic", "read_csv", "write_csv", "relative_error_Ez", "periodicity_check"]
+__all__ = ["Dataset", "synthetic", "read_csv", "write_csv", "relative_error_Ez"]
+
+#: Names that moved to :mod:`bayes_bw.input_model` and stay importable from here (not in ``__all__``).
+_MOVED_TO_INPUT_MODEL = ("periodicity_check", "PERIODIC_R2", "PERIODIC_MIN_CYCLES")
+
+
+def __getattr__(name):
+    if name in _MOVED_TO_INPUT_MODEL:
+        from . import input_model
+
+        return getattr(input_model, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 REQUIRED_COLUMNS = ("t", "x", "z")
 OPTIONAL_COLUMNS = ("xdot", "xddot", "f", "x_true", "z_true")
@@ -116,47 +127,23 @@ class Dataset:
         return m.params(self.truth["params"])
 
     def excitation(self, method: str = "auto", **options) -> Excitation:
-        """The input model for this record (see :func:`bayes_bw.excitation.measured`).
+        """The input model for this record: :func:`bayes_bw.input_model.input_model`.
 
         Parameters
         ----------
         method : {"auto", "fourier", "savgol", "spline"}
             ``"auto"`` (default): a Fourier series at the fundamental when the
-            record is periodic -- the fundamental taken from the sidecar, or
-            detected from x when the record passes :func:`periodicity_check`
-            -- otherwise a cubic smoothing spline with its smoothing chosen by
-            generalised cross-validation (measured on 20 s records at 200 Hz of
-            the default sweep and rail profile: velocity error 6 % rms at 2 %
-            noise, 8-11 % at 5 %, as good as the best Savitzky--Golay window,
-            which changes with the noise level). The number of harmonics of a
-            Fourier series is chosen by the BIC unless ``harmonics`` is given.
-            A measured ``xdot`` (and ``xddot``) column is used as is in every
-            case.
+            record is periodic (harmonics chosen by the BIC unless
+            ``harmonics`` is given), a cubic smoothing spline otherwise; a
+            measured ``xdot`` (and ``xddot``) column is used as is. See
+            :func:`~bayes_bw.input_model.input_model`.
         **options
             Passed to :func:`~bayes_bw.excitation.measured` (``harmonics``,
             ``window``, ``polyorder``, ``fundamental``, ...).
         """
-        if method not in ("auto", "fourier", "savgol", "spline"):
-            raise ValueError(f"method must be 'auto', 'fourier', 'savgol' or 'spline', got {method!r}")
-        if method == "auto":
-            if "fundamental" in options and options["fundamental"] not in (None, "detect"):
-                method = "fourier"
-            elif self.fundamental is not None:
-                method = "fourier"
-                options["fundamental"] = self.fundamental
-            else:
-                h = options.get("harmonics", "bic")
-                f0, r2 = periodicity_check(self.t, self.x, harmonics=5 if isinstance(h, str) else h)
-                if f0 is not None:
-                    method = "fourier"
-                    options["fundamental"] = f0
-                else:
-                    method = "spline"
-                    options.pop("fundamental", None)
-                    options.pop("harmonics", None)
-        if method == "fourier" and options.get("fundamental") is None:
-            options["fundamental"] = self.fundamental if self.fundamental is not None else "detect"
-        return measured(self.t, self.x, self.xdot, self.xddot, method=method, **options)
+        from .input_model import input_model  # the layer above data: imported when called
+
+        return input_model(self, method, **options)
 
     def columns(self) -> dict[str, np.ndarray]:
         cols = {"t": self.t, "x": self.x, "z": self.z}
@@ -191,41 +178,6 @@ class Dataset:
         extra = [c for c in OPTIONAL_COLUMNS if getattr(self, c) is not None]
         return (f"Dataset(name={self.name!r}, n_samples={self.n_samples}, fs={1 / self.dt:.6g} Hz"
                 + (f", columns +{extra}" if extra else "") + (", truth" if self.truth else "") + ")")
-
-
-#: A record counts as periodic when a Fourier series at the detected
-#: fundamental explains at least this fraction of the variance of x. Eq. 15
-#: noise at eps leaves about eps^2 of it unexplained (1 % at eps = 10 %), so the
-#: threshold accepts harmonic records up to eps of about 20 % and rejects
-#: sweeps and random profiles (their best single-fundamental fit explains far
-#: less).
-PERIODIC_R2 = 0.95
-#: ... and covers at least this many periods.
-PERIODIC_MIN_CYCLES = 2.0
-
-
-def periodicity_check(t, x, harmonics: int = 5) -> tuple[float | None, float]:
-    """Decide whether ``x`` is periodic; return ``(fundamental or None, R^2)``.
-
-    The fundamental is found by :func:`~bayes_bw.excitation.detect_fundamental`;
-    ``R^2`` is the fraction of the variance of ``x`` explained by a Fourier
-    series of ``harmonics`` harmonics at it. The record is periodic when
-    ``R^2 >= PERIODIC_R2`` and it spans at least ``PERIODIC_MIN_CYCLES`` periods.
-    """
-    t = as_time(t)
-    x = as_1d("x", x, length=t.size)
-    try:
-        f0 = detect_fundamental(t, x)
-    except ValueError:
-        return None, 0.0
-    series = fourier_fit(t, x, f0, harmonics=min(harmonics, (t.size - 1) // 2))
-    resid = x - series(t, 0)
-    sst = float(np.sum((x - x.mean()) ** 2))
-    r2 = 1.0 - float(np.sum(resid**2)) / sst if sst > 0 else 0.0
-    cycles = f0 * (t[-1] - t[0] + (t[1] - t[0]))
-    if r2 >= PERIODIC_R2 and cycles >= PERIODIC_MIN_CYCLES:
-        return f0, r2
-    return None, r2
 
 
 def relative_error_Ez(z_measured, z_predicted) -> float:

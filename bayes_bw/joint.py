@@ -316,7 +316,8 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     >>> res = sample_joint(recs, max_steps=300, max_rhat=None, min_ess=None)  # doctest: +SKIP
     >>> res.E_z()                                                              # doctest: +SKIP
     """
-    from .estimate import estimate, input_model
+    from .estimate import estimate
+    from .input_model import input_model
 
     model = get_model(model)
     if isinstance(datasets, (str, bytes)) or not isinstance(datasets, Sequence) or len(datasets) < 1:

@@ -74,6 +74,7 @@ import numpy as np
 from ._validation import as_float
 from .data import Dataset, read_csv
 from .excitation import Excitation
+from .input_model import input_model
 from .models import get_model
 
 __all__ = [
@@ -461,7 +462,7 @@ class LogPosterior:
             Variance floor; default :func:`default_sigma0` (with ``eps_ref``,
             or the fixed ``eps``).
         excitation : Excitation, optional
-            Input model; default ``data.excitation()``.
+            Input model; default :func:`~bayes_bw.input_model.input_model`.
         z0, substeps
             See :class:`LogPosterior`.
         eps_ref : float, optional
@@ -470,7 +471,7 @@ class LogPosterior:
         data = as_dataset(data)
         prior = Prior(model, priors=priors, constraints=constraints, eps=eps)
         if excitation is None:
-            excitation = data.excitation()
+            excitation = input_model(data)
         elif not isinstance(excitation, Excitation):
             raise TypeError(f"excitation must be an Excitation, got {type(excitation).__name__}")
         if excitation.n_samples != data.n_samples:

@@ -38,9 +38,10 @@ import numpy as np
 
 from ._validation import as_int
 from .data import synthetic
-from .estimate import TABLE4_GRID, estimate, input_model, multistart
+from .estimate import TABLE4_GRID, estimate, multistart
 from .exceptions import ConvergenceWarning
 from .excitation import harmonic
+from .input_model import input_model
 from .models import GeneralizedBoucWen
 
 __all__ = [

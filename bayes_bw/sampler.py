@@ -910,7 +910,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     if seed is not None:
         seed = as_int("seed", seed, minimum=0)
     if excitation is None:
-        from .estimate import input_model
+        from .input_model import input_model
 
         excitation = input_model(data)
     lp = LogPosterior.from_data(data, model, priors=priors, constraints=constraints, eps=eps, sigma0=sigma0,

@@ -36,8 +36,9 @@ import numpy as np
 from . import _arviz
 from ._validation import as_float, as_int
 from .data import Dataset
-from .estimate import estimate, input_model, start_pairs
+from .estimate import estimate, start_pairs
 from .exceptions import ConvergenceWarning
+from .input_model import input_model
 from .likelihood import default_sigma0
 from .models import get_model
 

@@ -1,0 +1,123 @@
+"""The input model of a record: x, xdot and xddot at and between its samples.
+
+This module owns the choice the estimator, the likelihood and the sampler all
+condition on: a Fourier series at the fundamental for a periodic record (the
+fundamental from the sidecar, given, or detected by :func:`periodicity_check`),
+its number of harmonics chosen by the BIC; a cubic smoothing spline otherwise;
+a measured ``xdot`` (and ``xddot``) column used as is in every case. The
+differentiators themselves live in :func:`bayes_bw.excitation.measured`.
+:meth:`bayes_bw.Dataset.excitation` and :func:`bayes_bw.estimate.input_model`
+are this function.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._validation import as_1d, as_time
+from .data import Dataset
+from .excitation import Excitation, detect_fundamental, fourier_fit, measured
+
+__all__ = ["input_model", "periodicity_check", "PERIODIC_R2", "PERIODIC_MIN_CYCLES", "METHODS"]
+
+#: The values of ``method`` of :func:`input_model`.
+METHODS = ("auto", "fourier", "savgol", "spline")
+
+#: A record counts as periodic when a Fourier series at the detected
+#: fundamental explains at least this fraction of the variance of x. Eq. 15
+#: noise at eps leaves about eps^2 of it unexplained (1 % at eps = 10 %), so the
+#: threshold accepts harmonic records up to eps of about 20 % and rejects
+#: sweeps and random profiles (their best single-fundamental fit explains far
+#: less).
+PERIODIC_R2 = 0.95
+#: ... and covers at least this many periods.
+PERIODIC_MIN_CYCLES = 2.0
+
+
+def input_model(data: Dataset, method: str = "auto", **options) -> Excitation:
+    """The input model for a record (see :func:`bayes_bw.excitation.measured`).
+
+    Parameters
+    ----------
+    data : Dataset
+        The record; its ``t``, ``x`` and, when present, ``xdot`` and ``xddot``
+        columns are used, and the fundamental of its sidecar.
+    method : {"auto", "fourier", "savgol", "spline"}
+        ``"auto"`` (default): a Fourier series at the fundamental when the
+        record is periodic -- the fundamental taken from the sidecar, or
+        detected from x when the record passes :func:`periodicity_check`
+        -- otherwise a cubic smoothing spline with its smoothing chosen by
+        generalised cross-validation (measured on 20 s records at 200 Hz of
+        the default sweep and rail profile: velocity error 6 % rms at 2 %
+        noise, 8-11 % at 5 %, as good as the best Savitzky--Golay window,
+        which changes with the noise level). The number of harmonics of a
+        Fourier series is chosen by the BIC
+        (:func:`~bayes_bw.excitation.select_harmonics`) unless ``harmonics``
+        is given. A measured ``xdot`` (and ``xddot``) column is used as is in
+        every case.
+    **options
+        Passed to :func:`~bayes_bw.excitation.measured` (``harmonics``,
+        ``window``, ``polyorder``, ``fundamental``, ...).
+
+    Returns
+    -------
+    Excitation
+        Its ``info`` records the method and its settings.
+
+    Examples
+    --------
+    >>> from bayes_bw import CANONICAL_TRUTH, GeneralizedBoucWen, harmonic, synthetic
+    >>> from bayes_bw.input_model import input_model
+    >>> data = synthetic(GeneralizedBoucWen(), CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=1)
+    >>> exc = input_model(data)
+    >>> exc.info["method"], exc.info["harmonics"]
+    ('fourier', 1)
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be 'auto', 'fourier', 'savgol' or 'spline', got {method!r}")
+    if method == "auto":
+        method = _auto_method(data, options)
+    if method == "fourier" and options.get("fundamental") is None:
+        options["fundamental"] = data.fundamental if data.fundamental is not None else "detect"
+    return measured(data.t, data.x, data.xdot, data.xddot, method=method, **options)
+
+
+def _auto_method(data: Dataset, options: dict) -> str:
+    """``"fourier"`` for a periodic record, ``"spline"`` otherwise; sets ``options`` to match (in place)."""
+    if "fundamental" in options and options["fundamental"] not in (None, "detect"):
+        return "fourier"
+    if data.fundamental is not None:
+        options["fundamental"] = data.fundamental
+        return "fourier"
+    h = options.get("harmonics", "bic")
+    f0, _ = periodicity_check(data.t, data.x, harmonics=5 if isinstance(h, str) else h)
+    if f0 is not None:
+        options["fundamental"] = f0
+        return "fourier"
+    options.pop("fundamental", None)
+    options.pop("harmonics", None)
+    return "spline"
+
+
+def periodicity_check(t, x, harmonics: int = 5) -> tuple[float | None, float]:
+    """Decide whether ``x`` is periodic; return ``(fundamental or None, R^2)``.
+
+    The fundamental is found by :func:`~bayes_bw.excitation.detect_fundamental`;
+    ``R^2`` is the fraction of the variance of ``x`` explained by a Fourier
+    series of ``harmonics`` harmonics at it. The record is periodic when
+    ``R^2 >= PERIODIC_R2`` and it spans at least ``PERIODIC_MIN_CYCLES`` periods.
+    """
+    t = as_time(t)
+    x = as_1d("x", x, length=t.size)
+    try:
+        f0 = detect_fundamental(t, x)
+    except ValueError:
+        return None, 0.0
+    series = fourier_fit(t, x, f0, harmonics=min(harmonics, (t.size - 1) // 2))
+    resid = x - series(t, 0)
+    sst = float(np.sum((x - x.mean()) ** 2))
+    r2 = 1.0 - float(np.sum(resid**2)) / sst if sst > 0 else 0.0
+    cycles = f0 * (t[-1] - t[0] + (t[1] - t[0]))
+    if r2 >= PERIODIC_R2 and cycles >= PERIODIC_MIN_CYCLES:
+        return f0, r2
+    return None, r2

@@ -9,7 +9,7 @@ Three stages, each starting from the previous one:
    analytic Jacobian of Appendix A (corrected, see :class:`EquationError`);
    bounded (trust-region reflective) by default, plain LM in the paper mode.
 3. **Output-error refinement**: least squares of the simulated ``z`` (the
-   compiled kernel of :mod:`bayes_bw._kernels`) against the measured ``z``,
+   model's compiled kernel) against the measured ``z``,
    started from both the stage-2 and the stage-1 estimate (the better end
    point is kept), then refitted with weights for the relative noise of Eq. 15.
 

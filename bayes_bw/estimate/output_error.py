@@ -1,7 +1,7 @@
 """Stage 3 of the estimator: output-error refinement, its weights and its covariance.
 
 :class:`OutputError` is the weighted residual ``w (z_sim(theta) - z)`` with
-the simulation of the compiled kernel (:mod:`bayes_bw._kernels`) and a
+the simulation of the model's compiled kernel and a
 forward-difference Jacobian batched in one kernel call. :func:`run_stage3`
 starts it from both the stage-2 and the stage-1 estimate, keeps the better
 acceptable end point, refits it with the relative weights of Eq. 15 and
@@ -16,9 +16,8 @@ import time
 import numba
 import numpy as np
 
-from .. import _kernels
 from ..excitation import Excitation
-from ..models import HysteresisModel
+from ..models import HysteresisModel, _kernels
 from ._lsq import _STATUS, _covariance, _inside, _sanitize, _solve, _stage_record
 from ._run import _Run
 from .results import EstimateResult, _failure_reason, _plausibility

@@ -51,8 +51,6 @@ def _powers(z: np.ndarray, n: float):
     return S, P, dP, lz
 
 
-
-
 class EquationError:
     """The equation-error residual of Eq. 7 and its Jacobian (Appendix A).
 

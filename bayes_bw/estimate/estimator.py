@@ -167,8 +167,6 @@ def _check_data(data, excitation):
             )
 
 
-
-
 def _check_reversals(exc: Excitation) -> None:
     grid = exc.integration_grid()
     if grid.n_reversals < MIN_REVERSALS:
@@ -180,7 +178,7 @@ def _check_reversals(exc: Excitation) -> None:
 
 def _options(model: HysteresisModel, data: Dataset, *, m0, n0, form, refine, paper, weights, weight_floor,
              bounds, z_window, z_polyorder, z0, max_nfev) -> _Options:
-    """The validated options of :func:`estimate` (the checks in the order of its signature)."""
+    """The validated options of :func:`estimate`; the first bad one raises (``paper=True`` applied)."""
     if model.name != "bw":
         m0 = as_float("m0", m0, positive=True)
     n0 = as_float("n0", n0, positive=True)

@@ -261,7 +261,7 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     Notes
     -----
     Each record gets the input model of the two-stage estimator
-    (:func:`bayes_bw.estimate.input_model`) and the default variance floor
+    (:func:`bayes_bw.input_model.input_model`) and the default variance floor
     (:func:`bayes_bw.likelihood.default_sigma0`) at the noise level of its own
     two-stage estimate. The walkers start in a 1 % ball around the per-record
     estimate -- or around the theta minimising ``sum_d E_z,d^2`` (bounded least
@@ -321,7 +321,8 @@ def _records(datasets, labels) -> tuple[list, list]:
 def _build_joint_log_posterior(data: list, model, labels, *, priors, constraints,
                                estimate_options) -> tuple[JointLogPosterior, list]:
     """Per record: the estimator's input model, the two-stage estimate and the floor at its noise level."""
-    from .estimate import estimate, input_model
+    from .estimate import estimate
+    from .input_model import input_model
 
     comps, ests = [], []
     for d in data:

@@ -347,7 +347,7 @@ def _validate_options(n_walkers, hdi_prob, seed, **rule) -> tuple[int, StoppingR
 def _build_log_posterior(data: Dataset, model: HysteresisModel, n_walkers: int, *, excitation, **kw) -> LogPosterior:
     """The target with the estimator's input model (default), enough walkers for its coordinates."""
     if excitation is None:
-        from .estimate import input_model
+        from .input_model import input_model
 
         excitation = input_model(data)
     lp = LogPosterior.from_data(data, model, excitation=excitation, **kw)
@@ -510,7 +510,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         estimate at the start's centre (0.3 % of rms z at eps = 5 %).
     excitation : Excitation, optional
         Input model. Default: that of the two-stage estimator
-        (:func:`bayes_bw.estimate.input_model`: :meth:`Dataset.excitation`
+        (:func:`bayes_bw.input_model.input_model`: :meth:`Dataset.excitation`
         with the number of Fourier harmonics chosen by the BIC).
     z0 : float
         Initial Bouc--Wen state.

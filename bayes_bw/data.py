@@ -26,20 +26,11 @@ import numpy as np
 from ._io import write_text_atomic
 from ._validation import as_1d, as_float, as_time
 from .excitation import Excitation
+from .input_model import PERIODIC_MIN_CYCLES, PERIODIC_R2, input_model, periodicity_check  # noqa: F401 (re-exported)
 from .models import get_model, z_from_force
 
 __all__ = ["Dataset", "synthetic", "read_csv", "write_csv", "relative_error_Ez"]
 
-#: Names that moved to :mod:`bayes_bw.input_model` and stay importable from here (not in ``__all__``).
-_MOVED_TO_INPUT_MODEL = ("periodicity_check", "PERIODIC_R2", "PERIODIC_MIN_CYCLES")
-
-
-def __getattr__(name):
-    if name in _MOVED_TO_INPUT_MODEL:
-        from . import input_model
-
-        return getattr(input_model, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 REQUIRED_COLUMNS = ("t", "x", "z")
 OPTIONAL_COLUMNS = ("xdot", "xddot", "f", "x_true", "z_true")
@@ -141,8 +132,6 @@ class Dataset:
             Passed to :func:`~bayes_bw.excitation.measured` (``harmonics``,
             ``window``, ``polyorder``, ``fundamental``, ...).
         """
-        from .input_model import input_model  # the layer above data: imported when called
-
         return input_model(self, method, **options)
 
     def columns(self) -> dict[str, np.ndarray]:

@@ -12,11 +12,15 @@ are this function.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ._validation import as_1d, as_time
-from .data import Dataset
 from .excitation import Excitation, detect_fundamental, fourier_fit, measured
+
+if TYPE_CHECKING:  # the records it reads; data itself builds on this module
+    from .data import Dataset
 
 __all__ = ["input_model", "periodicity_check", "PERIODIC_R2", "PERIODIC_MIN_CYCLES", "METHODS"]
 

@@ -423,7 +423,7 @@ def _initial_state(sampler, start: _Start):
 def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, converged: bool, message: str,
                log: RunLog, setup_s: float, source: str, seed, moves, hdi_prob: float) -> dict:
     """The posterior group's attributes: what was run, how, and how it ended."""
-    from . import __version__
+    from ._version import __version__
 
     return {
         "bayes_bw_version": __version__,

@@ -92,9 +92,9 @@ def _module_level_imports(path: Path) -> set[str]:
 
 
 def test_layering_around_the_input_model():
-    # data sits below input_model: it reaches it only inside Dataset.excitation
-    assert "input_model" not in _module_level_imports(PACKAGE / "data.py")
+    # the input model sits below data (Dataset.excitation calls it) and reads records by duck typing;
+    # tests/test_architecture.py checks the whole package's layering
+    assert not _module_level_imports(PACKAGE / "input_model.py") & {"data", "datasets"}
     assert "input_model" not in _module_level_imports(PACKAGE / "excitation.py")
-    # and input_model sits below the estimator, the likelihood and the sampler
     above = {"estimate", "likelihood", "sampler", "report", "compare", "joint", "sensitivity", "cli"}
     assert not _module_level_imports(PACKAGE / "input_model.py") & above

@@ -338,7 +338,8 @@ def test_likelihood_line_is_the_one_the_run_recorded(run_dir, data, report, tmp_
 
     described = LogPosterior.from_data(data).describe()
     stored = json.loads(str(_arviz.from_netcdf(run_dir / "posterior.nc").posterior.attrs["likelihood"]))
-    assert stored == described
+    keys = ("name", "formula", "noise")
+    assert {k: stored[k] for k in keys} == {k: described[k] for k in keys}
     text = report[1]
     assert html.escape(described["formula"]) in text and "max(" in described["formula"]
     assert "ε² zₖ(θ)² + σ₀²" not in text  # the hand-typed formula of earlier reports

@@ -22,7 +22,7 @@ from .excitation import Excitation, detect_fundamental, fourier_fit, measured
 if TYPE_CHECKING:  # the records it reads; data itself builds on this module
     from .data import Dataset
 
-__all__ = ["input_model", "periodicity_check", "PERIODIC_R2", "PERIODIC_MIN_CYCLES", "METHODS"]
+__all__ = ["input_model", "rebuild_input_model", "periodicity_check", "PERIODIC_R2", "PERIODIC_MIN_CYCLES", "METHODS"]
 
 #: The values of ``method`` of :func:`input_model`.
 METHODS = ("auto", "fourier", "savgol", "spline")
@@ -125,3 +125,44 @@ def periodicity_check(t, x, harmonics: int = 5) -> tuple[float | None, float]:
     if r2 >= PERIODIC_R2 and cycles >= PERIODIC_MIN_CYCLES:
         return f0, r2
     return None, r2
+
+
+def rebuild_input_model(data: Dataset, info: dict) -> Excitation:
+    """The input model a run conditioned on, rebuilt from its recorded ``info`` and the record.
+
+    A run directory stores the input model's description (``Excitation.info``:
+    method, harmonics, fundamental, window, ...), not the model itself; this is
+    the inverse of that description, so that the report and anything else reading
+    a run rebuild the model the same way :func:`input_model` built it.
+
+    Parameters
+    ----------
+    data : Dataset
+        The record the run was fitted to.
+    info : dict
+        The run's ``input_model`` attribute (untrusted: read from a file).
+
+    Raises
+    ------
+    ValueError
+        When the description is not of a measured input model, names a velocity
+        column the record does not hold, or its options are rejected.
+    """
+    if not isinstance(info, dict) or info.get("kind") != "measured":
+        kind = info.get("kind") if isinstance(info, dict) else None
+        raise ValueError(f"input model of kind {kind!r} cannot be rebuilt from the run directory")
+    if info.get("xdot") == "measured" and data.xdot is None:
+        raise ValueError("the run used a measured velocity column that the run directory does not hold")
+    opts: dict = {"method": info.get("method", "savgol")}
+    for key in ("window", "polyorder", "harmonics", "smoothing"):
+        if info.get(key) is not None:
+            opts[key] = info[key]
+    if opts["method"] == "fourier":
+        opts["fundamental"] = info.get("fundamental")
+    try:
+        exc = measured(data.t, data.x, data.xdot if info.get("xdot") else None,
+                       data.xddot if info.get("xddot") else None, **opts)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"the input model could not be rebuilt ({err})") from None
+    exc.info.update({k: v for k, v in info.items() if k not in exc.info})
+    return exc

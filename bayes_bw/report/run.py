@@ -228,28 +228,16 @@ def _match_data(data, attrs, t, x, z) -> tuple[Dataset, str]:
 
 def _rebuild_input_model(data: Dataset, info: dict, x_model):
     """The excitation the run conditioned on, rebuilt from ``input_model`` info; None if it cannot be."""
-    from ..excitation import measured
+    from ..input_model import rebuild_input_model
 
-    if info.get("kind") != "measured":
-        return None, f"input model of kind {info.get('kind')!r} cannot be rebuilt from the run directory"
-    if info.get("xdot") == "measured" and data.xdot is None:
-        return None, "the run used a measured velocity column that the run directory does not hold"
-    opts: dict[str, Any] = {"method": info.get("method", "savgol")}
-    for key in ("window", "polyorder", "harmonics", "smoothing"):
-        if info.get(key) is not None:
-            opts[key] = info[key]
-    if opts["method"] == "fourier":
-        opts["fundamental"] = info.get("fundamental")
     try:
-        exc = measured(data.t, data.x, data.xdot if info.get("xdot") else None,
-                       data.xddot if info.get("xddot") else None, **opts)
+        exc = rebuild_input_model(data, info)
     except (TypeError, ValueError) as err:
-        return None, f"the input model could not be rebuilt ({err})"
+        return None, str(err)
     if x_model is not None:
         scale = max(float(np.max(np.abs(x_model))), 1e-300)
         if not np.allclose(exc.x, x_model, rtol=0, atol=1e-9 * scale):
             return None, "the rebuilt input model differs from the one stored in the run"
-    exc.info.update({k: v for k, v in info.items() if k not in exc.info})
     return exc, ""
 
 

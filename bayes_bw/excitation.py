@@ -47,10 +47,18 @@ __all__ = [
 ]
 
 #: Largest phase advance ``2 pi f_eff h`` of one Runge--Kutta step chosen by
-#: default. Measured against LSODA (rtol 1e-10) on the Section 3.4 truth and
-#: the Table 5 and Table 6 sets at 3 and 7 Hz, 200 Hz sampling: max |dz| stays
-#: below 1e-6 for both the present and the coupled model.
+#: default (:meth:`Excitation.default_substeps`). On its own it keeps max |dz|
+#: below 1e-6 against LSODA for the Section 3.4 truth and the Table 5 and 6
+#: sets at x0 = 1; larger amplitudes need :data:`MAX_STICK_STEP` as well.
 MAX_PHASE_STEP = 0.06
+#: Largest displacement increment of one Runge--Kutta step as a fraction of the
+#: model's stick length (:meth:`Excitation.substeps_for`). Measured against
+#: LSODA (rtol 1e-10) for the present model on the Section 3.4 truth and the
+#: Table 5 and Table 6 sets at x0 = 0.5-2 and 1-7 Hz, 200 Hz sampling: the
+#: worst case (Table 6, x0 = 1, 5 Hz) needs 1/18.0 for max |dz| <= 1e-6 at z of
+#: order 1; 1/20 leaves a factor 1.5 on the error (fourth order: (20/18)^4).
+MAX_STICK_STEP = 0.05
+#: Cap on the substeps per sample interval of any rule.
 MAX_SUBSTEPS = 32
 
 
@@ -243,9 +251,63 @@ class Excitation:
         return self.n_samples
 
     def default_substeps(self) -> int:
-        """Substeps per sample interval so that ``2 pi f_eff h <= MAX_PHASE_STEP``."""
+        """Substeps per sample interval so that ``2 pi f_eff h <= MAX_PHASE_STEP``.
+
+        The floor of :meth:`substeps_for`, which the models use; this phase
+        rule alone is the grid of :meth:`integration_grid` without arguments.
+        """
         phase = 2 * np.pi * (self.f_eff or 0.0) * self.dt
         return int(min(MAX_SUBSTEPS, max(1, math.ceil(phase / MAX_PHASE_STEP))))
+
+    @property
+    def max_increment(self) -> float:
+        """Largest displacement increment of one sample interval, ``max |xdot| dt``."""
+        return float(np.max(np.abs(self.xdot)) * self.dt)
+
+    @property
+    def x_range(self) -> float:
+        """Peak-to-peak displacement ``max x - min x``."""
+        return float(np.max(self.x) - np.min(self.x))
+
+    def substeps_for(self, length) -> np.ndarray:
+        """Substeps per sample interval for responses that bend on the displacement scale ``length``.
+
+        Parameters
+        ----------
+        length : array_like, shape (P,)
+            Per parameter set, the displacement over which its state changes
+            by its own size (for the Bouc--Wen models the stick length
+            ``z_bound / alpha``, :meth:`~bayes_bw.models.HysteresisModel.substeps_for`);
+            ``inf`` or NaN where there is none.
+
+        Returns
+        -------
+        ndarray of int, shape (P,)
+            ``max(default_substeps(), ceil(max_increment / (MAX_STICK_STEP L)))``
+            with ``L = min(length, x_range)``, capped at ``MAX_SUBSTEPS``.
+
+        Notes
+        -----
+        The Bouc--Wen state is a function of the displacement path (rate
+        independence), so the error of a Runge--Kutta step is set by the
+        displacement it covers in units of the length on which that function
+        bends, not by the time step: at x0 = 2 the Table 6 set needs 5-6
+        substeps at 5-7 Hz where the phase rule gives 3-4. A response cannot
+        bend on a scale longer than the displacement range, whence the
+        ``min``; the velocity peaks where the state bends for a large
+        amplitude, whence ``max_increment``. Both rules are invariant under a
+        change of the units of x and z and of time.
+        """
+        length = np.asarray(length, dtype=float)
+        floor = self.default_substeps()
+        dx = self.max_increment
+        scale = np.fmin(length, self.x_range)  # fmin: a NaN length gives the range
+        if not dx > 0:
+            return np.full(length.shape, floor, dtype=np.int64)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            need = np.ceil(dx / (MAX_STICK_STEP * scale))
+        need = np.where(scale > 0, need, MAX_SUBSTEPS)
+        return np.clip(need, floor, MAX_SUBSTEPS).astype(np.int64)
 
     def integration_grid(self, substeps: int | None = None) -> IntegrationGrid:
         """The Runge--Kutta grid: ``substeps`` steps per sample, split at reversals.

@@ -7,7 +7,9 @@ the analytic velocity of the input: ``x0 w cos(w t)`` for a harmonic input,
 ``exc.velocity(t)`` (the sweep's own analytic derivative) for a swept sine.
 The reference itself is checked against DOP853 at rtol 1e-13.
 
-Target (issue "What it must show"): max |dz| <= 1e-6 over the samples.
+Target: max |dz| <= 1e-6 over the samples, absolute, with z of order 1 (max |z|
+0.5-2.1 in every case here): the Section 3.4, Table 5 and Table 6 sets at x0 up to
+2 and 1-7 Hz at the default substeps (:meth:`HysteresisModel.substeps_for`).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from bayes_bw import (
     harmonic,
     swept_sine,
 )
-from bayes_bw.excitation import IntegrationGrid
+from bayes_bw.excitation import MAX_STICK_STEP, MAX_SUBSTEPS, IntegrationGrid
 from bayes_bw.models import _kernels
 
 TOL = 1e-6
@@ -198,6 +200,116 @@ def test_initial_state_honoured(refs, model_name, z0):
 
 
 # --------------------------------------------------------------------------
+# Amplitude: the substep rule of the models (Excitation.substeps_for)
+# --------------------------------------------------------------------------
+#: (label, theta, x0, f, phase rule alone fails). The grid x0 = 0.25-2 (step 0.25) x
+#: 1-7 Hz x {Section 3.4, Table 5 (3 rows), Table 6} was measured with the present
+#: model: max |dz| <= 5.4e-7 everywhere at the default substeps, 2.5e-6 at the phase
+#: rule alone. These are the worst points: the two of the issue (Table 6 at x0 = 2,
+#: 5 Hz; Section 3.4 at x0 = 1.5, 7 Hz), the worst of the phase rule (Section 3.4 at
+#: x0 = 2, 7 Hz: 6.6e-6), the ones closest to the target under the new rule (Table 6
+#: at x0 = 1.25, 5 Hz: 5.3e-7; Table 6 at 1.5, 7 Hz; Table 5 3 Hz row at 2, 7 Hz), and
+#: the periodic Table 6 record of the sampler benchmark (x0 = 2, 3 Hz).
+AMPLITUDE_CASES = [
+    ("table6_x2_5Hz", TABLE6, 2.0, 5.0, True),
+    ("canon_x1.5_7Hz", CANON, 1.5, 7.0, True),
+    ("canon_x2_7Hz", CANON, 2.0, 7.0, True),
+    ("table6_x1.25_5Hz", TABLE6, 1.25, 5.0, False),
+    ("table6_x1.5_7Hz", TABLE6, 1.5, 7.0, True),
+    ("table5_3Hz_x2_7Hz", TABLE5[3.0], 2.0, 7.0, True),
+    ("table6_x2_3Hz", TABLE6, 2.0, 3.0, True),
+]
+
+
+@pytest.mark.parametrize("label, theta, x0, f, phase_fails", AMPLITUDE_CASES, ids=[c[0] for c in AMPLITUDE_CASES])
+def test_matches_lsoda_at_large_amplitude(label, theta, x0, f, phase_fails):
+    """max |z - z_LSODA| <= 1e-6 (absolute; max |z| is 1.0-2.1 here) at the default
+    substeps for x0 up to 2 and 1-7 Hz (present model, Eq. 6a-c).
+
+    Where flagged, the phase rule alone (the excitation's default_substeps, the grid
+    before the amplitude entered the rule) misses the target, so the test can tell
+    the two rules apart.
+    """
+    exc = harmonic(x0, f)
+    z_ref = reference("present", theta, exc.t, harmonic_velocity(x0, f))
+    assert 1.0 < np.max(np.abs(z_ref)) < 2.1
+    sim = _simulate("present", theta, exc)
+    err = np.max(np.abs(sim.z - z_ref))
+    assert sim.finite and err <= TOL, f"{label}: max |dz| = {err:.3g}"
+    phase = _simulate("present", theta, exc, substeps=exc.default_substeps())
+    assert (np.max(np.abs(phase.z - z_ref)) > TOL) == phase_fails
+
+
+#: Eq. 5 at large amplitude: the damping term is inside the state, and the rule, which
+#: leaves it out, still meets the target except for the Table 5 3 Hz row at x0 = 2 and
+#: 7 Hz (below).
+COUPLED_AMPLITUDE_CASES = [("canon_x2_7Hz", CANON, 2.0, 7.0), ("table6_x2_5Hz", TABLE6, 2.0, 5.0),
+                           ("table5_5Hz_x2_7Hz", TABLE5[5.0], 2.0, 7.0)]
+
+
+@pytest.mark.parametrize("label, theta, x0, f", COUPLED_AMPLITUDE_CASES, ids=[c[0] for c in COUPLED_AMPLITUDE_CASES])
+def test_coupled_matches_lsoda_at_large_amplitude(label, theta, x0, f):
+    """Eq. 5 to 1e-6 at x0 = 2 (measured 1.8e-7, 2.0e-7, 4.2e-7; 5.0e-6, 1.5e-6, 1.0e-6
+    with the phase rule alone)."""
+    exc = harmonic(x0, f)
+    z_ref = reference("coupled", theta, exc.t, harmonic_velocity(x0, f))
+    err = np.max(np.abs(_simulate("coupled", theta, exc).z - z_ref))
+    assert err <= TOL, f"coupled {label}: max |dz| = {err:.3g}"
+
+
+def test_substep_rule_numbers():
+    """The rule by hand: ceil(max|xdot| dt / (MAX_STICK_STEP L)), L = (alpha/(beta+gamma))^(1/n)/alpha,
+    floored by the phase rule; the canonical case keeps its 2 substeps."""
+    model = GeneralizedBoucWen()
+    exc = harmonic(2.0, 5.0)
+    c, m, a, b, g, n = TABLE6
+    length = (a / (b + g)) ** (1 / n) / a
+    expected = math.ceil(2.0 * 2 * math.pi * 5.0 / 200.0 / (MAX_STICK_STEP * length))
+    assert expected == 5 and exc.default_substeps() == 3
+    assert model.substeps_for(np.array(TABLE6), exc).tolist() == [expected]
+    assert model.substeps_for(np.array(CANON), harmonic(1.0, 3.0)).tolist() == [2]
+    # no bound (beta + gamma <= 0, alpha <= 0, NaN): the displacement range (4) sets the scale
+    rows = np.array([[0.05, 0.6, 1.0, -0.3, 0.2, 3.0], [0.05, 0.6, -1.0, 0.8, 0.2, 3.0], [np.nan] * 6])
+    by_range = max(exc.default_substeps(), math.ceil(2.0 * 2 * math.pi * 5.0 / 200.0 / (MAX_STICK_STEP * 4.0)))
+    assert model.substeps_for(rows, exc).tolist() == [by_range] * 3
+    # a stiff row is capped
+    assert model.substeps_for(np.array([0.05, 0.6, 10.0, 9.0, 1.0, 0.5]), exc).tolist() == [MAX_SUBSTEPS]
+
+
+def test_substep_rule_is_unit_free():
+    """x in mm (x 1000) and z x 10: Eq. 2 maps to alpha' = alpha 10/1000, beta', gamma' x
+    10^(1-n)/1000 and c' = 10 c / 1000^m; the rule picks the same substeps and z' = 10 z
+    (to rounding: the same steps, every quantity scaled)."""
+    kx, kz = 1000.0, 10.0
+    c, m, a, b, g, n = TABLE6
+    scaled = (c * kz / kx**m, m, a * kz / kx, b * kz ** (1 - n) / kx, g * kz ** (1 - n) / kx, n)
+    exc, exc_mm = harmonic(2.0, 5.0), harmonic(2.0 * kx, 5.0)
+    model = GeneralizedBoucWen()
+    assert model.substeps_for(np.array(scaled), exc_mm).tolist() == model.substeps_for(np.array(TABLE6), exc).tolist()
+    z, z_mm = _simulate("present", TABLE6, exc).z, _simulate("present", scaled, exc_mm).z
+    np.testing.assert_allclose(z_mm / kz, z, rtol=1e-11, atol=1e-12)
+
+
+@pytest.mark.parametrize("n_rows", [5, 40])
+def test_batch_rows_keep_their_own_grid(n_rows):
+    """Rows needing different grids (2, 5, 9 substeps here) in one batch: each row's z is
+    its own simulation at its own substeps (not the batch's largest), in one parallel
+    call (40 rows: several blocks per grid)."""
+    exc = harmonic(2.0, 5.0)
+    base = np.array([CANON, TABLE6, TABLE5[3.0], (0.05, 0.6, 0.2, 0.8, 0.2, 3.0)])
+    th = base[np.arange(n_rows) % len(base)] * (1 + 1e-3 * np.arange(n_rows))[:, None]
+    model = GeneralizedBoucWen()
+    s = model.substeps_for(th, exc)
+    assert len(set(s.tolist())) >= 3
+    z = model.simulate_batch(th, exc)
+    for i in range(n_rows):
+        alone = model.simulate_batch(th[i : i + 1], exc, substeps=int(s[i]))[0]
+        np.testing.assert_allclose(z[i], alone, rtol=0, atol=1e-13)
+        if i < len(base):
+            np.testing.assert_allclose(model.simulate(dict(zip(SIX, th[i])), exc).z, alone, rtol=0, atol=1e-13)
+
+
+# --------------------------------------------------------------------------
 # Convergence order of the Runge--Kutta grid
 # --------------------------------------------------------------------------
 def _orders(model, params, exc, substeps=(1, 2, 4, 8)):
@@ -274,6 +386,16 @@ def test_n1_meets_target_at_default_substeps(refs):
     theta = (0.05, 0.6, 1.0, 0.8, 0.2, 1.0)
     exc, _ = refs.cases["canonical"]
     err = np.max(np.abs(_simulate("present", theta, exc).z - refs.z("present", theta, "canonical")))
+    assert err <= TOL
+
+
+@pytest.mark.xfail(strict=True, reason="the substep rule leaves the damping term out; inside the state (Eq. 5) "
+                   "c |xdot|^m reaches 0.85 at x0 = 2, 7 Hz for the Table 5 3 Hz row: 1.3e-6 at 5 substeps")
+def test_coupled_table5_3hz_row_at_x2_7hz():
+    theta, x0, f = TABLE5[3.0], 2.0, 7.0
+    exc = harmonic(x0, f)
+    err = np.max(np.abs(_simulate("coupled", theta, exc).z - reference("coupled", theta, exc.t,
+                                                                        harmonic_velocity(x0, f))))
     assert err <= TOL
 
 

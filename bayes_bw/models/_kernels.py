@@ -15,7 +15,10 @@ reversal is split at the reversal. The velocity is supplied at every grid node
 and at every step midpoint, so the scheme never assumes a piecewise-linear
 displacement (which would miss the turning points). Splitting at the reversals
 keeps the fourth order: ``|xdot|`` has a kink there, and an unsplit step that
-straddles it is only second-order accurate.
+straddles it is only second-order accurate. How many substeps a parameter set
+needs is the models' choice (:meth:`bayes_bw.models.HysteresisModel.substeps_for`);
+:func:`simulate_batch_grids` integrates rows that need different grids in one
+parallel call.
 
 A parameter set whose state leaves the finite range returns NaN from the first
 bad sample on; no exception is raised, so that a sampler can reject it.
@@ -366,6 +369,51 @@ def simulate_batch(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample, nt
     for b in numba.prange(nblocks):
         lo = b * rows
         _padded_block(code, thetas, lo, min(rows, npar - lo), z0, h, v_node, v_mid, sample_node, v_sample, z)
+    return z
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def simulate_batch_grids(code, thetas, group_start, z0, h, h_start, v_node, v_mid, sample_node, v_sample,
+                         nthreads=1):
+    """:func:`simulate_batch` for rows that need different integration grids, in one parallel call.
+
+    The rows of ``thetas`` come in ``G`` groups, group ``g`` being rows
+    ``group_start[g]:group_start[g + 1]``, integrated on grid ``g``. The grids
+    are concatenated: grid ``g`` has the steps ``h[h_start[g]:h_start[g + 1]]``
+    and the same slice of ``v_mid``, the nodes ``v_node[h_start[g] + g :
+    h_start[g + 1] + g + 1]`` (one more node than steps per grid), and its
+    sample nodes (local to the grid) in row ``g`` of ``sample_node`` (G, N).
+    Every group is cut into blocks as :func:`simulate_batch` cuts a batch, and
+    all blocks of all groups share one ``prange``, so that a batch split
+    between two grids still keeps every thread busy. Returns ``(P, N)``.
+    """
+    npar = thetas.shape[0]
+    ngroups = group_start.shape[0] - 1
+    z = np.empty((npar, sample_node.shape[1]))
+    nblocks = 0
+    for g in range(ngroups):
+        n_g = group_start[g + 1] - group_start[g]
+        if n_g > 0:
+            rows = _block_rows(n_g, nthreads)
+            nblocks += (n_g + rows - 1) // rows
+    block_group = np.empty(nblocks, dtype=np.int64)
+    block_lo = np.empty(nblocks, dtype=np.int64)
+    block_nb = np.empty(nblocks, dtype=np.int64)
+    b = 0
+    for g in range(ngroups):
+        n_g = group_start[g + 1] - group_start[g]
+        if n_g > 0:
+            rows = _block_rows(n_g, nthreads)
+            for lo in range(group_start[g], group_start[g + 1], rows):
+                block_group[b] = g
+                block_lo[b] = lo
+                block_nb[b] = min(rows, group_start[g + 1] - lo)
+                b += 1
+    for b in numba.prange(nblocks):
+        g = block_group[b]
+        h0, h1 = h_start[g], h_start[g + 1]
+        _padded_block(code, thetas, block_lo[b], block_nb[b], z0, h[h0:h1], v_node[h0 + g : h1 + g + 1],
+                      v_mid[h0:h1], sample_node[g], v_sample, z)
     return z
 
 

@@ -214,6 +214,64 @@ class HysteresisModel:
             return np.concatenate([[0.0, 1.0], a])
         return a
 
+    def substeps_for(self, thetas, excitation: Excitation) -> np.ndarray:
+        """Default Runge--Kutta substeps per sample interval of each parameter set.
+
+        Parameters
+        ----------
+        thetas : array_like, shape (P, k) or (k,), or Parameters
+            Parameter sets, columns in ``param_names`` order.
+        excitation : Excitation
+
+        Returns
+        -------
+        ndarray of int, shape (P,)
+            :meth:`Excitation.substeps_for` of the stick length
+            ``L = (alpha / (beta + gamma))^(1/n) / alpha``.
+
+        Notes
+        -----
+        On a loading branch the Bouc--Wen state follows the stick line
+        ``z = alpha x`` until it bends onto the bound
+        ``z_bound = (alpha / (beta + gamma))^(1/n)``, which it meets after a
+        displacement ``L``; in units of ``L`` and ``z_bound`` the branches of
+        Eq. 2 depend only on ``n`` and ``(beta - gamma) / (beta + gamma)``,
+        and the step error of RK4 is a function of the step's displacement
+        over ``L``. Without a bound (``beta + gamma <= 0``, ``alpha <= 0``, or
+        non-finite values) ``L`` is infinite and the displacement range of the
+        input sets the scale. The damping term (Eq. 3) is left out: it is
+        added in closed form (Eq. 6) or, for Eq. 5, small against the
+        Bouc--Wen part in the sets measured.
+        """
+        if isinstance(thetas, Parameters):
+            thetas = self.params(thetas).to_array()
+        th = np.atleast_2d(np.asarray(thetas, dtype=float))
+        if th.shape[1] != self.n_params:
+            raise ValueError(f"thetas must have {self.n_params} columns ({', '.join(self.param_names)}), "
+                             f"got shape {th.shape}")
+        return excitation.substeps_for(_stick_length(th[:, -4:]))
+
+    def _integrate(self, th6, excitation, z0, s_rows, nthreads):
+        """Total z (P, N) of kernel rows ``th6`` on grids of ``s_rows`` substeps each."""
+        levels, inverse = np.unique(s_rows, return_inverse=True)
+        if levels.size == 1:
+            g = excitation.integration_grid(int(levels[0]))
+            return _kernels.simulate_batch(self.code, th6, z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
+                                           nthreads)
+        order = np.argsort(inverse, kind="stable")
+        grids = [excitation.integration_grid(int(s)) for s in levels]
+        group_start = np.concatenate([[0], np.cumsum(np.bincount(inverse, minlength=levels.size))])
+        h_start = np.concatenate([[0], np.cumsum([g.h.size for g in grids])])
+        z_sorted = _kernels.simulate_batch_grids(
+            self.code, np.ascontiguousarray(th6[order]), group_start.astype(np.int64), z0,
+            np.concatenate([g.h for g in grids]), h_start.astype(np.int64),
+            np.concatenate([g.v_node for g in grids]), np.concatenate([g.v_mid for g in grids]),
+            np.ascontiguousarray(np.stack([g.sample_node for g in grids])), grids[0].v_sample, nthreads,
+        )
+        z = np.empty_like(z_sorted)
+        z[order] = z_sorted
+        return z
+
     def simulate(self, params, excitation: Excitation, *, z0: float = 0.0,
                  substeps: int | None = None) -> Simulation:
         """Simulate the nonlinear restoring force for one parameter set.
@@ -227,7 +285,7 @@ class HysteresisModel:
         z0 : float
             Initial Bouc--Wen state at ``t[0]``.
         substeps : int, optional
-            Runge--Kutta steps per sample interval (default from the excitation).
+            Runge--Kutta steps per sample interval (default :meth:`substeps_for`).
 
         Returns
         -------
@@ -236,7 +294,10 @@ class HysteresisModel:
         p = self.params(params)
         _check_excitation(excitation)
         z0 = as_float("z0", z0)
-        g = excitation.integration_grid(substeps)
+        if substeps is None:
+            g = excitation.integration_grid(int(self.substeps_for(p.to_array(), excitation)[0]))
+        else:
+            g = excitation.integration_grid(substeps)
         theta = self._full_theta(p)
         z, zbw = _kernels.simulate_components(self.code, theta, z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample)
         if substeps is None and not np.isfinite(z[-1]):
@@ -267,6 +328,10 @@ class HysteresisModel:
         z0 : float
             Initial Bouc--Wen state.
         substeps : int, optional
+            Runge--Kutta steps per sample interval for every row. Default: each
+            row its own, :meth:`substeps_for` (rows needing different grids are
+            still integrated in one parallel call), so a row's z does not
+            depend on the other rows of the batch.
 
         Returns
         -------
@@ -289,18 +354,18 @@ class HysteresisModel:
         if self.code == _kernels.BOUC_WEN:
             th = np.column_stack([np.zeros(th.shape[0]), np.ones(th.shape[0]), th])
         th = np.ascontiguousarray(th)
-        g = excitation.integration_grid(substeps)
-        z = _kernels.simulate_batch(
-            self.code, th, z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample, numba.get_num_threads()
-        )
-        if substeps is None and z.shape[1]:
+        nthreads = numba.get_num_threads()
+        if substeps is not None:
+            g = excitation.integration_grid(substeps)
+            return _kernels.simulate_batch(self.code, th, z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
+                                           nthreads)
+        s_rows = excitation.substeps_for(_stick_length(th[:, 2:]))
+        z = self._integrate(th, excitation, z0, s_rows, nthreads)
+        if z.shape[1]:
             bad = np.flatnonzero(~np.isfinite(z[:, -1]))  # NaN persists to the last sample
             if bad.size:
-                g = excitation.integration_grid(RETRY_FACTOR * g.substeps)
-                z[bad] = _kernels.simulate_batch(
-                    self.code, np.ascontiguousarray(th[bad]), z0, g.h, g.v_node, g.v_mid, g.sample_node,
-                    g.v_sample, numba.get_num_threads(),
-                )
+                z[bad] = self._integrate(np.ascontiguousarray(th[bad]), excitation, z0,
+                                         RETRY_FACTOR * s_rows[bad], nthreads)
         return z
 
     def __repr__(self) -> str:
@@ -311,6 +376,17 @@ class HysteresisModel:
 
     def __hash__(self) -> int:
         return hash(type(self))
+
+
+def _stick_length(th4) -> np.ndarray:
+    """``(alpha / (beta + gamma))^(1/n) / alpha`` per row of ``th4`` (columns alpha, beta, gamma, n);
+    inf where the state has no bound or the row is not finite."""
+    a, b, g, n = np.asarray(th4, dtype=float).T
+    with np.errstate(all="ignore"):
+        ok = (a > 0) & (b + g > 0) & (n > 0) & np.isfinite(a + b + g + n)
+        length = np.where(ok, (np.where(ok, a, 1.0) / np.where(ok, b + g, 1.0)) ** (1.0 / np.where(ok, n, 1.0))
+                          / np.where(ok, a, 1.0), np.inf)
+    return length
 
 
 def _check_excitation(excitation):

@@ -234,6 +234,10 @@ class Excitation:
             ar = np.sqrt(np.mean(self.xddot**2))
             self.f_eff = float(ar / (2 * np.pi * vr)) if vr > 0 else 0.0
         self._grids: dict[int, IntegrationGrid] = {}
+        # array constants of the substep rule, used on every simulate_batch call (f_eff may
+        # still be raised after construction, so the phase rule is not cached)
+        self._max_increment = float(np.max(np.abs(self.xdot)) * self.dt) if n > 1 else 0.0
+        self._x_range = float(np.max(self.x) - np.min(self.x))
 
     @property
     def n_samples(self) -> int:
@@ -262,12 +266,12 @@ class Excitation:
     @property
     def max_increment(self) -> float:
         """Largest displacement increment of one sample interval, ``max |xdot| dt``."""
-        return float(np.max(np.abs(self.xdot)) * self.dt)
+        return self._max_increment
 
     @property
     def x_range(self) -> float:
         """Peak-to-peak displacement ``max x - min x``."""
-        return float(np.max(self.x) - np.min(self.x))
+        return self._x_range
 
     def substeps_for(self, length) -> np.ndarray:
         """Substeps per sample interval for responses that bend on the displacement scale ``length``.
@@ -298,16 +302,19 @@ class Excitation:
         amplitude, whence ``max_increment``. Both rules are invariant under a
         change of the units of x and z and of time.
         """
+        # called on every simulate_batch: a few array operations, no temporaries beyond two
         length = np.asarray(length, dtype=float)
         floor = self.default_substeps()
-        dx = self.max_increment
-        scale = np.fmin(length, self.x_range)  # fmin: a NaN length gives the range
-        if not dx > 0:
+        if not self._max_increment > 0:
             return np.full(length.shape, floor, dtype=np.int64)
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            need = np.ceil(dx / (MAX_STICK_STEP * scale))
-        need = np.where(scale > 0, need, MAX_SUBSTEPS)
-        return np.clip(need, floor, MAX_SUBSTEPS).astype(np.int64)
+        scale = np.fmin(length, self._x_range)  # fmin: a NaN length gives the range
+        scale *= MAX_STICK_STEP / self._max_increment
+        with np.errstate(divide="ignore"):
+            need = np.reciprocal(scale, out=scale)  # 0 -> inf, capped below
+        need[need < 0] = MAX_SUBSTEPS  # a negative length: no scale, take the most
+        np.ceil(need, out=need)
+        np.clip(need, floor, MAX_SUBSTEPS, out=need)
+        return need.astype(np.int64)
 
     def integration_grid(self, substeps: int | None = None) -> IntegrationGrid:
         """The Runge--Kutta grid: ``substeps`` steps per sample, split at reversals.

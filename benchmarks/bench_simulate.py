@@ -14,7 +14,13 @@ x = sin(2 pi 3 t), 200 Hz, 10 cycles, 667 samples):
   the same right-hand side, best of ``--repeats`` loops;
 * the max |z - z_ref| of each;
 * for information, simulate_batch on the coarsest grid (substeps = 1) and on
-  one thread.
+  one thread;
+* the substep rule, before and after in the same run: ``simulate_batch`` on the
+  grid of the phase rule alone (``substeps=exc.default_substeps()``, the
+  default before the amplitude entered the rule) and with the default
+  (:meth:`~bayes_bw.models.HysteresisModel.substeps_for`), for the canonical
+  case, the Table 6 set at x0 = 2, 5 Hz and the Section 3.4 truth at x0 = 2,
+  7 Hz, with max |z - z_ref| of each; and a batch whose rows need two grids.
 
 The goal of the simulator: at least 150x faster per simulation than the
 baseline, at an error at least 1000x smaller.
@@ -37,6 +43,8 @@ from scipy.integrate import solve_ivp
 import bayes_bw
 from bayes_bw import CANONICAL_TRUTH, GeneralizedBoucWen, harmonic
 
+#: Table 6 of the paper (c, m, alpha, beta, gamma, n).
+TABLE6 = dict(c=0.0055, m=0.7700, alpha=0.9614, beta=1.1226, gamma=-0.6724, n=2.8639)
 SPEED_GOAL = 150.0
 ERROR_GOAL = 1000.0
 
@@ -140,11 +148,47 @@ def main(argv=None):
         numba.set_num_threads(nthreads)
         print(f"  {'simulate_batch, P = 256, 1 thread':<38}{us1:>14.2f}{us_ivp / us1:>10.0f}")
 
+    substep_rule(model, args.repeats)
+
     print(f"  load average {os.getloadavg()[0]:.2f} at end (timings are only meaningful on an otherwise idle machine)")
     for P, _us, speed, _err, eratio in results:
         met = speed >= SPEED_GOAL and eratio >= ERROR_GOAL
         print(f"  goal (>= {SPEED_GOAL:.0f}x faster, >= {ERROR_GOAL:.0f}x smaller error), default grid, P = {P}: "
               f"{'MET' if met else 'NOT MET'} (speed-up {speed:.0f}x, error ratio {eratio:.0f}x)")
+
+
+def substep_rule(model, repeats, P=32):
+    """The phase rule alone (before) against the default rule (after), P simulations per call."""
+    print()
+    print(f"  substep rule, P = {P}: phase rule alone (before) vs the default (after), same run")
+    print(f"  {'case':<30}{'substeps':>10}{'us/sim before':>15}{'us/sim after':>14}{'ratio':>7}"
+          f"{'dz before':>11}{'dz after':>10}")
+    cases = [("canonical (x0 = 1, 3 Hz)", CANONICAL_TRUTH, 1.0, 3.0), ("Table 6, x0 = 2, 5 Hz", TABLE6, 2.0, 5.0),
+             ("Section 3.4, x0 = 2, 7 Hz", CANONICAL_TRUTH, 2.0, 7.0)]
+    for label, params, x0, f in cases:
+        exc = harmonic(x0, f)
+        theta = model.params(params).to_array()
+        rhs, damping = make_rhs(theta, 2 * math.pi * f, x0)
+        z_ref = solve(rhs, damping, exc.t, method="LSODA", rtol=1e-10, atol=1e-12, max_step=exc.dt / 2)
+        th = np.tile(theta, (P, 1))
+        s_old, s_new = exc.default_substeps(), int(model.substeps_for(theta, exc)[0])
+        errs, times = [], []
+        for kw in ({"substeps": s_old}, {}):
+            z = model.simulate_batch(th, exc, **kw)  # warm-up: builds and caches the grid
+            errs.append(float(np.max(np.abs(z - z_ref[None, :]))))
+            times.append(best_time(lambda kw=kw, th=th, exc=exc: model.simulate_batch(th, exc, **kw), repeats)
+                         / P * 1e6)
+        print(f"  {label:<30}{f'{s_old} -> {s_new}':>10}{times[0]:>15.2f}{times[1]:>14.2f}{times[1] / times[0]:>7.2f}"
+              f"{errs[0]:>11.2e}{errs[1]:>10.2e}")
+    # rows that need two grids: one call on both grids vs all rows on the larger grid
+    exc = harmonic(2.0, 5.0)
+    mixed = np.array([model.params(p).to_array() for p in (CANONICAL_TRUTH, TABLE6)] * (P // 2))
+    s_rows = model.substeps_for(mixed, exc)
+    model.simulate_batch(mixed, exc)
+    t_mixed = best_time(lambda: model.simulate_batch(mixed, exc), repeats) / P * 1e6
+    t_max = best_time(lambda: model.simulate_batch(mixed, exc, substeps=int(s_rows.max())), repeats) / P * 1e6
+    print(f"  {'x0 = 2, 5 Hz, half canonical, half Table 6':<44} substeps {sorted(set(s_rows.tolist()))}: "
+          f"{t_mixed:.2f} us/sim on their own grids, {t_max:.2f} all on {int(s_rows.max())}")
 
 
 if __name__ == "__main__":

@@ -253,11 +253,11 @@ class HysteresisModel:
 
     def _integrate(self, th6, excitation, z0, s_rows, nthreads):
         """Total z (P, N) of kernel rows ``th6`` on grids of ``s_rows`` substeps each."""
-        levels, inverse = np.unique(s_rows, return_inverse=True)
-        if levels.size == 1:
-            g = excitation.integration_grid(int(levels[0]))
+        if s_rows.size == 0 or s_rows.min() == s_rows.max():  # the usual case: one grid
+            g = excitation.integration_grid(int(s_rows[0]) if s_rows.size else None)
             return _kernels.simulate_batch(self.code, th6, z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
                                            nthreads)
+        levels, inverse = np.unique(s_rows, return_inverse=True)
         order = np.argsort(inverse, kind="stable")
         grids = [excitation.integration_grid(int(s)) for s in levels]
         group_start = np.concatenate([[0], np.cumsum(np.bincount(inverse, minlength=levels.size))])
@@ -382,10 +382,10 @@ def _stick_length(th4) -> np.ndarray:
     """``(alpha / (beta + gamma))^(1/n) / alpha`` per row of ``th4`` (columns alpha, beta, gamma, n);
     inf where the state has no bound or the row is not finite."""
     a, b, g, n = np.asarray(th4, dtype=float).T
-    with np.errstate(all="ignore"):
-        ok = (a > 0) & (b + g > 0) & (n > 0) & np.isfinite(a + b + g + n)
-        length = np.where(ok, (np.where(ok, a, 1.0) / np.where(ok, b + g, 1.0)) ** (1.0 / np.where(ok, n, 1.0))
-                          / np.where(ok, a, 1.0), np.inf)
+    bg = b + g
+    with np.errstate(all="ignore"):  # the rows outside the mask are overwritten
+        length = (a / bg) ** (1.0 / n) / a
+    length[~((a > 0) & (bg > 0) & (n > 0) & (length < np.inf))] = np.inf  # NaN fails the last test
     return length
 
 

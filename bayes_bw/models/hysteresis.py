@@ -239,9 +239,10 @@ class HysteresisModel:
         and the step error of RK4 is a function of the step's displacement
         over ``L``. Without a bound (``beta + gamma <= 0``, ``alpha <= 0``, or
         non-finite values) ``L`` is infinite and the displacement range of the
-        input sets the scale. The damping term (Eq. 3) is left out: it is
-        added in closed form (Eq. 6) or, for Eq. 5, small against the
-        Bouc--Wen part in the sets measured.
+        input sets the scale (measured only for bounded sets). The damping
+        term (Eq. 3) is left out: Eq. 6 adds it in closed form; inside the
+        state of Eq. 5 it can matter (1.3e-6 for the Table 5 3 Hz row at
+        x0 = 2, 7 Hz, where ``c |xdot|^m`` reaches 0.85).
         """
         if isinstance(thetas, Parameters):
             thetas = self.params(thetas).to_array()

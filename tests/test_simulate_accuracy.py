@@ -309,6 +309,27 @@ def test_batch_rows_keep_their_own_grid(n_rows):
             np.testing.assert_allclose(model.simulate(dict(zip(SIX, th[i])), exc).z, alone, rtol=0, atol=1e-13)
 
 
+def test_multi_grid_kernel_pure_python_agrees():
+    """simulate_batch_grids.py_func (the block layout and grid slicing as plain Python,
+    calling the compiled block kernel) gives the compiled call's z, and each group's rows
+    equal simulate_batch on that group's grid alone."""
+    exc = harmonic(1.0, 3.0, cycles=1.5)
+    grids = [exc.integration_grid(s) for s in (2, 3, 5)]
+    th = np.array([CANON, TABLE6, TABLE5[3.0], CANON, TABLE6, TABLE5[7.0], CANON])
+    group_start = np.array([0, 3, 4, 7], dtype=np.int64)
+    args = (_kernels.PRESENT, th, group_start, 0.0, np.concatenate([g.h for g in grids]),
+            np.concatenate([[0], np.cumsum([g.h.size for g in grids])]).astype(np.int64),
+            np.concatenate([g.v_node for g in grids]), np.concatenate([g.v_mid for g in grids]),
+            np.stack([g.sample_node for g in grids]), exc.xdot, 2)
+    z = _kernels.simulate_batch_grids(*args)
+    np.testing.assert_allclose(_kernels.simulate_batch_grids.py_func(*args), z, rtol=0, atol=1e-13)
+    for k, g in enumerate(grids):
+        lo, hi = group_start[k], group_start[k + 1]
+        alone = _kernels.simulate_batch(_kernels.PRESENT, th[lo:hi], 0.0, g.h, g.v_node, g.v_mid, g.sample_node,
+                                        g.v_sample, 1)
+        np.testing.assert_allclose(z[lo:hi], alone, rtol=0, atol=1e-13)
+
+
 # --------------------------------------------------------------------------
 # Convergence order of the Runge--Kutta grid
 # --------------------------------------------------------------------------

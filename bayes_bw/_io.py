@@ -8,11 +8,15 @@ Windows), so an interrupted run leaves either the old file or the new one.
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_text_atomic"]
+import numpy as np
+
+__all__ = ["atomic_path", "write_text_atomic", "dumps_json"]
 
 
 def _umask() -> int:
@@ -49,3 +53,31 @@ def write_text_atomic(path, text: str) -> Path:
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:
         fh.write(text)
     return path
+
+
+def _finite_or_none(obj):
+    """``obj`` with every non-finite float (NaN, inf) replaced by None, recursively."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_none(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _finite_or_none(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _finite_or_none(obj.item())
+    return obj
+
+
+def dumps_json(obj, **kwargs) -> str:
+    """``json.dumps`` that always writes valid JSON: NaN and infinities become ``null``.
+
+    Python's ``json`` writes bare ``NaN`` and ``Infinity``, which no other JSON
+    reader accepts; every JSON file and ``--json`` output of bayes_bw goes
+    through here. numpy scalars and arrays are written as numbers and lists.
+    Keyword arguments are passed to :func:`json.dumps` (``allow_nan`` is
+    always False, so a non-finite value that slipped through raises).
+    """
+    kwargs["allow_nan"] = False
+    return json.dumps(_finite_or_none(obj), **kwargs)

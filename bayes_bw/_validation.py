@@ -93,3 +93,24 @@ def as_time(t) -> np.ndarray:
             f"mean step {float(step)!r} by {dev:.2%}"
         )
     return t
+
+
+#: Largest and smallest usable magnitude (largest |value|) of a measured
+#: signal. Sums of N squares of values up to 1e150 stay finite for N < 1e8
+#: (1e8 * 1e300 < 1.8e308), and squares of values down to 1e-150 stay above
+#: the smallest normal double (2.2e-308), so norms such as E_z (Eq. 16) and
+#: the Eq. 15 variances are computed without overflow or underflow.
+MAX_MAGNITUDE = 1e150
+MIN_MAGNITUDE = 1e-150
+
+
+def check_magnitude(name: str, arr: np.ndarray) -> np.ndarray:
+    """Raise ValueError when the largest |value| of a non-zero ``arr`` is outside the usable range."""
+    peak = float(np.max(np.abs(arr))) if arr.size else 0.0
+    if peak > MAX_MAGNITUDE:
+        raise ValueError(f"{name} reaches |{name}| = {peak:.3g}, above the largest usable magnitude "
+                         f"({MAX_MAGNITUDE:g}); rescale the record (e.g. other units)")
+    if 0 < peak < MIN_MAGNITUDE:
+        raise ValueError(f"{name} is below the smallest usable magnitude (largest |{name}| = {peak:.3g} < "
+                         f"{MIN_MAGNITUDE:g}); rescale the record (e.g. other units)")
+    return arr

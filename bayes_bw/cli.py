@@ -7,15 +7,18 @@ status 2 (no traceback); results are written atomically.
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import os
+import re
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from . import CANONICAL_TRUTH, __version__
+from ._io import dumps_json
 from .excitation import harmonic, rail_unevenness, swept_sine
 from .models import MODELS, get_model
 
@@ -81,6 +84,75 @@ def _parse_params(text: str | None, model) -> dict[str, float]:
 
 
 # --------------------------------------------------------------------------
+# option values: strict numbers with stated bounds
+# --------------------------------------------------------------------------
+#: Seeds are integers in [0, MAX_SEED): numpy's legacy seed range, stored
+#: exactly in netCDF/HDF5 integer attributes and by every JSON reader.
+MAX_SEED = 2**32
+#: Largest record ``simulate`` makes (samples; 500 s at 200 Hz). Its
+#: benchmark of ``simulate_batch`` stays within seconds at this size.
+MAX_SIMULATE_SAMPLES = 100_000
+#: Largest samples x frequency lines of a rail profile (each sample sums
+#: every line of the band: e.g. 100 s at 200 Hz over a 1-10 Hz band, about
+#: half a minute of simulation).
+MAX_RAIL_TERMS = 20_000_000
+#: Largest chain: --max-steps, --walkers and their product (the chain is held
+#: in memory: 20e6 walker-steps of 7 coordinates are 1.1 GB).
+MAX_STEPS = 1_000_000
+MAX_WALKERS = 1000
+MAX_WALKER_STEPS = 20_000_000
+#: Largest fixed noise level --eps and --noise (Eq. 15; 1 is 100 %).
+MAX_EPS = 10.0
+#: Largest --bootstrap replicates and reproduce --seeds.
+MAX_REPLICATES = 10_000
+
+_INT = re.compile(r"[+-]?\d+", re.ASCII)
+_FLOAT = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
+
+
+def _bounds_text(lo, hi, lo_open: bool) -> str:
+    if hi is None:
+        return f"{'>' if lo_open else '>='} {lo:g}"
+    return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+
+
+def _int_type(lo: int, hi: int):
+    """argparse type: a decimal integer in [lo, hi] (no ``1_0``, no non-ASCII digits)."""
+    def parse(text: str) -> int:
+        if _INT.fullmatch(text.strip()) is None:
+            raise argparse.ArgumentTypeError(f"expected an integer in [{lo}, {hi}], got {text!r:.60}")
+        value = int(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi}], got {value:.6g}"
+                                             if abs(value) > 10**12 else
+                                             f"must be an integer in [{lo}, {hi}], got {value}")
+        return value
+    parse.__name__ = "integer"
+    return parse
+
+
+def _float_type(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False):
+    """argparse type: a finite decimal number, optionally in a range."""
+    def parse(text: str) -> float:
+        if _FLOAT.fullmatch(text.strip()) is None:
+            raise argparse.ArgumentTypeError(f"expected a decimal number, got {text!r:.60}")
+        value = float(text)
+        if not np.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r:.60}")
+        if lo is not None and (value < lo or (lo_open and value == lo) or (hi is not None and value > hi)):
+            raise argparse.ArgumentTypeError(f"must be {_bounds_text(lo, hi, lo_open)}, got {value:g}")
+        return value
+    parse.__name__ = "number"
+    return parse
+
+
+_SEED = _int_type(0, MAX_SEED - 1)
+_REAL = _float_type()
+_POSITIVE = _float_type(0.0, None, lo_open=True)
+_SEED_HELP = " (an integer in [0, 2**32 - 1])"
+
+
+# --------------------------------------------------------------------------
 # simulate
 # --------------------------------------------------------------------------
 SIMULATE_EPILOG = """\
@@ -102,23 +174,50 @@ def _add_simulate(sub):
     p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
     p.add_argument("--params", help="name=value pairs, comma separated (default: the Section 3.4 truth)")
     p.add_argument("--excitation", default="harmonic", choices=["harmonic", "swept", "rail"], help="input signal")
-    p.add_argument("--amplitude", type=float, default=1.0, help="displacement amplitude (harmonic; sweep at f-start)")
-    p.add_argument("--frequency", type=float, default=3.0, help="harmonic frequency, Hz")
-    p.add_argument("--cycles", type=float, default=10.0, help="harmonic cycles")
-    p.add_argument("--fs", type=float, default=200.0, help="sampling rate, Hz")
-    p.add_argument("--f-start", type=float, default=1.0, help="sweep / rail band start, Hz")
-    p.add_argument("--f-stop", type=float, default=10.0, help="sweep / rail band stop, Hz")
-    p.add_argument("--duration", type=float, default=20.0, help="sweep / rail duration, s")
-    p.add_argument("--slope", type=float, default=-30.0, help="displacement spectrum slope, dB/decade")
-    p.add_argument("--rms", type=float, default=0.5, help="rail profile standard deviation")
-    p.add_argument("--noise", type=float, default=0.0, help="Eq. 15 noise level eps (0.05 = 5 %%)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the noise (and of the rail profile)")
+    p.add_argument("--amplitude", type=_float_type(0.0, 1e6, lo_open=True), default=1.0,
+                   help="displacement amplitude (harmonic; sweep at f-start), in (0, 1e6]")
+    p.add_argument("--frequency", type=_POSITIVE, default=3.0, help="harmonic frequency, Hz")
+    p.add_argument("--cycles", type=_POSITIVE, default=10.0,
+                   help=f"harmonic cycles (cycles x fs / frequency <= {MAX_SIMULATE_SAMPLES} samples)")
+    p.add_argument("--fs", type=_POSITIVE, default=200.0, help="sampling rate, Hz")
+    p.add_argument("--f-start", type=_POSITIVE, default=1.0, help="sweep / rail band start, Hz")
+    p.add_argument("--f-stop", type=_POSITIVE, default=10.0, help="sweep / rail band stop, Hz")
+    p.add_argument("--duration", type=_POSITIVE, default=20.0,
+                   help=f"sweep / rail duration, s (duration x fs <= {MAX_SIMULATE_SAMPLES} samples; rail also "
+                   f"samples x duration x (f-stop - f-start) <= {MAX_RAIL_TERMS:.0e})")
+    p.add_argument("--slope", type=_float_type(-200.0, 200.0), default=-30.0,
+                   help="displacement spectrum slope, dB/decade, in [-200, 200]")
+    p.add_argument("--rms", type=_float_type(0.0, 1e6, lo_open=True), default=0.5,
+                   help="rail profile standard deviation, in (0, 1e6]")
+    p.add_argument("--noise", type=_float_type(0.0, MAX_EPS), default=0.0,
+                   help=f"Eq. 15 noise level eps (0.05 = 5 %%), in [0, {MAX_EPS:g}]")
+    p.add_argument("--seed", type=_SEED, default=0, help="seed of the noise (and of the rail profile)" + _SEED_HELP)
     p.add_argument("-o", "--output", help="write FILE.csv (+ FILE.json sidecar)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_run_simulate)
 
 
+def _check_simulate_size(args) -> None:
+    """Refuse a record larger than MAX_SIMULATE_SAMPLES (or a rail profile over MAX_RAIL_TERMS) before making it."""
+    if args.excitation == "harmonic":
+        n = args.cycles * args.fs / args.frequency
+        what = f"--cycles {args.cycles:g} x --fs {args.fs:g} / --frequency {args.frequency:g}"
+    else:
+        n = args.duration * args.fs
+        what = f"--duration {args.duration:g} x --fs {args.fs:g}"
+    if not math.isfinite(n) or n > MAX_SIMULATE_SAMPLES:
+        raise UsageError(f"{what} gives {n:.3g} samples; at most {MAX_SIMULATE_SAMPLES} are simulated")
+    if args.excitation == "rail":
+        terms = n * args.duration * max(args.f_stop - args.f_start, 0.0)
+        if terms > MAX_RAIL_TERMS:
+            raise UsageError(
+                f"--duration {args.duration:g} s at --fs {args.fs:g} Hz over the band {args.f_start:g}-"
+                f"{args.f_stop:g} Hz needs {terms:.3g} samples x frequency lines; at most {MAX_RAIL_TERMS:.0e} "
+                "(shorten the duration or narrow the band)")
+
+
 def _make_excitation(args):
+    _check_simulate_size(args)
     if args.excitation == "harmonic":
         return harmonic(args.amplitude, args.frequency, fs=args.fs, cycles=args.cycles)
     if args.excitation == "swept":
@@ -137,7 +236,8 @@ def _run_simulate(args) -> int:
     sim = model.simulate(params, exc)
     if not sim.finite:
         raise UsageError(f"the state blows up for {params}; choose other parameters")
-    th = params.to_array()[None, :].repeat(64, axis=0)
+    # 64 parameter sets for records up to 4000 samples, fewer for longer ones (the timing stays ~fixed)
+    th = params.to_array()[None, :].repeat(int(np.clip(64 * 4000 // exc.n_samples, 2, 64)), axis=0)
     model.simulate_batch(th, exc)  # compile before timing
     reps = 5
     t0 = time.perf_counter()
@@ -163,7 +263,7 @@ def _run_simulate(args) -> int:
         summary["output"] = str(path)
         summary["noise"] = args.noise
     if args.json:
-        print(json.dumps(summary))
+        print(dumps_json(summary))
         return 0
     print(f"bayes_bw {__version__} -- {type(model).__name__} ({model.name})")
     print("  " + model.equations)
@@ -172,7 +272,7 @@ def _run_simulate(args) -> int:
           f"{summary['reversals']} reversals, {summary['substeps']} RK4 substeps/sample")
     print(f"  z in [{summary['z_min']:.4f}, {summary['z_max']:.4f}]; peak |z_BW| {summary['z_bw_peak']:.4f}, "
           f"peak |z_MD| {summary['z_md_peak']:.4f}")
-    print(f"  simulate_batch: {us:.1f} us per simulation (64 parameter sets)")
+    print(f"  simulate_batch: {us:.1f} us per simulation ({th.shape[0]} parameter sets)")
     if args.output:
         print(f"  wrote {summary['output']} (+ .json sidecar), Eq. 15 noise eps={args.noise:g}, seed={args.seed}")
     return 0
@@ -215,7 +315,7 @@ def _run_datasets(args) -> int:
             "path": str(dataset_path(name)),
         })
     if args.json:
-        print(json.dumps(rows))
+        print(dumps_json(rows))
         return 0
     width = max([len(r["name"]) for r in rows] + [4])
     print(f"{'NAME':{width}s}  SAMPLES  DESCRIPTION")
@@ -269,11 +369,15 @@ def _parse_priors(items) -> dict[str, tuple[float, float]]:
 def _add_posterior_options(p):
     p.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="directory for the results")
     p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start ball, the sampler and the predictive")
-    p.add_argument("--eps", type=float, default=None, metavar="FIXED",
-                   help="fix the Eq. 15 noise level (default: sample it, log-uniform prior)")
-    p.add_argument("--max-steps", type=int, default=20000, help="cap on the chain length (steps)")
-    p.add_argument("--walkers", type=int, default=32, help="ensemble size (>= 2 x number of sampled coordinates)")
+    p.add_argument("--seed", type=_SEED, default=0,
+                   help="seed of the start ball, the sampler and the predictive" + _SEED_HELP)
+    p.add_argument("--eps", type=_float_type(0.0, MAX_EPS, lo_open=True), default=None, metavar="FIXED",
+                   help=f"fix the Eq. 15 noise level, in (0, {MAX_EPS:g}] (default: sample it, log-uniform prior)")
+    p.add_argument("--max-steps", type=_int_type(1, MAX_STEPS), default=20000,
+                   help=f"cap on the chain length (steps), in [1, {MAX_STEPS}]")
+    p.add_argument("--walkers", type=_int_type(2, MAX_WALKERS), default=32,
+                   help=f"ensemble size (>= 2 x number of sampled coordinates, <= {MAX_WALKERS}; walkers x "
+                   f"max-steps <= {MAX_WALKER_STEPS:.0e})")
     p.add_argument("--prior", action="append", metavar="NAME=LOW:HIGH",
                    help="uniform prior bounds of one parameter (repeatable); default: the model's bounds")
     p.add_argument("--no-constraints", action="store_true",
@@ -314,8 +418,8 @@ def _add_fit(sub):
     )
     p.add_argument("data", nargs="?", metavar="DATA",
                    help=f"CSV file with columns t, x, z, or a bundled dataset name (default: {DEFAULT_DATASET})")
-    p.add_argument("--m0", type=float, default=0.4, help="initial m of the two-stage estimator (Table 2)")
-    p.add_argument("--n0", type=float, default=1.0, help="initial n of the two-stage estimator (Table 2)")
+    p.add_argument("--m0", type=_REAL, default=0.4, help="initial m of the two-stage estimator (Table 2)")
+    p.add_argument("--n0", type=_REAL, default=1.0, help="initial n of the two-stage estimator (Table 2)")
     _add_posterior_options(p)
     p.set_defaults(func=_run_fit)
 
@@ -327,6 +431,10 @@ def _posterior_run(args, data, start) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
     priors = _parse_priors(args.prior)
+    if args.walkers * args.max_steps > MAX_WALKER_STEPS:
+        raise UsageError(f"--walkers {args.walkers} x --max-steps {args.max_steps} = "
+                         f"{args.walkers * args.max_steps:.3g} walker-steps; at most {MAX_WALKER_STEPS:.0e} "
+                         "(the chain is held in memory)")
     try:
         res = sample(data, args.model, priors=priors or None, constraints=None if args.no_constraints else "physical",
                      eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
@@ -340,7 +448,7 @@ def _posterior_run(args, data, start) -> int:
     paths = res.save(out, plots=not args.no_plots, estimate=args.command == "fit")
     summary = res.summary_dict()
     if args.json:
-        print(json.dumps(summary))
+        print(dumps_json(summary))
         return 0
     print(f"bayes_bw {__version__} -- posterior of the {res.model.name} model, {data.n_samples} samples "
           f"({data.name or 'data'})")
@@ -413,7 +521,7 @@ def _run_report(args) -> int:
     stats = run.predictive_stats()
     warnings_ = [c for c in checks if not c.ok]
     if args.json:
-        print(json.dumps({
+        print(dumps_json({
             "report": str(path),
             "run_dir": str(run.directory),
             "warnings": len(warnings_),
@@ -472,8 +580,8 @@ def _add_estimate(sub):
     )
     p.add_argument("data", metavar="DATA", help="CSV file with columns t, x, z (or a bundled dataset name)")
     p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
-    p.add_argument("--m0", type=float, default=0.4, help="m fixed in stage 1")
-    p.add_argument("--n0", type=float, default=1.0, help="n fixed in stage 1")
+    p.add_argument("--m0", type=_REAL, default=0.4, help="m fixed in stage 1")
+    p.add_argument("--n0", type=_REAL, default=1.0, help="n fixed in stage 1")
     p.add_argument("--form", default="integral", choices=["integral", "derivative"],
                    help="equation-error form of stages 1-2")
     p.add_argument("--no-refine", action="store_true", help="skip stage 3 (output-error refinement)")
@@ -484,10 +592,10 @@ def _add_estimate(sub):
     p.add_argument("--weights", default="relative", choices=["relative", "none"], help="stage-3 weights")
     p.add_argument("--multistart", action="store_true",
                    help="run from every (m0, n0) of the paper's Table 4 and keep the best converged fit")
-    p.add_argument("--bootstrap", type=int, default=0, metavar="B",
+    p.add_argument("--bootstrap", type=_int_type(0, MAX_REPLICATES), default=0, metavar="B",
                    help="also run a parametric bootstrap with B replicates (Eq. 15 noise on x and z): "
                         "the uncertainty with the input noise, which the standard errors leave out")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap replicates")
+    p.add_argument("--seed", type=_SEED, default=0, help="seed of the bootstrap replicates" + _SEED_HELP)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run_estimate)
 
@@ -551,7 +659,7 @@ def _run_estimate(args) -> int:
                  "converged": r.converged, "message": r.message}
                 for g, r in zip(ms.grid, ms.results)
             ]
-        print(json.dumps(out))
+        print(dumps_json(out))
     else:
         print(f"bayes_bw {__version__} -- estimate from {args.data} ({data.n_samples} samples, "
               f"input model: {res.excitation.info.get('method', res.excitation.kind)})")
@@ -585,8 +693,10 @@ def _add_reproduce(sub):
         epilog=REPRODUCE_EPILOG, formatter_class=_Formatter,
     )
     p.add_argument("table", choices=["table2", "table3", "table4"], help="which table")
-    p.add_argument("--seeds", type=int, default=20, help="noise realisations for the medians")
-    p.add_argument("--seed", type=int, default=0, help="first seed (the one-seed rows)")
+    p.add_argument("--seeds", type=_int_type(1, MAX_REPLICATES), default=20,
+                   help=f"noise realisations for the medians, in [1, {MAX_REPLICATES}]")
+    p.add_argument("--seed", type=_int_type(0, MAX_SEED - 1 - MAX_REPLICATES), default=0,
+                   help="first seed (the one-seed rows); the medians use SEED ... SEED + SEEDS - 1")
     p.add_argument("--methods", default="paper-form,two-stage,default",
                    help="comma-separated estimators: paper-form, two-stage, default")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -610,7 +720,7 @@ def _run_reproduce(args) -> int:
     if args.json:
         out = table.to_dict()
         out["seconds"] = time.perf_counter() - t0
-        print(json.dumps(out))
+        print(dumps_json(out))
         return 0
     print(table.format())
     print(f"({time.perf_counter() - t0:.1f} s)")
@@ -666,8 +776,10 @@ def _add_sensitivity(sub):
                    help="starts instead of the Table 4 grid (m0 = 0.9 and 1.0 at n0 = 3 are added unless "
                    "--no-extra)")
     p.add_argument("--no-extra", action="store_true", help="do not add m0 = 0.9 and 1.0 (n0 = 3)")
-    p.add_argument("--seed", type=int, default=0, help="first seed of the posteriors (one per start)")
-    p.add_argument("--max-steps", type=int, default=20000, help="cap on each chain's length (steps)")
+    p.add_argument("--seed", type=_int_type(0, MAX_SEED - 1 - 1000), default=0,
+                   help="first seed of the posteriors (one per start), in [0, 2**32 - 1001]")
+    p.add_argument("--max-steps", type=_int_type(1, MAX_STEPS), default=20000,
+                   help=f"cap on each chain's length (steps), in [1, {MAX_STEPS}]")
     p.add_argument("--no-posterior", action="store_true", help="estimates only")
     p.add_argument("--json", action="store_true", help="print sensitivity.json to stdout instead of a table")
     p.set_defaults(func=_run_sensitivity)
@@ -700,12 +812,12 @@ def _run_sensitivity(args) -> int:
     d["data"] = str(args.data)
     d["seconds"] = time.perf_counter() - t0
     _write_text(out / "sensitivity.csv", res.table().to_csv(index=False, float_format="%.10g"))
-    text = json.dumps(d, indent=2) + "\n"
+    text = dumps_json(d, indent=2) + "\n"
     _write_text(out / "sensitivity.json", text)
     fig = sensitivity_plot(res, out / "sensitivity.png")
     plt.close(fig)
     if args.json:
-        print(json.dumps(d))
+        print(dumps_json(d))
         return 0
     print(res.format())
     print(f"wrote {out / 'sensitivity.csv'}, {out / 'sensitivity.json'}, {out / 'sensitivity.png'} "
@@ -756,8 +868,11 @@ def _add_compare(sub):
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for the results")
     p.add_argument("--models", nargs="+", default=["bw", "coupled", "present"], choices=sorted(MODELS),
                    help="models to compare (at least two)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every posterior run")
-    p.add_argument("--max-steps", type=int, default=20000, help="cap on each chain's length (steps)")
+    p.add_argument("--seed", type=_SEED, default=0, help="seed of every posterior run" + _SEED_HELP)
+    p.add_argument("--max-steps", type=_int_type(1, MAX_STEPS), default=20000,
+                   help=f"cap on each chain's length (steps), in [1, {MAX_STEPS}]")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar on a terminal and no line per model elsewhere")
     p.add_argument("--json", action="store_true", help="print comparison.json to stdout instead of a table")
     p.set_defaults(func=_run_compare)
 
@@ -771,11 +886,22 @@ def _run_compare(args) -> int:
     if len(set(args.models)) < 2:
         raise UsageError(f"--models: need at least two distinct models, got {' '.join(args.models)}")
     data = _load_data(args.data)
-    res = compare_models(data, models=tuple(dict.fromkeys(args.models)), seed=args.seed,
-                         sample_kwargs={"max_steps": args.max_steps})
+    tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
+    models = tuple(dict.fromkeys(args.models))
+    t0 = time.perf_counter()
+
+    def report_model(i, fit):  # off a terminal there is no bar: one line per model instead
+        print(f"bayes-bw compare: [{i + 1}/{len(models)}] {fit.model}: E_z {100 * fit.Ez_posterior:.2f} % "
+              f"(posterior mean), {fit.posterior.n_steps} steps, {time.perf_counter() - t0:.0f} s",
+              file=sys.stderr, flush=True)
+
+    res = compare_models(data, models=models, seed=args.seed,
+                         sample_kwargs={"max_steps": args.max_steps,
+                                        "progress": False if args.no_progress else None},
+                         on_model=None if (args.no_progress or tty) else report_model)
     res.save(out)
     if args.json:
-        print(json.dumps(res.to_dict()))
+        print(dumps_json(res.to_dict()))
     else:
         print(res.format())
         print(f"wrote comparison.json, comparison.csv and {', '.join(res.fits)}/ in {out}")
@@ -812,6 +938,20 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
+def _warning_printer(prog: str):
+    """A ``warnings.showwarning`` printing ``PROG: warning: MESSAGE`` once per message (no source line)."""
+    seen: set[str] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = f"{prog}: warning: {_one_line(message)}"
+        if text in seen:
+            return
+        seen.add(text)
+        print(text, file=sys.stderr if file is None else file)
+
+    return show
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = None
@@ -827,7 +967,9 @@ def main(argv=None) -> int:
             parser.print_help()
             sys.stdout.flush()
             return EXIT_USAGE
-        rc = int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _warning_printer(_prog(args))
+            rc = int(args.func(args) or 0)
         sys.stdout.flush()
         return rc
     except UsageError as exc:

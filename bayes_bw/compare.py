@@ -35,10 +35,9 @@ reported (:attr:`ModelFit.residual_acf1`) so the reader can judge.
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from . import _arviz
+from ._io import dumps_json
 from .data import relative_error_Ez
 from .likelihood import as_dataset
 from .models import get_model
@@ -216,7 +216,7 @@ class ComparisonResult:
             raise ValueError(f"output directory {str(directory)!r} exists and is not a directory")
         directory.mkdir(parents=True, exist_ok=True)
         out = {
-            "json": write_text_atomic(directory / "comparison.json", json.dumps(self.to_dict(), indent=2) + "\n"),
+            "json": write_text_atomic(directory / "comparison.json", dumps_json(self.to_dict(), indent=2) + "\n"),
             "csv": write_text_atomic(directory / "comparison.csv", self.table().to_csv(float_format="%.10g")),
         }
         for name, f in self.fits.items():
@@ -232,7 +232,8 @@ def _acf1(r: np.ndarray) -> float:
 
 
 def compare_models(data, models: Sequence = ("bw", "coupled", "present"), *, sample_kwargs: Mapping | None = None,
-                   estimate_kwargs: Mapping | None = None, seed: int | None = 0) -> ComparisonResult:
+                   estimate_kwargs: Mapping | None = None, seed: int | None = 0,
+                   on_model: Callable[[int, ModelFit], None] | None = None) -> ComparisonResult:
     """Fit several models to one record and rank them by E_z (Eq. 16) and PSIS-LOO.
 
     Parameters
@@ -249,6 +250,9 @@ def compare_models(data, models: Sequence = ("bw", "coupled", "present"), *, sam
         Keyword arguments of :func:`bayes_bw.estimate.estimate`.
     seed : int or None
         Seed of every posterior run.
+    on_model : callable, optional
+        Called as ``on_model(i, fit)`` after the ``i``-th model (from 0) is
+        fitted, e.g. to report progress.
 
     Returns
     -------
@@ -286,7 +290,7 @@ def compare_models(data, models: Sequence = ("bw", "coupled", "present"), *, sam
     ekw = dict(estimate_kwargs or {})
     exc = input_model(data)
     fits: dict[str, ModelFit] = {}
-    for model in resolved:
+    for i, model in enumerate(resolved):
         est = estimate(data, model=model, excitation=exc, **ekw)
         post = sample(data, model, excitation=exc, start=est, seed=seed, log_likelihood=True, **skw)
         theta = post.posterior_mean().to_array()
@@ -306,6 +310,8 @@ def compare_models(data, models: Sequence = ("bw", "coupled", "present"), *, sam
             pareto_k_bad=int(np.sum(k > 0.7)),
             residual_acf1=_acf1(data.z - z_hat) if np.all(np.isfinite(z_hat)) else math.nan,
         )
+        if on_model is not None:
+            on_model(i, fits[model.name])
     table = _arviz.compare({k: f.posterior.idata for k, f in fits.items()})
     return ComparisonResult(fits=fits, loo_table=table, data_name=getattr(data, "name", "") or "", seed=seed)
 

@@ -15,20 +15,22 @@ fundamental frequency of a periodic excitation.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ._io import write_text_atomic
-from ._validation import as_1d, as_float, as_time
+from ._io import dumps_json, write_text_atomic
+from ._validation import as_1d, as_float, as_time, check_magnitude
 from .excitation import Excitation, detect_fundamental, fourier_fit, measured
-from .models import get_model, z_from_force
+from .models import MODELS, get_model, z_from_force
 
-__all__ = ["Dataset", "synthetic", "read_csv", "write_csv", "relative_error_Ez", "periodicity_check"]
+__all__ = ["Dataset", "DataFileError", "synthetic", "read_csv", "write_csv", "relative_error_Ez", "periodicity_check"]
 
 REQUIRED_COLUMNS = ("t", "x", "z")
 OPTIONAL_COLUMNS = ("xdot", "xddot", "f", "x_true", "z_true")
@@ -77,12 +79,12 @@ class Dataset:
     def __post_init__(self):
         self.t = as_time(self.t)
         n = self.t.size
-        self.x = as_1d("x", self.x, length=n)
-        self.z = as_1d("z", self.z, length=n)
+        self.x = check_magnitude("x", as_1d("x", self.x, length=n))
+        self.z = check_magnitude("z", as_1d("z", self.z, length=n))
         for col in OPTIONAL_COLUMNS:
             val = getattr(self, col)
             if val is not None:
-                setattr(self, col, as_1d(col, val, length=n))
+                setattr(self, col, check_magnitude(col, as_1d(col, val, length=n)))
         if self.k is not None:
             self.k = as_float("k", self.k)
         if self.k_n is not None:
@@ -99,11 +101,13 @@ class Dataset:
     @property
     def fundamental(self) -> float | None:
         """Fundamental frequency (Hz) of a periodic excitation, if recorded."""
-        exc = self.provenance.get("excitation", {})
-        if exc.get("kind") == "harmonic":
-            return float(exc["frequency"])
-        if "fundamental" in self.provenance:
-            return float(self.provenance["fundamental"])
+        exc = self.provenance.get("excitation") or {}
+        if isinstance(exc, dict) and exc.get("kind") == "harmonic":
+            if "frequency" not in exc:
+                raise ValueError("provenance['excitation'] is harmonic but has no 'frequency' (Hz)")
+            return as_float("provenance['excitation']['frequency']", exc["frequency"], positive=True)
+        if self.provenance.get("fundamental") is not None:
+            return as_float("provenance['fundamental']", self.provenance["fundamental"], positive=True)
         return None
 
     def true_params(self, model=None):
@@ -319,7 +323,7 @@ def synthetic(model, params, excitation: Excitation, noise: float = 0.0, seed: i
         provenance["fundamental"] = excitation.fundamental
     return Dataset(
         t=excitation.t.copy(), x=x, z=z, x_true=excitation.x.copy(), z_true=sim.z.copy(),
-        units={"t": "s", "x": "length", "z": "length"},
+        units={"t": "s"},
         truth={"model": model.name, "params": p.to_dict(), "eps": eps},
         provenance=provenance, name=name,
     )
@@ -349,8 +353,122 @@ def write_csv(data: Dataset, path) -> Path:
     lines = [",".join(names)]
     lines += [",".join(repr(float(v)) for v in row) for row in arr]
     _atomic_write_text(path, "\n".join(lines) + "\n")
-    _atomic_write_text(sidecar_path(path), json.dumps(data.sidecar(), indent=2) + "\n")
+    _atomic_write_text(sidecar_path(path), dumps_json(data.sidecar(), indent=2) + "\n")
     return path
+
+
+class DataFileError(ValueError):
+    """A data file or its JSON sidecar cannot be read; the message names the file, and the line or key."""
+
+
+#: A number in a CSV field: ASCII decimal or scientific notation (no ``_``
+#: separators, no non-ASCII digits, which :func:`float` would accept), or
+#: ``inf``/``nan`` (reported as non-finite rows).
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:inf|infinity|nan)", re.ASCII | re.IGNORECASE)
+
+
+def _parse_field(text: str) -> float:
+    text = text.strip()
+    if not text:  # an empty field is a missing value (pandas writes NaN so): reported with NaN and inf
+        return math.nan
+    if _NUMBER.fullmatch(text) is None:
+        raise ValueError(text)
+    return float(text)
+
+
+def _finite_number(value) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value))
+
+
+def _check_sidecar(meta, side: Path) -> dict[str, Any]:
+    """Check the types of the sidecar keys read_csv uses; raise DataFileError naming file and key."""
+    where = f"sidecar {str(side)!r}"
+    if not isinstance(meta, dict):
+        raise DataFileError(f"{where}: expected a JSON object at the top level, got {type(meta).__name__}")
+    for key in ("units", "provenance"):
+        if key in meta and meta[key] is not None and not isinstance(meta[key], dict):
+            raise DataFileError(f"{where}: key {key!r} must be an object, got {type(meta[key]).__name__}")
+    units = meta.get("units") or {}
+    for col, unit in units.items():
+        if not isinstance(unit, str):
+            raise DataFileError(f"{where}: key 'units.{col}' must be a string, got {type(unit).__name__}")
+    for key in ("k", "k_n"):
+        if meta.get(key) is not None and not _finite_number(meta[key]):
+            raise DataFileError(f"{where}: key {key!r} must be a finite number or null, got {meta[key]!r:.60}")
+    if meta.get("name") is not None and not isinstance(meta["name"], str):
+        raise DataFileError(f"{where}: key 'name' must be a string, got {type(meta['name']).__name__}")
+    prov = meta.get("provenance") or {}
+    if "excitation" in prov:
+        exc = prov["excitation"]
+        if not isinstance(exc, dict):
+            raise DataFileError(f"{where}: key 'provenance.excitation' must be an object, got {type(exc).__name__}")
+        if exc.get("kind") == "harmonic":
+            f = exc.get("frequency")
+            if f is None:
+                raise DataFileError(f"{where}: 'provenance.excitation' is harmonic but has no 'frequency' (Hz)")
+            if not _finite_number(f) or f <= 0:
+                raise DataFileError(f"{where}: key 'provenance.excitation.frequency' must be a number > 0 (Hz), "
+                                    f"got {f!r:.60}")
+    if "fundamental" in prov and prov["fundamental"] is not None:
+        f = prov["fundamental"]
+        if not _finite_number(f) or f <= 0:
+            raise DataFileError(f"{where}: key 'provenance.fundamental' must be a number > 0 (Hz), got {f!r:.60}")
+    truth = meta.get("truth")
+    if truth is not None:
+        if not isinstance(truth, dict):
+            raise DataFileError(f"{where}: key 'truth' must be an object or null, got {type(truth).__name__}")
+        if truth:
+            name = truth.get("model")
+            try:
+                model = get_model(name)
+            except (TypeError, ValueError):
+                raise DataFileError(f"{where}: key 'truth.model' must name a model ({', '.join(sorted(MODELS))}), "
+                                    f"got {name!r:.60}") from None
+            params = truth.get("params")
+            if not isinstance(params, dict):
+                raise DataFileError(f"{where}: key 'truth.params' must be an object of the {model.name} model's "
+                                    f"parameters ({', '.join(model.param_names)})")
+            missing = [n for n in model.param_names if n not in params]
+            if missing:
+                raise DataFileError(f"{where}: key 'truth.params' lacks {', '.join(map(repr, missing))} "
+                                    f"(the {model.name} model has {', '.join(model.param_names)})")
+            for n in model.param_names:
+                if not _finite_number(params[n]):
+                    raise DataFileError(f"{where}: key 'truth.params.{n}' must be a finite number, "
+                                        f"got {params[n]!r:.60}")
+            eps = truth.get("eps")
+            if eps is not None and (not _finite_number(eps) or eps < 0):
+                raise DataFileError(f"{where}: key 'truth.eps' must be a number >= 0 or null, got {eps!r:.60}")
+    return meta
+
+
+#: Largest phase drift (in periods) over the record allowed between a Fourier
+#: series at the sidecar's fundamental and one at the fundamental detected
+#: from x: ``|f_detected - h f_sidecar| * duration`` for the nearest harmonic
+#: number ``h >= 1``. detect_fundamental is accurate to a small fraction of
+#: ``1 / duration``; a 1 % error at 3 Hz over 10 cycles already drifts 0.1.
+FUNDAMENTAL_DRIFT = 0.05
+
+
+def _check_fundamental(data: Dataset, side: Path) -> None:
+    """Raise DataFileError when the sidecar's fundamental does not fit x (periodic records only)."""
+    f_side = data.fundamental
+    if f_side is None:
+        return
+    f0, _ = periodicity_check(data.t, data.x)
+    if f0 is None:  # x is not periodic enough to tell
+        return
+    key = ("provenance.excitation.frequency" if data.provenance.get("excitation", {}).get("kind") == "harmonic"
+           else "provenance.fundamental")
+    h = round(f0 / f_side)
+    duration = data.t[-1] - data.t[0] + data.dt
+    drift = abs(f0 - max(h, 1) * f_side) * duration
+    if h < 1 or drift > FUNDAMENTAL_DRIFT:
+        raise DataFileError(
+            f"sidecar {str(side)!r}: key {key!r} = {f_side:.6g} Hz disagrees with the fundamental detected "
+            f"in x, {f0:.6g} Hz ({abs(f_side / f0 - 1):.1%} off; a Fourier input model at it would drift "
+            f"{abs(f0 - f_side) * duration:.2f} periods over the record); correct the key or remove it"
+        )
 
 
 def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Dataset:
@@ -359,10 +477,12 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
     Parameters
     ----------
     path : str or Path
-        CSV with a header line; columns ``t, x, z`` (or ``t, x, f`` together
-        with ``k`` and ``k_n``, from which z follows by Eq. 1), optional
-        ``xdot, xddot, f, x_true, z_true``. Lines starting with ``#`` are
-        comments.
+        CSV (UTF-8, a byte-order mark is skipped) with a header line; columns
+        ``t, x, z`` (or ``t, x, f`` together with ``k`` and ``k_n``, from
+        which z follows by Eq. 1), optional ``xdot, xddot, f, x_true,
+        z_true``. Lines starting with ``#`` are comments. Values are ASCII
+        decimal or scientific numbers (``1_0`` and non-ASCII digits are
+        refused).
     k, k_n : float, optional
         Eq. 1 constants; override the sidecar's.
 
@@ -370,77 +490,112 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
     ------
     FileNotFoundError
         If ``path`` does not exist.
-    ValueError
-        For a missing or unknown column, a non-numeric or non-finite value
-        (the message gives its line number) or bad sampling.
+    IsADirectoryError
+        If ``path`` is a directory.
+    DataFileError
+        (a ``ValueError``) For a file that is not UTF-8 text, a missing or
+        unknown column, a non-numeric or non-finite value (the message gives
+        its line number), bad sampling, or a sidecar that is not a JSON
+        object of the expected keys (the message names the key), or whose
+        fundamental frequency disagrees with x.
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"data file {str(path)!r} is a directory; give a CSV file with columns t, x, z")
     if not path.is_file():
         raise FileNotFoundError(f"data file not found: {str(path)!r}")
     meta: dict[str, Any] = {}
     side = sidecar_path(path)
     if side.is_file():
         try:
-            meta = json.loads(side.read_text())
+            meta = json.loads(side.read_text(encoding="utf-8"))
         except json.JSONDecodeError as exc:
-            raise ValueError(f"sidecar {str(side)!r} is not valid JSON: {exc}") from None
+            raise DataFileError(f"sidecar {str(side)!r} is not valid JSON: {exc}") from None
+        except UnicodeDecodeError as exc:
+            raise DataFileError(f"sidecar {str(side)!r} is not UTF-8 text (byte {exc.start})") from None
+        except RecursionError:
+            raise DataFileError(f"sidecar {str(side)!r} is nested too deeply") from None
+        meta = _check_sidecar(meta, side)
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise DataFileError(f"{path.name}: line {line} is not UTF-8 text (byte 0x{raw[exc.start]:02x}); "
+                            "save the file as UTF-8 CSV") from None
+    if "\0" in text:
+        line = text.count("\n", 0, text.index("\0")) + 1
+        raise DataFileError(f"{path.name}: line {line} contains a NUL byte; is this a binary file?")
     header = None
     rows: list[list[float]] = []
-    lines: list[int] = []
     bad: list[str] = []
-    with open(path, newline="") as fh:
-        for lineno, rec in enumerate(csv.reader(fh), start=1):
-            if not rec or not "".join(rec).strip() or rec[0].lstrip().startswith("#"):
-                continue
-            if header is None:
-                header = [h.strip().lower() for h in rec]
-                allowed = set(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)
-                unknown = [h for h in header if h not in allowed]
-                if unknown:
-                    raise ValueError(
-                        f"{path.name}: unknown column {unknown[0]!r}; expected columns "
-                        f"t, x, z and optionally {', '.join(OPTIONAL_COLUMNS)}"
-                    )
-                dup = {h for h in header if header.count(h) > 1}
-                if dup:
-                    raise ValueError(f"{path.name}: column {sorted(dup)[0]!r} appears twice")
-                continue
-            if len(rec) != len(header):
-                raise ValueError(f"{path.name}: line {lineno} has {len(rec)} fields, header has {len(header)}")
-            try:
-                # an empty field is a missing value (pandas writes NaN so): reported with NaN and inf
-                vals = [float(v) if v.strip() else math.nan for v in rec]
-            except ValueError:
-                raise ValueError(f"{path.name}: line {lineno} has a non-numeric value: {','.join(rec)!r}") from None
-            if not all(math.isfinite(v) for v in vals):
-                bad.append(str(lineno))
-            rows.append(vals)
-            lines.append(lineno)
+    reader = csv.reader(io.StringIO(text, newline=""))
+    while True:
+        try:
+            rec = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            raise DataFileError(f"{path.name}: line {reader.line_num}: {exc}") from None
+        lineno = reader.line_num
+        if not rec or not "".join(rec).strip() or rec[0].lstrip().startswith("#"):
+            continue
+        if header is None:
+            header = [h.strip().lower() for h in rec]
+            allowed = set(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)
+            unknown = [h for h in header if h not in allowed]
+            if unknown:
+                raise DataFileError(
+                    f"{path.name}: unknown column {unknown[0]!r:.60}; expected columns "
+                    f"t, x, z and optionally {', '.join(OPTIONAL_COLUMNS)}"
+                )
+            dup = {h for h in header if header.count(h) > 1}
+            if dup:
+                raise DataFileError(f"{path.name}: column {sorted(dup)[0]!r} appears twice")
+            continue
+        if len(rec) != len(header):
+            raise DataFileError(f"{path.name}: line {lineno} has {len(rec)} fields, header has {len(header)}")
+        try:
+            vals = [_parse_field(v) for v in rec]
+        except ValueError as exc:
+            row = ",".join(rec)
+            row = repr(row) if len(row) <= 60 else repr(row[:57]) + "..."
+            raise DataFileError(f"{path.name}: line {lineno} has a non-numeric value: {row} (field "
+                                f"{str(exc)[:40]!r}; expected decimal numbers such as 0.25 or -1.5e-3)") from None
+        if not all(math.isfinite(v) for v in vals):
+            bad.append(str(lineno))
+        rows.append(vals)
     if header is None:
-        raise ValueError(f"{path.name}: file is empty (expected a header line t,x,z)")
+        raise DataFileError(f"{path.name}: file is empty (expected a header line t,x,z)")
     if bad:
         shown = ", ".join(bad[:10]) + (", ..." if len(bad) > 10 else "")
-        raise ValueError(f"{path.name}: {len(bad)} row(s) with empty, NaN or inf values at line(s) {shown}")
+        raise DataFileError(f"{path.name}: {len(bad)} row(s) with empty, NaN or inf values at line(s) {shown}")
     if not rows:
-        raise ValueError(f"{path.name}: no data rows after the header")
+        raise DataFileError(f"{path.name}: no data rows after the header")
     arr = np.array(rows, dtype=float)
     cols = {h: arr[:, i] for i, h in enumerate(header)}
     k = meta.get("k") if k is None else k
     k_n = meta.get("k_n") if k_n is None else k_n
     for req in ("t", "x"):
         if req not in cols:
-            raise ValueError(f"{path.name}: missing column {req!r}; expected columns t, x, z")
-    if "z" not in cols:
-        if "f" in cols and k is not None and k_n is not None:
-            cols["z"] = z_from_force(cols["f"], cols["x"], k, k_n)
-        else:
-            raise ValueError(
-                f"{path.name}: missing column 'z'; give z, or f together with k and k_n (Eq. 1)"
-            )
-    return Dataset(
-        t=cols["t"], x=cols["x"], z=cols["z"],
-        **{c: cols.get(c) for c in OPTIONAL_COLUMNS},
-        k=k, k_n=k_n, units=meta.get("units", {}), truth=meta.get("truth"),
-        provenance=meta.get("provenance", {}), name=meta.get("name") or path.stem,
-    )
-
+            raise DataFileError(f"{path.name}: missing column {req!r}; expected columns t, x, z")
+    try:
+        if "z" not in cols:
+            if "f" in cols and k is not None and k_n is not None:
+                cols["z"] = z_from_force(cols["f"], cols["x"], k, k_n)
+            else:
+                raise DataFileError(
+                    f"{path.name}: missing column 'z'; give z, or f together with k and k_n (Eq. 1)"
+                )
+        data = Dataset(
+            t=cols["t"], x=cols["x"], z=cols["z"],
+            **{c: cols.get(c) for c in OPTIONAL_COLUMNS},
+            k=k, k_n=k_n, units=meta.get("units") or {}, truth=meta.get("truth"),
+            provenance=meta.get("provenance") or {}, name=meta.get("name") or path.stem,
+        )
+    except DataFileError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise DataFileError(f"{path.name}: {exc}") from None
+    _check_fundamental(data, side)
+    return data

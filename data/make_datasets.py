@@ -170,7 +170,7 @@ def make(spec: Spec):
         prov["fundamental"] = data.provenance["fundamental"]
     prov.update(spec.notes)
     data.provenance = prov
-    data.units = {"t": "s", "x": "length", "z": "length", "x_true": "length", "z_true": "length"}
+    data.units = {"t": "s"}  # x and z in the units of Section 3.4 (dimensionless): none recorded
     return data
 
 

@@ -976,7 +976,10 @@ def main(argv=None) -> int:
         print(f"{exc.prog or _prog(args)}: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except (ValueError, TypeError, FileNotFoundError, IsADirectoryError, PermissionError, KeyError) as exc:
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+        msg = str(exc)
+        if isinstance(exc, KeyError) and exc.args:  # a bare key says nothing: name it as a missing key
+            key = exc.args[0]
+            msg = key if isinstance(key, str) and " " in key else f"missing key {key!r} in the input"
         print(f"{_prog(args)}: error: {_one_line(msg)}", file=sys.stderr)
         return EXIT_USAGE
     except BrokenPipeError:

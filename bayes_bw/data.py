@@ -405,7 +405,7 @@ def _check_sidecar(meta, side: Path) -> dict[str, Any]:
         if exc.get("kind") == "harmonic":
             f = exc.get("frequency")
             if f is None:
-                raise DataFileError(f"{where}: 'provenance.excitation' is harmonic but has no 'frequency' (Hz)")
+                raise DataFileError(f"{where}: key 'provenance.excitation' is harmonic but has no 'frequency' (Hz)")
             if not _finite_number(f) or f <= 0:
                 raise DataFileError(f"{where}: key 'provenance.excitation.frequency' must be a number > 0 (Hz), "
                                     f"got {f!r:.60}")

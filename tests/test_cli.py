@@ -146,7 +146,8 @@ def test_report_bad_input_exit_2(args, match, tmp_path, capsys):
 
 def test_usage_errors_raised_by_a_command_carry_its_prefix(capsys):
     assert main(["reproduce", "table2", "--seeds", "0"]) == 2
-    assert _one_error_line(capsys, "reproduce").endswith("error: argument --seeds: must be an integer in [1, 10000], got 0")
+    assert _one_error_line(capsys, "reproduce").endswith(
+        "error: argument --seeds: must be an integer in [1, 10000], got 0")
     assert main(["simulate", "--params", "c0.05"]) == 2
     assert "--params: expected name=value pairs" in _one_error_line(capsys, "simulate")
 

@@ -80,7 +80,7 @@ BAD = [
     (["--cycles", "1e7"], r"gives 6.67e\+08 samples; at most 100000 are simulated"),
     (["--cycles", "1e308", "--fs", "1e308"], r"gives inf samples; at most 100000"),
     (["--excitation", "swept", "--duration", "1e6"], r"--duration 1e\+06 x --fs 200 gives 2e\+08 samples"),
-    (["--excitation", "rail", "--duration", "400"], r"needs 6.08e\+07 samples x frequency lines; at most 2e\+07"),
+    (["--excitation", "rail", "--duration", "400"], r"needs 2.88e\+08 samples x frequency lines; at most 2e\+07"),
     (["--amplitude", "1e300"], r"argument --amplitude: must be in \(0, 1e\+06\], got 1e\+300"),
     (["--seed", str(2**70)], r"argument --seed: must be an integer in \[0, 4294967295\], got 1.18059e\+21"),
     (["--seed", str(2**32)], r"argument --seed: must be an integer in \[0, 4294967295\], got 4294967296"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from bayes_bw import (
     synthetic,
     write_csv,
 )
+from bayes_bw.data import DataFileError
 
 EPS = 0.05
 
@@ -285,6 +287,108 @@ def test_read_csv_missing_file_and_bad_sidecar(tmp_path):
     path.with_suffix(".json").write_text("{not json")
     with pytest.raises(ValueError, match="sidecar .*s.json.* is not valid JSON"):
         read_csv(path)
+
+
+# -- hostile files: every one a one-line DataFileError naming the file and the line or key ---------------------
+def test_read_csv_accepts_a_utf8_byte_order_mark(tmp_path):
+    path = tmp_path / "excel.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())  # Excel's "CSV UTF-8"
+    plain = read_csv(_write(tmp_path / "plain.csv", GOOD))
+    np.testing.assert_array_equal(read_csv(path).x, plain.x)
+
+
+@pytest.mark.parametrize("field", ["1_0", "\u0663", "\uff11.5", "0x10", "1e", "--1", "1.2.3"])
+def test_read_csv_refuses_what_float_would_accept(tmp_path, field):
+    # float() reads "1_0" as 10 and Arabic-Indic or full-width digits as numbers: refuse them
+    text = GOOD.replace("\n0.005,", f"\n{field},", 1)
+    match = rf"u.csv: line 3 has a non-numeric value: .*\(field {re.escape(repr(field))};"
+    with pytest.raises(DataFileError, match=match):
+        read_csv(_write(tmp_path / "u.csv", text))
+
+
+def test_read_csv_reads_inf_and_nan_as_non_finite_rows(tmp_path):
+    text = GOOD.replace("\n0.005,", "\n-Infinity,", 1).replace("\n0.01,", "\nNaN,", 1)
+    with pytest.raises(DataFileError, match=r"2 row\(s\) with empty, NaN or inf values at line\(s\) 3, 4"):
+        read_csv(_write(tmp_path / "n.csv", text))
+
+
+def test_read_csv_binary_latin1_nul_and_huge_field(tmp_path):
+    lat = tmp_path / "latin.csv"
+    lat.write_bytes(GOOD.encode().replace(b"\n0.01,", b"\n0.01\xb0,", 1))  # Latin-1 degree sign on line 4
+    with pytest.raises(DataFileError, match=r"latin.csv: line 4 is not UTF-8 text \(byte 0xb0\)"):
+        read_csv(lat)
+    nul = tmp_path / "nul.csv"
+    nul.write_bytes(b"t,x,z\n0,0,0\n\x00\x01\x02")
+    with pytest.raises(DataFileError, match=r"nul.csv: line 3 contains a NUL byte"):
+        read_csv(nul)
+    huge = _write(tmp_path / "huge.csv", "t,x,z\n0,0,0\n0,\"" + "1" * 140_000 + "\",0\n")
+    with pytest.raises(DataFileError, match=r"huge.csv: line 3: field larger than field limit"):
+        read_csv(huge)
+
+
+def test_read_csv_of_a_directory_says_so(tmp_path):
+    (tmp_path / "d.csv").mkdir()
+    with pytest.raises(IsADirectoryError, match="data file .*d.csv' is a directory"):
+        read_csv(tmp_path / "d.csv")
+
+
+@pytest.mark.parametrize("sidecar, match", [
+    ("[1, 2]", r"expected a JSON object at the top level, got list"),
+    ("3", r"expected a JSON object at the top level, got int"),
+    ('{"provenance": [1]}', r"key 'provenance' must be an object, got list"),
+    ('{"provenance": {"excitation": "harmonic"}}', r"key 'provenance.excitation' must be an object, got str"),
+    ('{"provenance": {"excitation": {"kind": "harmonic"}}}',
+     r"key 'provenance.excitation' is harmonic but has no 'frequency' \(Hz\)"),
+    ('{"provenance": {"excitation": {"kind": "harmonic", "frequency": "3"}}}',
+     r"key 'provenance.excitation.frequency' must be a number > 0 \(Hz\), got '3'"),
+    ('{"provenance": {"fundamental": -1}}', r"key 'provenance.fundamental' must be a number > 0"),
+    ('{"units": "mm"}', r"key 'units' must be an object, got str"),
+    ('{"units": {"x": 1}}', r"key 'units.x' must be a string"),
+    ('{"k": "a"}', r"key 'k' must be a finite number or null"),
+    ('{"truth": 1}', r"key 'truth' must be an object or null, got int"),
+    ('{"truth": {"model": "wen", "params": {}}}', r"key 'truth.model' must name a model \(bw, coupled, present\)"),
+    ('{"truth": {"model": "present", "params": {"m": 0.6}}}', r"key 'truth.params' lacks 'c', 'alpha'"),
+    ('{"truth": {"model": "bw", "params": {"alpha": 1, "beta": 1, "gamma": 0, "n": null}}}',
+     r"key 'truth.params.n' must be a finite number, got None"),
+    ('{"name": 5}', r"key 'name' must be a string"),
+], ids=["list", "number", "provenance", "excitation", "no_frequency", "str_frequency", "fundamental", "units",
+        "unit", "k", "truth", "model", "missing_param", "null_param", "name"])
+def test_read_csv_checks_the_sidecar_keys(tmp_path, sidecar, match):
+    path = _write(tmp_path / "s.csv", GOOD)
+    path.with_suffix(".json").write_text(sidecar)
+    with pytest.raises(DataFileError, match=r"sidecar '.*s.json': " + match):
+        read_csv(path)
+
+
+@pytest.mark.parametrize("factor", [1.01, 2.0, 0.99])
+def test_read_csv_refuses_a_sidecar_fundamental_that_does_not_fit_x(tmp_path, noisy, factor):
+    # the 3 Hz record with its sidecar frequency 1 % or 2x off: a Fourier input model at it drifts
+    # |3 - 3 factor| x 3.33 s >= 0.1 periods, twice FUNDAMENTAL_DRIFT; the bundled records drift < 0.002
+    path = noisy.to_csv(tmp_path / "f.csv")
+    side = json.loads(path.with_suffix(".json").read_text())
+    side["provenance"]["excitation"]["frequency"] = 3.0 * factor
+    path.with_suffix(".json").write_text(json.dumps(side))
+    with pytest.raises(DataFileError, match=rf"key 'provenance.excitation.frequency' = {3 * factor:.6g} Hz "
+                       r"disagrees with the fundamental detected in x, (3\.000|2\.999)\d* Hz"):
+        read_csv(path)
+    side["provenance"]["excitation"]["frequency"] = 1.5  # a subharmonic: its series holds x (harmonic 2)
+    path.with_suffix(".json").write_text(json.dumps(side))
+    assert read_csv(path).fundamental == 1.5
+
+
+@pytest.mark.parametrize("scale, match", [
+    (1e300, r"x reaches \|x\| = .*e\+300, above the largest usable magnitude \(1e\+150\)"),
+    (1e-300, r"x is below the smallest usable magnitude \(largest \|x\| = .*e-300 < 1e-150\)"),
+])
+def test_dataset_refuses_unusable_magnitudes(noisy, scale, match):
+    with pytest.raises(ValueError, match=match):
+        Dataset(t=noisy.t, x=noisy.x * scale, z=noisy.z)
+    with pytest.raises(ValueError, match=match.replace("x", "z")):
+        Dataset(t=noisy.t, x=noisy.x, z=noisy.z * scale)
+
+
+def test_synthetic_records_no_placeholder_units(noisy):
+    assert noisy.units == {"t": "s"}
 
 
 def test_write_csv_needs_csv_suffix(tmp_path, noisy):

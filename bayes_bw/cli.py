@@ -424,6 +424,13 @@ def _add_fit(sub):
     p.set_defaults(func=_run_fit)
 
 
+def _check_chain_size(args) -> None:
+    if args.walkers * args.max_steps > MAX_WALKER_STEPS:
+        raise UsageError(f"--walkers {args.walkers} x --max-steps {args.max_steps} = "
+                         f"{args.walkers * args.max_steps:.3g} walker-steps; at most {MAX_WALKER_STEPS:.0e} "
+                         "(the chain is held in memory)")
+
+
 def _posterior_run(args, data, start) -> int:
     from .sampler import sample
 
@@ -431,10 +438,7 @@ def _posterior_run(args, data, start) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
     priors = _parse_priors(args.prior)
-    if args.walkers * args.max_steps > MAX_WALKER_STEPS:
-        raise UsageError(f"--walkers {args.walkers} x --max-steps {args.max_steps} = "
-                         f"{args.walkers * args.max_steps:.3g} walker-steps; at most {MAX_WALKER_STEPS:.0e} "
-                         "(the chain is held in memory)")
+    _check_chain_size(args)
     try:
         res = sample(data, args.model, priors=priors or None, constraints=None if args.no_constraints else "physical",
                      eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
@@ -466,6 +470,7 @@ def _posterior_run(args, data, start) -> int:
 
 
 def _run_sample(args) -> int:
+    _check_chain_size(args)
     data = _load_data(args.data)
     return _posterior_run(args, data, start=None)
 
@@ -473,6 +478,8 @@ def _run_sample(args) -> int:
 def _run_fit(args) -> int:
     from .estimate import estimate
 
+    _check_chain_size(args)
+    _parse_priors(args.prior)  # bad --prior before the estimate, not after
     if args.data is None:
         from .datasets import DEFAULT_DATASET, load_dataset
 

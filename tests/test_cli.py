@@ -232,3 +232,69 @@ def test_closed_stdout_pipe_gives_no_traceback(args):
     assert rc in (0, EXIT_BROKEN_PIPE)
     if args[0] == "datasets":
         assert rc == EXIT_BROKEN_PIPE
+
+
+# -- hostile option values and files: one line naming the option, exit 2, nothing started ------------------------
+@pytest.mark.parametrize("cmd", ("sample", "fit"))
+@pytest.mark.parametrize("opts, match", [
+    (["--eps", "1e300"], r"argument --eps: must be in \(0, 10\], got 1e\+300"),
+    (["--eps", "0"], r"argument --eps: must be in \(0, 10\], got 0"),
+    (["--seed", str(2**70)], r"argument --seed: must be an integer in \[0, 4294967295\], got 1.18059e\+21"),
+    (["--seed", "-1"], r"argument --seed: must be an integer in \[0, 4294967295\], got -1"),
+    (["--seed", "1_0"], r"argument --seed: expected an integer in \[0, 4294967295\], got '1_0'"),
+    (["--max-steps", "0"], r"argument --max-steps: must be an integer in \[1, 1000000\], got 0"),
+    (["--walkers", "1000", "--max-steps", "100000"],
+     r"--walkers 1000 x --max-steps 100000 = 1e\+08 walker-steps; at most 2e\+07"),
+], ids=["eps_huge", "eps_zero", "seed_huge", "seed_negative", "seed_underscore", "steps", "walker_steps"])
+def test_sampler_options_are_bounded(cmd, opts, match, good_csv, tmp_path, capsys, no_fitting, monkeypatch):
+    import bayes_bw.sampler
+
+    monkeypatch.setattr(bayes_bw.sampler, "sample", lambda *a, **k: (_ for _ in ()).throw(AssertionError("sampled")))
+    assert main([*_argv(cmd, str(good_csv), tmp_path), *opts]) == 2
+    line = _one_error_line(capsys, cmd)
+    assert re.search(match, line), line
+    assert not (tmp_path / "run").exists()
+
+
+def test_data_path_that_is_a_directory_or_has_a_bad_sidecar(tmp_path, capsys, no_fitting):
+    (tmp_path / "d.csv").mkdir()
+    assert main(["estimate", str(tmp_path / "d.csv")]) == 2
+    assert re.search(r"error: data file '.*d.csv' is a directory", _one_error_line(capsys, "estimate"))
+    path = _write(tmp_path / "s.csv", _rows(12))
+    path.with_suffix(".json").write_text('{"truth": {"model": "present", "params": {"m": 0.6}}}')
+    assert main(["estimate", str(path)]) == 2
+    assert re.search(r"error: sidecar '.*s.json': key 'truth.params' lacks 'c', 'alpha'",
+                     _one_error_line(capsys, "estimate"))
+
+
+def test_a_bare_key_error_is_named_as_a_missing_key(capsys, monkeypatch):
+    import bayes_bw.cli
+
+    def broken(args):
+        return {}["frequency"]
+
+    monkeypatch.setattr(bayes_bw.cli, "_run_datasets", broken)
+    assert main(["datasets"]) == 2
+    assert _one_error_line(capsys, "datasets").endswith("error: missing key 'frequency' in the input")
+
+
+def test_warnings_print_one_line_once_without_source(capsys, monkeypatch):
+    import warnings
+
+    import bayes_bw.cli
+    from bayes_bw.exceptions import ConvergenceWarning
+
+    def warns(args):
+        for _ in range(3):
+            warnings.warn("the chain is shorter than 50 tau", ConvergenceWarning, stacklevel=1)
+        warnings.warn("R-hat  1.02\n  above 1.01", ConvergenceWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(bayes_bw.cli, "_run_datasets", warns)
+    assert main(["datasets"]) == 0
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err == ("bayes-bw datasets: warning: the chain is shorter than 50 tau\n"
+                   "bayes-bw datasets: warning: R-hat 1.02 above 1.01\n")
+    # the printer is local to main: afterwards warnings go through Python's default machinery again
+    assert warnings.showwarning is not None and "bayes_bw" not in getattr(warnings.showwarning, "__module__", "")

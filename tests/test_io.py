@@ -25,3 +25,18 @@ def test_written_file_has_the_usual_mode_not_mkstemps_0600(tmp_path):
         os.umask(umask)
     assert path.read_text() == "x\n"
     assert (path.stat().st_mode & 0o777) == 0o644
+
+
+def test_dumps_json_writes_null_for_non_finite_values():
+    import json
+
+    import numpy as np
+
+    from bayes_bw._io import dumps_json
+
+    obj = {"a": float("nan"), "b": [np.inf, np.float32(1.5), -np.inf], "c": np.array([1.0, np.nan]),
+           "d": (np.int64(3), np.bool_(True)), "e": {"f": np.float64("nan")}, "g": "NaN"}
+    text = dumps_json(obj)
+    assert text == ('{"a": null, "b": [null, 1.5, null], "c": [1.0, null], "d": [3, true], "e": {"f": null}, '
+                    '"g": "NaN"}')
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"bare {c} in JSON"))["c"] == [1.0, None]

@@ -212,6 +212,13 @@ class TestSimulateInput:
         with pytest.raises(ValueError, match=r"thetas must have shape \(P, 6\) with columns \(c, m, alpha"):
             GeneralizedBoucWen().simulate_batch(np.ones(shape), canonical)
 
+    @pytest.mark.parametrize("model", [GeneralizedBoucWen(), BoucWen()], ids=["present", "bw"])
+    def test_thetas_with_no_rows_give_an_empty_batch(self, canonical, model):
+        z = model.simulate_batch(np.empty((0, model.n_params)), canonical)
+        assert z.shape == (0, canonical.n_samples) and z.dtype == float
+        with pytest.raises(ValueError, match="substeps must be >= 1, got 0"):
+            model.simulate_batch(np.empty((0, model.n_params)), canonical, substeps=0)
+
     def test_thetas_shape_bw(self, canonical):
         with pytest.raises(ValueError, match=r"thetas must have shape \(P, 4\).*got shape \(2, 6\)"):
             BoucWen().simulate_batch(np.ones((2, 6)), canonical)

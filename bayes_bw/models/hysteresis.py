@@ -271,7 +271,7 @@ class HysteresisModel:
         Returns
         -------
         ndarray, shape (P, N)
-            Total z of each parameter set.
+            Total z of each parameter set (shape ``(0, N)`` for ``P = 0``).
         """
         try:
             th = np.asarray(thetas, dtype=float)
@@ -286,6 +286,10 @@ class HysteresisModel:
             )
         _check_excitation(excitation)
         z0 = as_float("z0", z0)
+        if th.shape[0] == 0:  # no parameter sets: no simulations (the kernel splits rows over threads)
+            if substeps is not None:
+                excitation.integration_grid(substeps)  # still validate substeps
+            return np.empty((0, excitation.n_samples))
         if self.code == _kernels.BOUC_WEN:
             th = np.column_stack([np.zeros(th.shape[0]), np.ones(th.shape[0]), th])
         th = np.ascontiguousarray(th)

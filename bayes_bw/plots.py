@@ -3,11 +3,14 @@
 Every function takes a :class:`~bayes_bw.sampler.PosteriorResult` and returns a
 :class:`matplotlib.figure.Figure` built without pyplot (no global state, no
 display needed), so the functions are safe in scripts, tests and the command
-line. :func:`save_plots` writes all three as PNG files, atomically.
+line. The figure shows itself when it is the value of a notebook cell (it has
+``_repr_png_``), with or without pyplot imported, and is shown once either
+way. :func:`save_plots` writes all three as PNG files, atomically.
 """
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +18,36 @@ from matplotlib.figure import Figure
 
 from ._io import atomic_path
 
-__all__ = ["corner_plot", "trace_plot", "loop_plot", "save_plots", "truth_vector", "PLOT_FILES"]
+__all__ = ["corner_plot", "trace_plot", "loop_plot", "save_plots", "truth_vector", "PLOT_FILES", "DisplayFigure"]
 
 #: File names written by :func:`save_plots`.
 PLOT_FILES = {"corner": "corner.png", "trace": "trace.png", "loop": "loop.png"}
 
 _LABELS = {"c": r"$c$", "m": r"$m$", "alpha": r"$\alpha$", "beta": r"$\beta$", "gamma": r"$\gamma$",
            "n": r"$n$", "eps": r"$\varepsilon$"}
+
+
+class DisplayFigure(Figure):
+    """A :class:`~matplotlib.figure.Figure` that a notebook displays as PNG without pyplot.
+
+    A Figure made without pyplot has no display hook until pyplot has set up
+    the notebook backend; IPython then shows its text repr. This subclass
+    gives IPython ``_repr_png_``. When pyplot's inline backend is active its
+    own Figure formatter takes precedence (IPython looks up type formatters
+    first), so the figure is never shown twice; it is not managed by pyplot,
+    so nothing accumulates in pyplot's figure list.
+    """
+
+    def _repr_png_(self) -> bytes:
+        buf = io.BytesIO()
+        self.savefig(buf, format="png", bbox_inches="tight")
+        return buf.getvalue()
+
+
+def axis_label(what: str, name: str, units: dict | None) -> str:
+    """``"displacement x [mm]"`` with the data's unit of ``name``, else ``"displacement x"`` (no unit made up)."""
+    unit = (units or {}).get(name)
+    return f"{what} {name} [{unit}]" if unit else f"{what} {name}"
 
 
 def truth_vector(result) -> np.ndarray | None:
@@ -44,16 +70,22 @@ def truth_vector(result) -> np.ndarray | None:
     return np.array(vals, dtype=float)
 
 
-def corner_plot(result, truths="auto", *, quantiles=(0.05, 0.5, 0.95), fig: Figure | None = None, **kwargs) -> Figure:
+def corner_plot(result, truths="auto", *, quantiles=None, fig: Figure | None = None, **kwargs) -> Figure:
     """Corner plot of the kept draws (``corner.corner``), with the truth when known.
+
+    The title of each 1-d histogram is the posterior mean +- sd, as in the
+    summary table (:meth:`~bayes_bw.sampler.PosteriorResult.summary`, same
+    digits as the ``bayes-bw sample`` table), and dashed lines mark the
+    summary's 90 % HDI, a solid line its mean.
 
     Parameters
     ----------
     result : PosteriorResult
     truths : "auto", array_like or None
         ``"auto"``: :func:`truth_vector` (drawn in blue); None: no truth lines.
-    quantiles : sequence of float
-        Marked on the 1-d histograms (default: the 90 % equal-tailed interval and the median).
+    quantiles : sequence of float, optional
+        Mark these quantiles instead of the mean and the HDI (``corner``'s own
+        dashed lines).
     fig : Figure, optional
     **kwargs
         Passed to ``corner.corner``.
@@ -65,12 +97,25 @@ def corner_plot(result, truths="auto", *, quantiles=(0.05, 0.5, 0.95), fig: Figu
     if isinstance(truths, str) and truths == "auto":
         truths = truth_vector(result)
     if fig is None:
-        fig = Figure(figsize=(1.6 * k + 1, 1.6 * k + 1))
+        fig = DisplayFigure(figsize=(1.6 * k + 1, 1.6 * k + 1))
         fig.subplots(k, k)
-    opts = dict(labels=[_LABELS.get(n, n) for n in result.names], quantiles=list(quantiles), show_titles=True,
-                title_fmt=".3g", truths=truths, truth_color="tab:blue", bins=30, smooth=1.0)
+    labels = [_LABELS.get(n, n) for n in result.names]
+    # 3 ticks per axis, labels tilted, kept off the axis labels: beta and gamma ticks
+    # (three decimals each) collided at corner's default of 5
+    opts = dict(labels=labels, quantiles=list(quantiles or []), show_titles=False, max_n_ticks=3,
+                labelpad=0.12, truths=truths, truth_color="tab:blue", bins=30, smooth=1.0)
     opts.update(kwargs)
     corner.corner(flat, fig=fig, **opts)
+    axes = np.array(fig.axes).reshape(k, k)
+    summary = result.summary()
+    for i, name in enumerate(result.names):
+        ax = axes[i, i]
+        mean, sd = float(summary.loc[name, "mean"]), float(summary.loc[name, "sd"])
+        ax.set_title(f"{labels[i]} = {mean:.4g} ± {sd:.3g}", fontsize="medium")
+        if quantiles is None:
+            ax.axvline(mean, color="k", lw=1.0)
+            for edge in ("hdi_low", "hdi_high"):
+                ax.axvline(float(summary.loc[name, edge]), color="k", ls="--", lw=1.0)
     return fig
 
 
@@ -95,7 +140,7 @@ def trace_plot(result, truths="auto", *, max_walkers: int | None = None, fig: Fi
     if isinstance(truths, str) and truths == "auto":
         truths = truth_vector(result)
     if fig is None:
-        fig = Figure(figsize=(9, 1.5 * k + 0.6), layout="constrained")
+        fig = DisplayFigure(figsize=(9, 1.5 * k + 0.6), layout="constrained")
     axes = fig.subplots(k, 1, sharex=True, squeeze=False)[:, 0]
     steps = np.arange(chain.shape[0])
     for i, ax in enumerate(axes):
@@ -128,7 +173,9 @@ def loop_plot(result, *, prob: float = 0.9, n_draws: int | None = 400, seed: int
     is drawn against the input model's displacement, its median as a line and
     its central ``prob`` interval as a band, filled branch by branch between
     velocity reversals (where z is a function of x). The noise-free truth is
-    dashed when known.
+    drawn thin and dashed on top of the (wider) median when known, so both
+    stay visible where they agree. Axes carry the data's units when its
+    sidecar records them.
 
     Parameters
     ----------
@@ -148,7 +195,7 @@ def loop_plot(result, *, prob: float = 0.9, n_draws: int | None = 400, seed: int
     pred = result.predictive(n_draws=n_draws, seed=seed)
     q = np.quantile(pred, [0.5 * (1 - prob), 0.5, 0.5 * (1 + prob)], axis=0)
     if ax is None:
-        fig = Figure(figsize=(6.4, 5.0), layout="constrained")
+        fig = DisplayFigure(figsize=(6.4, 5.0), layout="constrained")
         ax = fig.add_subplot()
     else:
         fig = ax.figure
@@ -159,12 +206,13 @@ def loop_plot(result, *, prob: float = 0.9, n_draws: int | None = 400, seed: int
         ax.fill_between(exc.x[seg], q[0][seg], q[2][seg], color="#f6c3c3", lw=0,
                         label=f"{prob:.0%} predictive band" if i == 0 else None, zorder=1)
     ax.plot(x_obs, lp.z, ".", ms=2.5, color="0.45", label="data", zorder=2)
-    ax.plot(exc.x, q[1], color="tab:red", lw=1.0, label="predictive median", zorder=3)
+    ax.plot(exc.x, q[1], color="tab:red", lw=2.2, label="predictive median", zorder=3)
     data = result.data
     if show_truth and data is not None and data.z_true is not None and data.x_true is not None:
-        ax.plot(data.x_true, data.z_true, "--", color="tab:blue", lw=0.8, label="truth (noise-free)", zorder=4)
-    ax.set_xlabel("displacement x")
-    ax.set_ylabel("nonlinear restoring force z")
+        ax.plot(data.x_true, data.z_true, ls=(0, (4, 3)), color="k", lw=0.7, label="truth (noise-free)", zorder=4)
+    units = data.units if data is not None else None
+    ax.set_xlabel(axis_label("displacement", "x", units))
+    ax.set_ylabel(axis_label("nonlinear restoring force", "z", units))
     ax.set_title(f"{result.model.name} model: data and posterior predictive", fontsize="small")
     ax.legend(loc="upper left", fontsize="small", frameon=False)
     return fig

@@ -433,15 +433,16 @@ def sensitivity_plot(result: SensitivityResult, path=None):
         converged posteriors and estimates; a posterior that did not converge
         is clipped at the edge.
     """
-    import matplotlib.pyplot as plt
+    from .plots import DisplayFigure
 
     if not isinstance(result, SensitivityResult):
         raise TypeError(f"result must be a SensitivityResult, got {type(result).__name__}")
     names = result.names
     ncol = 4 if len(names) > 4 else len(names)
     nrow = math.ceil(len(names) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 0.35 * len(result.grid) * nrow + 1.6 * nrow),
-                             sharey=True, squeeze=False)
+    fig = DisplayFigure(figsize=(3.2 * ncol, 0.35 * len(result.grid) * nrow + 1.6 * nrow))
+    axes = fig.subplots(nrow, ncol, sharey=True, squeeze=False)
+    any_failed = False
     y = np.arange(len(result.grid))[::-1].astype(float)
     labels = [f"({m0:g}, {n0:g})" for m0, n0 in result.grid]
     colors = {"paper": "tab:orange", "refined": "tab:blue"}
@@ -478,6 +479,7 @@ def sensitivity_plot(result: SensitivityResult, path=None):
                     if r.converged:
                         ax.plot(v, yi + offs.get(mode, 0), markers[mode], mfc="none", mec=colors[mode], ms=6)
                     else:
+                        any_failed = True
                         inside = math.isfinite(v) and lo <= v <= hi
                         xv = v if inside else (hi if (not math.isfinite(v) or v > hi) else lo)
                         ax.plot(xv, yi + offs.get(mode, 0), "x", color="red", ms=8, mew=2)
@@ -501,11 +503,13 @@ def sensitivity_plot(result: SensitivityResult, path=None):
     for mode in result.modes:
         handles.append(Line2D([], [], ls="none", marker=markers[mode], mfc="none", mec=colors[mode],
                               label=f"{mode} estimate"))
-    handles.append(Line2D([], [], ls="none", marker="x", color="red", mew=2, label="failed estimate"))
+    if any_failed:  # only series that are drawn get a legend entry
+        handles.append(Line2D([], [], ls="none", marker="x", color="red", mew=2, label="failed estimate"))
     for mode in result.posterior_modes:
         handles.append(Line2D([], [], color=colors[mode], lw=2.2, alpha=0.6,
                               label=f"posterior {int(100 * result.hdi_prob)} % HDI (from {mode})"))
-    handles.append(Line2D([], [], color="k", ls="--", lw=1, label="truth"))
+    if result.truth and any(k in result.truth for k in names):
+        handles.append(Line2D([], [], color="k", ls="--", lw=1, label="truth"))
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4), fontsize=8, frameon=False)
     title = "Sensitivity to the initial (m0, n0) (Table 4)"
     if result.data_name:

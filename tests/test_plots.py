@@ -79,3 +79,70 @@ def test_save_plots_writes_pngs_atomically(result, tmp_path):
     for p in paths.values():
         assert p.read_bytes()[:8] == PNG_MAGIC
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(PLOT_FILES.values())
+
+
+def test_corner_titles_are_the_summary_mean_and_sd(result):
+    """Titles agree with the summary table (mean, sd), lines mark its mean and 90 % HDI."""
+    fig = corner_plot(result)
+    k = len(result.names)
+    summary = result.summary()
+    for i, name in enumerate(result.names):
+        ax = fig.axes[i * k + i]
+        mean, sd = summary.loc[name, "mean"], summary.loc[name, "sd"]
+        assert ax.get_title().endswith(f" = {mean:.4g} ± {sd:.3g}"), ax.get_title()
+        xs = sorted(line.get_xdata()[0] for line in ax.get_lines()
+                    if len(line.get_xdata()) == 2 and line.get_color() == "k")
+        np.testing.assert_allclose(xs, sorted([summary.loc[name, "hdi_low"], mean, summary.loc[name, "hdi_high"]]))
+    # at most 3 ticks per axis so that the three-decimal beta and gamma labels do not run into each other
+    bottom = fig.axes[(k - 1) * k: k * k]
+    for ax in bottom:
+        lo, hi = ax.get_xlim()
+        assert sum(lo <= t <= hi for t in ax.get_xticks()) <= 3
+
+
+def test_loop_median_stays_visible_under_the_truth(result):
+    ax = loop_plot(result).axes[0]
+    by_label = {ln.get_label(): ln for ln in ax.get_lines()}
+    median, truth = by_label["predictive median"], by_label["truth (noise-free)"]
+    assert truth.get_zorder() > median.get_zorder()         # truth on top ...
+    assert median.get_linewidth() >= 2 * truth.get_linewidth()  # ... and thin, so the median shows around it
+    assert truth.get_linestyle() != "-"
+
+
+def test_loop_axes_carry_the_data_units_or_none(result):
+    ax = loop_plot(result).axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("displacement x", "nonlinear restoring force z")
+    assert "length" not in ax.get_xlabel() + ax.get_ylabel()
+    result.data.units = {"t": "s", "x": "mm", "z": "mm"}
+    try:
+        ax = loop_plot(result).axes[0]
+        assert (ax.get_xlabel(), ax.get_ylabel()) == ("displacement x [mm]", "nonlinear restoring force z [mm]")
+    finally:
+        result.data.units = {"t": "s"}
+
+
+def test_figures_have_a_png_display_hook(result):
+    """IPython displays a returned figure via _repr_png_ when pyplot never set a formatter up."""
+    for fig in (corner_plot(result), trace_plot(result), loop_plot(result)):
+        assert fig._repr_png_().startswith(PNG_MAGIC)
+
+
+def test_a_returned_figure_displays_in_a_fresh_notebook_kernel(tmp_path):
+    """Two cells in a fresh kernel, pyplot never imported: the figure is shown once, as a PNG."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    setup = ("import numpy as np\n"
+             "from types import SimpleNamespace\n"
+             "from bayes_bw.plots import trace_plot\n"
+             "rng = np.random.default_rng(0)\n"
+             "r = SimpleNamespace(chain=rng.standard_normal((50, 4, 2)), names=('c', 'm'), burn=10, thin=1,\n"
+             "                    n_walkers=4, n_steps=50, tau=np.array([3.0, 4.0]))")
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(setup),
+                                         nbformat.v4.new_code_cell("trace_plot(r, truths=None)")])
+    nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    outputs = nb.cells[1].outputs
+    pngs = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert len(pngs) == 1, outputs
+    assert "import matplotlib.pyplot" not in setup

@@ -130,6 +130,28 @@ def test_plot(result, tmp_path):
         sensitivity_plot("not a result")
 
 
+def _legend_labels(fig):
+    return [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+
+
+def test_plot_legend_has_only_the_drawn_series(result):
+    import dataclasses
+
+    fig = sensitivity_plot(result)
+    assert "failed estimate" in _legend_labels(fig)  # (3, 0.6) fails in paper mode
+    keep = [i for i, g in enumerate(result.grid) if g != (3.0, 0.6)]
+    ok = dataclasses.replace(
+        result, grid=[result.grid[i] for i in keep],
+        estimates={m: [v[i] for i in keep] for m, v in result.estimates.items()},
+        posteriors={m: [v[i] for i in keep] for m, v in result.posteriors.items()},
+        summaries={m: [v[i] for i in keep] for m, v in result.summaries.items()})
+    assert ok.failed_starts("paper") == []
+    labels = _legend_labels(sensitivity_plot(ok))
+    assert "failed estimate" not in labels and "truth" in labels
+    assert "failed estimate" not in _legend_labels(sensitivity_plot(dataclasses.replace(ok, truth=None)))
+    assert "truth" not in _legend_labels(sensitivity_plot(dataclasses.replace(ok, truth=None)))
+
+
 def test_bad_input(data):
     with pytest.raises(ValueError, match="grid entries"):
         initial_m_sensitivity(data, grid=[0.6], posterior_from=())

@@ -298,3 +298,32 @@ def test_warnings_print_one_line_once_without_source(capsys, monkeypatch):
                    "bayes-bw datasets: warning: R-hat 1.02 above 1.01\n")
     # the printer is local to main: afterwards warnings go through Python's default machinery again
     assert warnings.showwarning is not None and "bayes_bw" not in getattr(warnings.showwarning, "__module__", "")
+
+
+def test_compare_off_a_terminal_prints_a_line_per_model_and_no_progress_silences_it(good_csv, tmp_path, capsys,
+                                                                                      monkeypatch):
+    from types import SimpleNamespace
+
+    import bayes_bw.compare
+
+    calls = []
+
+    def fake_compare(data, models, seed, sample_kwargs, on_model):
+        calls.append((sample_kwargs["progress"], on_model is not None))
+        for i, name in enumerate(models):
+            if on_model is not None:
+                on_model(i, SimpleNamespace(model=name, Ez_posterior=0.0123, posterior=SimpleNamespace(n_steps=500)))
+        return SimpleNamespace(save=lambda out: None, format=lambda: "table", to_dict=lambda: {"x": float("nan")},
+                               fits={m: None for m in models})
+
+    monkeypatch.setattr(bayes_bw.compare, "compare_models", fake_compare)
+    argv = ["compare", str(good_csv), "-o", str(tmp_path / "cmp"), "--models", "bw", "present"]
+    assert main(argv) == 0  # capsys: stderr is not a terminal
+    out, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert len(lines) == 2 and lines[0].startswith("bayes-bw compare: [1/2] bw: E_z 1.23 % (posterior mean), 500 steps")
+    assert lines[1].startswith("bayes-bw compare: [2/2] present:")
+    assert main([*argv, "--no-progress", "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert err == "" and json.loads(out) == {"x": None}  # valid JSON: NaN is null
+    assert calls == [(None, True), (False, False)]

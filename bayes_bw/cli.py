@@ -7,6 +7,8 @@ status 2 (no traceback); results are written atomically.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import math
 import os
 import re
@@ -959,6 +961,34 @@ def _warning_printer(prog: str):
     return show
 
 
+def _arviz_logger(command):
+    """arviz's logger (a ``Logger`` made outside ``logging.getLogger``) for the commands that use arviz."""
+    if command not in ("sample", "fit", "compare", "sensitivity", "report"):
+        return logging.getLogger("arviz")
+    import arviz
+
+    return getattr(arviz, "_log", logging.getLogger("arviz"))
+
+
+@contextlib.contextmanager
+def _once_per_message(logger):
+    """Drop repeats of a log message (arviz logs one shape warning per call) while the command runs."""
+    seen: set[str] = set()
+
+    def once(record) -> bool:
+        text = record.getMessage()
+        if text in seen:
+            return False
+        seen.add(text)
+        return True
+
+    logger.addFilter(once)
+    try:
+        yield
+    finally:
+        logger.removeFilter(once)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = None
@@ -974,7 +1004,7 @@ def main(argv=None) -> int:
             parser.print_help()
             sys.stdout.flush()
             return EXIT_USAGE
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _once_per_message(_arviz_logger(args.command)):
             warnings.showwarning = _warning_printer(_prog(args))
             rc = int(args.func(args) or 0)
         sys.stdout.flush()

@@ -143,8 +143,8 @@ def test_plot_legend_has_only_the_drawn_series(result):
     ok = dataclasses.replace(
         result, grid=[result.grid[i] for i in keep],
         estimates={m: [v[i] for i in keep] for m, v in result.estimates.items()},
-        posteriors={m: [v[i] for i in keep] for m, v in result.posteriors.items()},
-        summaries={m: [v[i] for i in keep] for m, v in result.summaries.items()})
+        posteriors={m: [v[i] for i in keep] if v else v for m, v in result.posteriors.items()},
+        summaries={m: [v[i] for i in keep] if v else v for m, v in result.summaries.items()})
     assert ok.failed_starts("paper") == []
     labels = _legend_labels(sensitivity_plot(ok))
     assert "failed estimate" not in labels and "truth" in labels

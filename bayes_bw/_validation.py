@@ -40,8 +40,14 @@ def as_float(name: str, value, *, positive: bool = False, nonnegative: bool = Fa
     return value
 
 
-def as_int(name: str, value, *, minimum: int | None = None) -> int:
-    """Return ``value`` as an int (no silent truncation of floats)."""
+#: Seeds are integers in [0, MAX_SEED): numpy's legacy seed range, stored
+#: exactly in netCDF/HDF5 integer attributes and read exactly by every JSON
+#: reader (JavaScript's numbers are exact only below 2**53).
+MAX_SEED = 2**32
+
+
+def as_int(name: str, value, *, minimum: int | None = None, maximum: int | None = None) -> int:
+    """Return ``value`` as an int (no silent truncation of floats), optionally bounded."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         if isinstance(value, numbers.Real) and float(value).is_integer():
             value = int(value)
@@ -50,6 +56,8 @@ def as_int(name: str, value, *, minimum: int | None = None) -> int:
     value = int(value)
     if minimum is not None and value < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be <= {maximum}, got {value}")
     return value
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from . import CANONICAL_TRUTH, __version__
 from ._io import dumps_json
+from ._validation import MAX_SEED
 from .excitation import harmonic, rail_unevenness, swept_sine
 from .models import MODELS, get_model
 
@@ -88,9 +89,6 @@ def _parse_params(text: str | None, model) -> dict[str, float]:
 # --------------------------------------------------------------------------
 # option values: strict numbers with stated bounds
 # --------------------------------------------------------------------------
-#: Seeds are integers in [0, MAX_SEED): numpy's legacy seed range, stored
-#: exactly in netCDF/HDF5 integer attributes and by every JSON reader.
-MAX_SEED = 2**32
 #: Largest record ``simulate`` makes (samples; 500 s at 200 Hz). Its
 #: benchmark of ``simulate_batch`` stays within seconds at this size.
 MAX_SIMULATE_SAMPLES = 100_000

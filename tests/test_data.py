@@ -419,3 +419,11 @@ def test_Ez_of_eq15_noise(canonical, noisy):
     w = noisy.z_true**2 / np.sum(noisy.z_true**2)
     n_eff = 1.0 / np.sum(w**2)
     assert abs(ez / EPS - 1) < 2 * math.sqrt(2 / n_eff)
+
+
+def test_as_int_maximum_bounds_seeds():
+    from bayes_bw._validation import MAX_SEED, as_int
+
+    assert as_int("seed", MAX_SEED - 1, minimum=0, maximum=MAX_SEED - 1) == 2**32 - 1
+    with pytest.raises(ValueError, match=r"seed must be <= 4294967295, got 1180591620717411303424"):
+        as_int("seed", 2**70, minimum=0, maximum=MAX_SEED - 1)

@@ -138,11 +138,15 @@ def test_a_returned_figure_displays_in_a_fresh_notebook_kernel(tmp_path):
              "rng = np.random.default_rng(0)\n"
              "r = SimpleNamespace(chain=rng.standard_normal((50, 4, 2)), names=('c', 'm'), burn=10, thin=1,\n"
              "                    n_walkers=4, n_steps=50, tau=np.array([3.0, 4.0]))")
-    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(setup),
-                                         nbformat.v4.new_code_cell("trace_plot(r, truths=None)")])
+    cell = nbformat.v4.new_code_cell
+    # then with pyplot's inline backend set up: its Figure formatter shows the figure, still once
+    nb = nbformat.v4.new_notebook(cells=[cell(setup), cell("trace_plot(r, truths=None)"),
+                                         cell("%matplotlib inline\nimport matplotlib.pyplot as plt"),
+                                         cell("trace_plot(r, truths=None)")])
     nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
                             resources={"metadata": {"path": str(tmp_path)}}).execute()
-    outputs = nb.cells[1].outputs
-    pngs = [o for o in outputs if "image/png" in o.get("data", {})]
-    assert len(pngs) == 1, outputs
     assert "import matplotlib.pyplot" not in setup
+    for i in (1, 3):
+        outputs = nb.cells[i].outputs
+        pngs = [o for o in outputs if "image/png" in o.get("data", {})]
+        assert len(pngs) == 1, outputs

@@ -105,6 +105,8 @@ MAX_WALKER_STEPS = 20_000_000
 MAX_EPS = 10.0
 #: Largest --bootstrap replicates and reproduce --seeds.
 MAX_REPLICATES = 10_000
+#: Largest number of sensitivity --starts.
+MAX_STARTS = 100
 
 _INT = re.compile(r"[+-]?\d+", re.ASCII)
 _FLOAT = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
@@ -762,6 +764,8 @@ def _parse_starts(text: str) -> list[tuple[float, float]]:
                              f"got {item!r}") from None
     if not out:
         raise UsageError(f"--starts: no M0:N0 pair in {text!r}")
+    if len(out) > MAX_STARTS:
+        raise UsageError(f"--starts: {len(out)} starts; at most {MAX_STARTS} (each runs an estimate and posteriors)")
     return out
 
 
@@ -780,8 +784,8 @@ def _add_sensitivity(sub):
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for the results")
     p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
     p.add_argument("--starts", metavar="M0:N0,...", default=None,
-                   help="starts instead of the Table 4 grid (m0 = 0.9 and 1.0 at n0 = 3 are added unless "
-                   "--no-extra)")
+                   help=f"starts instead of the Table 4 grid, at most {MAX_STARTS} (m0 = 0.9 and 1.0 at n0 = 3 "
+                   "are added unless --no-extra)")
     p.add_argument("--no-extra", action="store_true", help="do not add m0 = 0.9 and 1.0 (n0 = 3)")
     p.add_argument("--seed", type=_int_type(0, MAX_SEED - 1 - 1000), default=0,
                    help="first seed of the posteriors (one per start), in [0, 2**32 - 1001]")

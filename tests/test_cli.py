@@ -327,3 +327,11 @@ def test_compare_off_a_terminal_prints_a_line_per_model_and_no_progress_silences
     out, err = capsys.readouterr()
     assert err == "" and json.loads(out) == {"x": None}  # valid JSON: NaN is null
     assert calls == [(None, True), (False, False)]
+
+
+def test_sensitivity_starts_are_bounded(tmp_path, capsys, no_fitting):
+    starts = ",".join(f"0.5:{1 + i / 100}" for i in range(101))
+    assert main(["sensitivity", "-o", str(tmp_path / "s"), "--starts", starts]) == 2
+    assert _one_error_line(capsys, "sensitivity").endswith("error: --starts: 101 starts; at most 100 (each runs an "
+                                                           "estimate and posteriors)")
+    assert not (tmp_path / "s").exists()

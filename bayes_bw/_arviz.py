@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_path
+from ._io import atomic_path, dumps_json
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", FutureWarning)
@@ -55,7 +55,7 @@ def _jsonable_attrs(attrs: dict) -> dict:
         elif isinstance(v, np.ndarray) and v.ndim == 1 and v.dtype.kind in "fiu":
             out[k] = v
         else:
-            out[k] = json.dumps(v)
+            out[k] = dumps_json(v)
     return out
 
 

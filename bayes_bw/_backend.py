@@ -15,6 +15,8 @@ from pathlib import Path
 import emcee
 import numpy as np
 
+from ._io import dumps_json
+
 __all__ = ["HDF5_GROUP", "BufferedHDFBackend", "problem_fingerprint", "stored_problem", "open_backend",
            "record_start", "read_start"]
 
@@ -152,7 +154,7 @@ def open_backend(path, lp, n_walkers: int):
         return backend, True
     backend.reset(n_walkers, lp.ndim)
     with backend.open("a") as f:
-        f[HDF5_GROUP].attrs["bayes_bw_problem"] = json.dumps(fp)
+        f[HDF5_GROUP].attrs["bayes_bw_problem"] = dumps_json(fp)
     return backend, False
 
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from ._io import dumps_json, write_text_atomic
 from ._validation import as_1d, as_float, as_time, check_magnitude
+from .exceptions import DataFileError
 from .excitation import Excitation
 from .input_model import PERIODIC_MIN_CYCLES, PERIODIC_R2, input_model, periodicity_check  # noqa: F401 (re-exported)
 from .models import MODELS, get_model, z_from_force
@@ -296,10 +297,6 @@ def write_csv(data: Dataset, path) -> Path:
     _atomic_write_text(path, "\n".join(lines) + "\n")
     _atomic_write_text(sidecar_path(path), dumps_json(data.sidecar(), indent=2) + "\n")
     return path
-
-
-class DataFileError(ValueError):
-    """A data file or its JSON sidecar cannot be read; the message names the file, and the line or key."""
 
 
 #: A number in a CSV field: ASCII decimal or scientific notation (no ``_``

@@ -1,6 +1,6 @@
-"""Warning classes of bayes_bw, in one place."""
+"""Warning and error classes of bayes_bw, in one place."""
 
-__all__ = ["BayesBWWarning", "ConvergenceWarning", "PriorBoundWarning", "InputNoiseWarning"]
+__all__ = ["BayesBWWarning", "ConvergenceWarning", "PriorBoundWarning", "InputNoiseWarning", "DataFileError"]
 
 
 class BayesBWWarning(UserWarning):
@@ -17,3 +17,7 @@ class PriorBoundWarning(BayesBWWarning):
 
 class InputNoiseWarning(BayesBWWarning):
     """The input-noise treatment may not be adequate for these data."""
+
+
+class DataFileError(ValueError):
+    """A data file or its JSON sidecar cannot be read; the message names the file, and the line or key."""

@@ -34,7 +34,7 @@ import numpy as np
 
 from . import _arviz
 from ._run import KeptDraws, RunLog, default_moves, kept_draws, run_until_rule, seeded_ensemble
-from ._validation import as_int
+from ._validation import MAX_SEED, as_int
 from .data import relative_error_Ez
 from .diagnostics import StoppingRule, late_walkers
 from .exceptions import ConvergenceWarning
@@ -289,7 +289,7 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     rule = StoppingRule.validated(max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
                                   max_rhat=max_rhat, min_ess=min_ess)
     if seed is not None:
-        seed = as_int("seed", seed, minimum=0)
+        seed = as_int("seed", seed, minimum=0, maximum=MAX_SEED - 1)
     jl, ests = _build_joint_log_posterior(data, model, labels, priors=priors, constraints=constraints,
                                           estimate_options=estimate_options)
     n_walkers = _check_n_walkers(n_walkers, jl.ndim)

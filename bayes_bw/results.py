@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from . import _arviz
-from ._io import write_text_atomic
+from ._io import dumps_json, write_text_atomic
 from ._validation import as_float
 from .data import Dataset
 from .likelihood import LogPosterior
@@ -263,13 +263,13 @@ class PosteriorResult(PosteriorDraws):
         directory.mkdir(parents=True, exist_ok=True)
         out = {"posterior": self.to_netcdf(directory / "posterior.nc")}
         summ = self.summary_dict(hdi_prob)
-        out["summary_json"] = _write_text(directory / "summary.json", json.dumps(summ, indent=2) + "\n")
+        out["summary_json"] = _write_text(directory / "summary.json", dumps_json(summ, indent=2) + "\n")
         df = self.summary(hdi_prob)
         df.index.name = "param"
         out["summary_csv"] = _write_text(directory / "summary.csv", df.to_csv(float_format="%.10g"))
         if estimate and self.estimate is not None and hasattr(self.estimate, "to_dict"):
             out["estimate"] = _write_text(directory / "estimate.json",
-                                          json.dumps(self.estimate.to_dict(), indent=2, default=_json_default) + "\n")
+                                          dumps_json(self.estimate.to_dict(), indent=2, default=_json_default) + "\n")
         if plots:
             from .plots import save_plots
 

@@ -81,7 +81,7 @@ from ._run import DeferredInterrupt as _DeferredInterrupt  # noqa: F401
 from ._run import KeptDraws, RunLog, default_moves, kept_draws, moves_with_weights, run_until_rule, seeded_ensemble
 from ._run import moves_with_weights as _moves_with_weights  # noqa: F401
 from ._run import progress_bar as _progress_bar  # noqa: F401
-from ._validation import as_float, as_int
+from ._validation import MAX_SEED, as_float, as_int
 from .data import Dataset
 from .diagnostics import StoppingRule, late_walkers
 from .diagnostics import arrival as _arrival  # noqa: F401
@@ -340,7 +340,7 @@ def _validate_options(n_walkers, hdi_prob, seed, **rule) -> tuple[int, StoppingR
     if not 0 < hdi_prob < 1:
         raise ValueError(f"hdi_prob must be in (0, 1), got {hdi_prob!r}")
     if seed is not None:
-        seed = as_int("seed", seed, minimum=0)
+        seed = as_int("seed", seed, minimum=0, maximum=MAX_SEED - 1)
     return n_walkers, rule, hdi_prob, seed
 
 

@@ -480,7 +480,7 @@ def sensitivity_plot(result: SensitivityResult, path=None):
         ax.set_yticks(y)
         ax.set_yticklabels(labels, fontsize=8)
         ax.set_ylabel("start (m0, n0)")
-    _legend(fig, result, colors, markers)
+    _legend(fig, result, colors, markers, any_failed=any_failed)
     title = "Sensitivity to the initial (m0, n0) (Table 4)"
     if result.data_name:
         title += f": {result.data_name}"
@@ -514,7 +514,8 @@ def _axis_range(result: SensitivityResult, k: str) -> tuple[float, float]:
     return lo - pad, hi + pad
 
 
-def _legend(fig, result: SensitivityResult, colors: dict, markers: dict) -> None:
+def _legend(fig, result: SensitivityResult, colors: dict, markers: dict, *, any_failed: bool) -> None:
+    """Legend entries for the series that are drawn (a failed estimate only when one failed)."""
     from matplotlib.lines import Line2D
 
     handles = []
@@ -526,6 +527,6 @@ def _legend(fig, result: SensitivityResult, colors: dict, markers: dict) -> None
     for mode in result.posterior_modes:
         handles.append(Line2D([], [], color=colors[mode], lw=2.2, alpha=0.6,
                               label=f"posterior {int(100 * result.hdi_prob)} % HDI (from {mode})"))
-    if result.truth and any(k in result.truth for k in names):
+    if result.truth and any(k in result.truth for k in result.names):
         handles.append(Line2D([], [], color="k", ls="--", lw=1, label="truth"))
     fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4), fontsize=8, frameon=False)

@@ -79,8 +79,8 @@ def test_prior_draws_respect_constraints():
         (dict(priors={"m": (0, 1)}), "low > 0"),
         (dict(priors={"zeta": (0, 1)}), "unknown parameter 'zeta'"),
         (dict(priors={"eps": (0.0, 0.5, "loguniform")}), "low > 0"),
-        (dict(eps=0.0), "eps must be > 0"),
-        (dict(eps=-0.05), "eps must be > 0"),
+        (dict(eps=0.0), r"eps must be in \(0, 10\]"),
+        (dict(eps=-0.05), r"eps must be in \(0, 10\]"),
         (dict(constraints=["beta>gamma"]), "unknown constraint"),
     ],
 )

@@ -99,8 +99,8 @@ def no_sampling(monkeypatch):
     "kwargs, match",
     [
         (dict(priors={"n": (6.0, 1.0)}), "low < high"),
-        (dict(eps=0.0), "eps must be > 0"),
-        (dict(eps=-0.01), "eps must be > 0"),
+        (dict(eps=0.0), r"eps must be in \(0, 10\]"),
+        (dict(eps=-0.01), r"eps must be in \(0, 10\]"),
         (dict(n_walkers=13), "n_walkers must be at least 2 \\* ndim = 14"),
         (dict(n_walkers=10, eps=0.05), "n_walkers must be at least 2 \\* ndim = 12"),
         (dict(max_steps=0), "max_steps must be >= 1"),
@@ -327,7 +327,7 @@ def test_cli_fit_without_data_uses_the_bundled_dataset(tmp_path, capsys):
     "extra, match",
     [
         (["--walkers", "6"], "n_walkers must be at least"),
-        (["--eps", "-1"], "eps must be > 0"),
+        (["--eps", "-1"], r"eps must be in \(0, 10\]"),
         (["--prior", "n=6:1"], "low < high"),
         (["--prior", "n6"], "NAME=LOW:HIGH"),
     ],

@@ -177,8 +177,8 @@ class Prior:
             )
         if eps is not None:
             eps = as_float("eps", eps)
-            if eps <= 0:
-                raise ValueError(f"eps must be > 0 (a fixed Eq. 15 noise level, e.g. 0.05), got {eps!r}")
+            if not 0 < eps <= 10:
+                raise ValueError(f"eps must be in (0, 10] (a fixed Eq. 15 noise level, e.g. 0.05), got {eps!r}")
         self.eps_fixed = eps
         bounds: dict[str, BoundedPrior] = {}
         for name in self.param_names:

@@ -226,8 +226,9 @@ def _corner(run: RunRecord) -> dict:
         png = png_bytes(corner_plot(run.result))
         made = f" (drawn for this report: {why})"
     truth = " Blue lines: the truth." if run.truth is not None else ""
-    cap = ("One- and two-dimensional marginals of the kept draws; dashed lines in the histograms mark the "
-           f"5 %, 50 % and 95 % quantiles.{truth}{made}")
+    cap = ("One- and two-dimensional marginals of the kept draws; the titles give the posterior mean ± sd, "
+           "a solid line in each histogram marks the mean and dashed lines the ends of the 90 % HDI."
+           f"{truth}{made}")
     return _figure(png, "corner plot", cap)
 
 

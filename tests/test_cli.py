@@ -268,12 +268,12 @@ def test_data_path_that_is_a_directory_or_has_a_bad_sidecar(tmp_path, capsys, no
 
 
 def test_a_bare_key_error_is_named_as_a_missing_key(capsys, monkeypatch):
-    import bayes_bw.cli
+    import bayes_bw.cli.records
 
     def broken(args):
         return {}["frequency"]
 
-    monkeypatch.setattr(bayes_bw.cli, "_run_datasets", broken)
+    monkeypatch.setattr(bayes_bw.cli.records, "_run_datasets", broken)
     assert main(["datasets"]) == 2
     assert _one_error_line(capsys, "datasets").endswith("error: missing key 'frequency' in the input")
 
@@ -281,7 +281,7 @@ def test_a_bare_key_error_is_named_as_a_missing_key(capsys, monkeypatch):
 def test_warnings_print_one_line_once_without_source(capsys, monkeypatch):
     import warnings
 
-    import bayes_bw.cli
+    import bayes_bw.cli.records
     from bayes_bw.exceptions import ConvergenceWarning
 
     def warns(args):
@@ -290,7 +290,7 @@ def test_warnings_print_one_line_once_without_source(capsys, monkeypatch):
         warnings.warn("R-hat  1.02\n  above 1.01", ConvergenceWarning, stacklevel=1)
         return 0
 
-    monkeypatch.setattr(bayes_bw.cli, "_run_datasets", warns)
+    monkeypatch.setattr(bayes_bw.cli.records, "_run_datasets", warns)
     assert main(["datasets"]) == 0
     out, err = capsys.readouterr()
     assert out == ""

@@ -1,0 +1,346 @@
+"""``bayes-bw estimate``, ``reproduce``, ``sensitivity`` and ``compare``: estimates and studies."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from .._io import dumps_json
+from .._version import __version__
+from ..models import MODELS
+from ._common import (
+    _REAL,
+    _SEED,
+    _SEED_HELP,
+    MAX_REPLICATES,
+    MAX_SEED,
+    MAX_STARTS,
+    MAX_STEPS,
+    Path,
+    UsageError,
+    _Formatter,
+    _int_type,
+    _load_data,
+    _one_line,
+)
+
+# --------------------------------------------------------------------------
+# estimate
+# --------------------------------------------------------------------------
+ESTIMATE_EPILOG = """\
+examples:
+  bayes-bw simulate --noise 0.05 --seed 1 -o data.csv && bayes-bw estimate data.csv
+  bayes-bw estimate data.csv --json                   # one JSON object: model, params, stage1, E_z, cov, ...
+  bayes-bw estimate data.csv --multistart             # the Table 4 grid of (m0, n0), best converged fit
+  bayes-bw estimate data.csv --paper                  # the paper's two stages only (derivative form)
+  bayes-bw estimate harmonic_3hz_5pct                 # a bundled dataset (bayes-bw datasets)
+  bayes-bw estimate swept_sine_table6 --bootstrap 20  # uncertainty with the input noise (non-periodic input)
+
+exit status: 0 converged, 1 the fit did not converge (the reason is printed), 2 bad input.
+"""
+
+
+def _add_estimate(sub):
+    p = sub.add_parser(
+        "estimate", help="two-stage estimate (Section 3.3) with output-error refinement",
+        description="Estimate the model parameters from a record of x and z: stage 1 linear least squares "
+        "with (m0, n0) fixed (Eqs. 8-9), stage 2 Levenberg-Marquardt on the equation error with the "
+        "Appendix A Jacobian (Eqs. 10-14), stage 3 least squares of the simulated z against the measured z.",
+        epilog=ESTIMATE_EPILOG, formatter_class=_Formatter,
+    )
+    p.add_argument("data", metavar="DATA", help="CSV file with columns t, x, z (or a bundled dataset name)")
+    p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
+    p.add_argument("--m0", type=_REAL, default=0.4, help="m fixed in stage 1")
+    p.add_argument("--n0", type=_REAL, default=1.0, help="n fixed in stage 1")
+    p.add_argument("--form", default="integral", choices=["integral", "derivative"],
+                   help="equation-error form of stages 1-2")
+    p.add_argument("--no-refine", action="store_true", help="skip stage 3 (output-error refinement)")
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's procedure: derivative form, unbounded LM, no refinement "
+                        "(biased: gamma +48 %% and n -12.5 %% on the noise-free canonical record; "
+                        "for comparison with the paper)")
+    p.add_argument("--weights", default="relative", choices=["relative", "none"], help="stage-3 weights")
+    p.add_argument("--multistart", action="store_true",
+                   help="run from every (m0, n0) of the paper's Table 4 and keep the best converged fit")
+    p.add_argument("--bootstrap", type=_int_type(0, MAX_REPLICATES), default=0, metavar="B",
+                   help="also run a parametric bootstrap with B replicates (Eq. 15 noise on x and z): "
+                        "the uncertainty with the input noise, which the standard errors leave out")
+    p.add_argument("--seed", type=_SEED, default=0, help="seed of the bootstrap replicates" + _SEED_HELP)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_run_estimate)
+
+
+
+def _run_estimate(args) -> int:
+    import warnings
+
+    from ..estimate import estimate, multistart
+    from ..exceptions import ConvergenceWarning, InputNoiseWarning
+
+    data = _load_data(args.data)
+    kw = dict(form=args.form, refine=not args.no_refine, paper=args.paper, weights=args.weights)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        if args.multistart:
+            ms = multistart(data, args.model, **kw)
+            res = ms.best if ms.best is not None else min(ms.results, key=lambda r: r.E_z)
+        else:
+            ms = None
+            res = estimate(data, args.model, m0=args.m0, n0=args.n0, **kw)
+    boot = None
+    if args.bootstrap:
+        if args.bootstrap < 2:
+            raise UsageError(f"--bootstrap: needs at least 2 replicates, got {args.bootstrap}")
+        if not res.converged:
+            raise UsageError("--bootstrap: the estimate did not converge; there is nothing to bootstrap")
+        from ..estimate import bootstrap
+
+        m0, n0 = (args.m0, args.n0) if ms is None else ms.grid[ms.results.index(res)]
+        opts = dict(kw, m0=m0, n0=n0)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", InputNoiseWarning)
+            boot = bootstrap(data, args.model, replicates=args.bootstrap, seed=args.seed, result=res, **opts)
+        for w in caught:
+            if issubclass(w.category, InputNoiseWarning):
+                print(f"bayes-bw estimate: warning: {_one_line(w.message)}", file=sys.stderr)
+    if args.json:
+        out = res.to_dict()
+        out["data"] = str(args.data)
+        if boot is not None:
+            out["bootstrap"] = {k: v for k, v in boot.to_dict().items() if k != "estimate"}
+        if ms is not None:
+            out["multistart"] = [
+                {"m0": g[0], "n0": g[1], "params": r.to_dict()["params"], "E_z": r.to_dict()["E_z"],
+                 "converged": r.converged, "message": r.message}
+                for g, r in zip(ms.grid, ms.results)
+            ]
+        print(dumps_json(out))
+    else:
+        print(f"bayes_bw {__version__} -- estimate from {args.data} ({data.n_samples} samples, "
+              f"input model: {res.excitation.info.get('method', res.excitation.kind)})")
+        if ms is not None:
+            print(ms.table())
+            print("best converged start:" if ms.best is not None else "no start converged; smallest E_z:")
+        print(res.summary())
+        if boot is not None:
+            print(boot.summary())
+    return 0 if res.converged else 1
+
+
+# --------------------------------------------------------------------------
+# reproduce
+# --------------------------------------------------------------------------
+REPRODUCE_EPILOG = """\
+examples:
+  bayes-bw reproduce table2                 # noise 1/2/5/10 %: paper row, ours, median errors over 20 seeds
+  bayes-bw reproduce table3 --seeds 5       # 1/3/5/7 Hz at 5 %
+  bayes-bw reproduce table4 --json          # the (m0, n0) starts and the multi-start fit, as JSON
+"""
+
+
+def _add_reproduce(sub):
+    p = sub.add_parser(
+        "reproduce", help="the paper's Tables 2-4 beside ours",
+        description="Reproduce the numerical study of Section 3.4 (truth c=0.05, m=0.6, alpha=1, beta=0.8, "
+        "gamma=0.2, n=3; x = sin(2 pi f t); 200 Hz; 10 cycles; Eq. 15 noise on x and z): for every setting the "
+        "paper's row, a one-seed row of each of our estimators, and the median absolute relative error per "
+        "parameter over the seeds.",
+        epilog=REPRODUCE_EPILOG, formatter_class=_Formatter,
+    )
+    p.add_argument("table", choices=["table2", "table3", "table4"], help="which table")
+    p.add_argument("--seeds", type=_int_type(1, MAX_REPLICATES), default=20,
+                   help=f"noise realisations for the medians, in [1, {MAX_REPLICATES}]")
+    p.add_argument("--seed", type=_int_type(0, MAX_SEED - 1 - MAX_REPLICATES), default=0,
+                   help="first seed (the one-seed rows); the medians use SEED ... SEED + SEEDS - 1")
+    p.add_argument("--methods", default="paper-form,two-stage,default",
+                   help="comma-separated estimators: paper-form, two-stage, default")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_run_reproduce)
+
+
+def _run_reproduce(args) -> int:
+    from ..reproduce import METHODS, TABLES
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise UsageError(f"--methods: expected a comma-separated subset of {', '.join(METHODS)}, "
+                         f"got {args.methods!r}")
+    if args.seeds < 1:
+        raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    t0 = time.perf_counter()
+    table = TABLES[args.table](seeds=args.seeds, seed=args.seed, methods=methods)
+    if args.json:
+        out = table.to_dict()
+        out["seconds"] = time.perf_counter() - t0
+        print(dumps_json(out))
+        return 0
+    print(table.format())
+    print(f"({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+# --------------------------------------------------------------------------
+# sensitivity to the initial m (Table 4)
+# --------------------------------------------------------------------------
+SENSITIVITY_EPILOG = """\
+examples:
+  bayes-bw sensitivity -o sens                         # harmonic_3hz_1pct, the Table 4 grid + m0 = 0.9, 1.0
+  bayes-bw sensitivity data.csv -o sens --json         # your record; print the result as one JSON object
+  bayes-bw sensitivity -o sens --starts 0.6:1,0.8:3 --max-steps 2000   # a quick look
+"""
+
+
+def _parse_starts(text: str) -> list[tuple[float, float]]:
+    """``"0.6:1,0.8:3"`` -> ``[(0.6, 1.0), (0.8, 3.0)]``."""
+    out = []
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        parts = item.split(":")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            out.append((float(parts[0]), float(parts[1])))
+        except ValueError:
+            raise UsageError(f"--starts: expected M0:N0 pairs separated by commas (e.g. 0.6:1,0.8:3), "
+                             f"got {item!r}") from None
+    if not out:
+        raise UsageError(f"--starts: no M0:N0 pair in {text!r}")
+    if len(out) > MAX_STARTS:
+        raise UsageError(f"--starts: {len(out)} starts; at most {MAX_STARTS} (each runs an estimate and posteriors)")
+    return out
+
+
+def _add_sensitivity(sub):
+    p = sub.add_parser(
+        "sensitivity", help="estimate and posterior from every initial (m0, n0) of the paper's Table 4",
+        description="For every start (m0, n0) of the paper's Table 4 (plus m0 = 0.9 and 1.0 at n0 = 3) run the "
+        "paper's two stages (derivative form, Levenberg-Marquardt), the default refined estimate, and the "
+        "posterior started from each; compare the posteriors across starts (standardised differences of the "
+        "means, overlap of the 90 % HDIs, R-hat with each start as a chain). Writes sensitivity.csv, "
+        "sensitivity.json and sensitivity.png into DIR.",
+        epilog=SENSITIVITY_EPILOG, formatter_class=_Formatter,
+    )
+    p.add_argument("data", metavar="DATA", nargs="?", default="harmonic_3hz_1pct",
+                   help="CSV file with columns t, x, z, or a bundled dataset name (Table 4 is at 1 %% noise)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for the results")
+    p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
+    p.add_argument("--starts", metavar="M0:N0,...", default=None,
+                   help=f"starts instead of the Table 4 grid, at most {MAX_STARTS} (m0 = 0.9 and 1.0 at n0 = 3 "
+                   "are added unless --no-extra)")
+    p.add_argument("--no-extra", action="store_true", help="do not add m0 = 0.9 and 1.0 (n0 = 3)")
+    p.add_argument("--seed", type=_int_type(0, MAX_SEED - 1 - 1000), default=0,
+                   help="first seed of the posteriors (one per start), in [0, 2**32 - 1001]")
+    p.add_argument("--max-steps", type=_int_type(1, MAX_STEPS), default=20000,
+                   help=f"cap on each chain's length (steps), in [1, {MAX_STEPS}]")
+    p.add_argument("--no-posterior", action="store_true", help="estimates only")
+    p.add_argument("--json", action="store_true", help="print sensitivity.json to stdout instead of a table")
+    p.set_defaults(func=_run_sensitivity)
+
+
+def _run_sensitivity(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..sampler import _write_text
+    from ..sensitivity import initial_m_sensitivity, sensitivity_plot
+
+    if args.max_steps < 1:
+        raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    grid = _parse_starts(args.starts) if args.starts is not None else None
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o/--output: {str(out)!r} exists and is not a directory")
+    data = _load_data(args.data)
+    t0 = time.perf_counter()
+    res = initial_m_sensitivity(data, args.model, grid, m0_extra=() if args.no_extra else (0.9, 1.0),
+                                sample_kwargs={"max_steps": args.max_steps}, seed=args.seed,
+                                posterior_from=() if args.no_posterior else ("paper", "refined"))
+    out.mkdir(parents=True, exist_ok=True)
+    d = res.to_dict()
+    d["data"] = str(args.data)
+    d["seconds"] = time.perf_counter() - t0
+    _write_text(out / "sensitivity.csv", res.table().to_csv(index=False, float_format="%.10g"))
+    text = dumps_json(d, indent=2) + "\n"
+    _write_text(out / "sensitivity.json", text)
+    fig = sensitivity_plot(res, out / "sensitivity.png")
+    plt.close(fig)
+    if args.json:
+        print(dumps_json(d))
+        return 0
+    print(res.format())
+    print(f"wrote {out / 'sensitivity.csv'}, {out / 'sensitivity.json'}, {out / 'sensitivity.png'} "
+          f"({d['seconds']:.1f} s)")
+    return 0
+
+
+# --------------------------------------------------------------------------
+# compare
+# --------------------------------------------------------------------------
+COMPARE_EPILOG = """\
+examples:
+  bayes-bw compare swept_sine_table6 -o cmp            # Bouc-Wen vs coupled vs present
+  bayes-bw compare data.csv -o cmp --models bw present --max-steps 2000 --json
+"""
+
+
+def _add_compare(sub):
+    p = sub.add_parser(
+        "compare", help="fit several models to one record and rank them by E_z (Eq. 16) and LOO",
+        description="Fit the Bouc-Wen (Eq. 2), coupled (Eq. 5) and present (Eq. 6) models to the same record "
+        "(two-stage estimate, then the posterior started there) and rank them by E_z (Eq. 16) of the estimate "
+        "and of the posterior mean, and by PSIS-LOO (arviz compare). LOO treats the samples as exchangeable; "
+        "for an autocorrelated record it over-states the evidence (see bayes_bw.compare). Writes "
+        "comparison.json, comparison.csv and one run directory per model into DIR.",
+        epilog=COMPARE_EPILOG, formatter_class=_Formatter,
+    )
+    p.add_argument("data", metavar="DATA", help="CSV file with columns t, x, z (or a bundled dataset name)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for the results")
+    p.add_argument("--models", nargs="+", default=["bw", "coupled", "present"], choices=sorted(MODELS),
+                   help="models to compare (at least two)")
+    p.add_argument("--seed", type=_SEED, default=0, help="seed of every posterior run" + _SEED_HELP)
+    p.add_argument("--max-steps", type=_int_type(1, MAX_STEPS), default=20000,
+                   help=f"cap on each chain's length (steps), in [1, {MAX_STEPS}]")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar on a terminal and no line per model elsewhere")
+    p.add_argument("--json", action="store_true", help="print comparison.json to stdout instead of a table")
+    p.set_defaults(func=_run_compare)
+
+
+def _run_compare(args) -> int:
+    from ..compare import compare_models
+
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
+    if len(set(args.models)) < 2:
+        raise UsageError(f"--models: need at least two distinct models, got {' '.join(args.models)}")
+    data = _load_data(args.data)
+    tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
+    models = tuple(dict.fromkeys(args.models))
+    t0 = time.perf_counter()
+
+    def report_model(i, fit):  # off a terminal there is no bar: one line per model instead
+        print(f"bayes-bw compare: [{i + 1}/{len(models)}] {fit.model}: E_z {100 * fit.Ez_posterior:.2f} % "
+              f"(posterior mean), {fit.posterior.n_steps} steps, {time.perf_counter() - t0:.0f} s",
+              file=sys.stderr, flush=True)
+
+    res = compare_models(data, models=models, seed=args.seed,
+                         sample_kwargs={"max_steps": args.max_steps,
+                                        "progress": False if args.no_progress else None},
+                         on_model=None if (args.no_progress or tty) else report_model)
+    res.save(out)
+    if args.json:
+        print(dumps_json(res.to_dict()))
+    else:
+        print(res.format())
+        print(f"wrote comparison.json, comparison.csv and {', '.join(res.fits)}/ in {out}")
+    return 0

@@ -12,6 +12,7 @@ are this function.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -22,7 +23,8 @@ from .excitation import Excitation, detect_fundamental, fourier_fit, measured
 if TYPE_CHECKING:  # the records it reads; data itself builds on this module
     from .data import Dataset
 
-__all__ = ["input_model", "rebuild_input_model", "periodicity_check", "PERIODIC_R2", "PERIODIC_MIN_CYCLES", "METHODS"]
+__all__ = ["input_model", "rebuild_input_model", "relative_input_noise", "periodicity_check", "PERIODIC_R2",
+           "PERIODIC_MIN_CYCLES", "METHODS"]
 
 #: The values of ``method`` of :func:`input_model`.
 METHODS = ("auto", "fourier", "savgol", "spline")
@@ -166,3 +168,18 @@ def rebuild_input_model(data: Dataset, info: dict) -> Excitation:
         raise ValueError(f"the input model could not be rebuilt ({err})") from None
     exc.info.update({k: v for k, v in info.items() if k not in exc.info})
     return exc
+
+
+def relative_input_noise(x, smooth) -> float:
+    """Eq. 15 level of the noise on ``x`` from its fourth differences, whatever the input model.
+
+    For independent noise ``e_k`` the fourth difference has variance
+    ``70 var(e)``, while that of a signal sampled well above its frequencies
+    is ``(omega dt)^4`` times its own (1 % of it at 10 Hz and 200 Hz). The
+    residuals of a smoother would understate the noise by the share the
+    smoother absorbs (measured: 0.0078 for 0.01 with a smoothing spline).
+    """
+    d4 = np.diff(np.asarray(x, dtype=float), 4)
+    w = np.asarray(smooth, dtype=float)[2:-2] ** 2
+    den = 70.0 * float(np.sum(w))
+    return math.sqrt(float(np.sum(d4**2)) / den) if den > 0 else 0.0

@@ -62,6 +62,7 @@ LAYERS: dict[str, int] = {
     "bayes_bw.sensitivity": 11,
     "bayes_bw.reproduce": 11,
     "bayes_bw.report": 11,
+    "bayes_bw.eiv_posterior": 11,
     # 12: many records
     "bayes_bw.batch": 12,
     # 13-14: the package's namespace, then the command line

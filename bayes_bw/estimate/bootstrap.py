@@ -18,6 +18,7 @@ import numpy as np
 from .._validation import as_int
 from ..data import Dataset
 from ..exceptions import ConvergenceWarning, InputNoiseWarning
+from ..input_model import relative_input_noise
 from ..models import get_model
 from .estimator import estimate
 from .results import EstimateResult
@@ -33,21 +34,6 @@ def _relative_noise(measured, fitted) -> float:
     """The Eq. 15 level ``eps`` that explains ``measured - fitted``: ``|r| / |fitted|``."""
     den = float(np.sum(np.asarray(fitted, dtype=float) ** 2))
     return math.sqrt(float(np.sum((np.asarray(measured) - fitted) ** 2)) / den) if den > 0 else 0.0
-
-
-def _relative_noise_differences(x, smooth) -> float:
-    """Eq. 15 level of the noise on ``x`` from its fourth differences, whatever the input model.
-
-    For independent noise ``e_k`` the fourth difference has variance
-    ``70 var(e)``, while that of a signal sampled well above its frequencies
-    is ``(omega dt)^4`` times its own (1 % of it at 10 Hz and 200 Hz). The
-    residuals of a smoother would understate the noise by the share the
-    smoother absorbs (measured: 0.0078 for 0.01 with a smoothing spline).
-    """
-    d4 = np.diff(np.asarray(x, dtype=float), 4)
-    w = np.asarray(smooth, dtype=float)[2:-2] ** 2
-    den = 70.0 * float(np.sum(w))
-    return math.sqrt(float(np.sum(d4**2)) / den) if den > 0 else 0.0
 
 
 @dataclass(eq=False)
@@ -222,7 +208,7 @@ def bootstrap(data: Dataset, model="present", *, replicates: int = 20, seed: int
     exact_input = estimate_options.get("excitation") is not None
     z_hat = result.z_fit  # the simulation at the estimate (with the estimate's z0)
     eps_z = _relative_noise(data.z, z_hat)
-    eps_x = 0.0 if exact_input else _relative_noise_differences(data.x, exc.x)
+    eps_x = 0.0 if exact_input else relative_input_noise(data.x, exc.x)
     rng = np.random.default_rng(seed)
     draws, failed = _refit_replicates(data, model, result, eps_x, eps_z, rng, replicates, estimate_options)
     if len(draws) < 2:

@@ -1,0 +1,542 @@
+"""Errors-in-variables likelihood: the true input path is latent.
+
+Eq. 15 puts noise on the measured displacement ``x~`` as well as on the
+restoring force ``z~``. The conditional likelihood of
+:mod:`bayes_bw.likelihood` simulates ``z`` along one input model built from
+``x~`` and treats it as exact; on non-periodic records (swept sine, rail
+profile) that input model's velocity error biases the posterior by many
+posterior standard deviations. Here the input is a state of a Gaussian
+state-space model and both ``x~`` and ``z~`` inform it.
+
+The state-space model
+---------------------
+State ``s = (x, xdot, xddot, z_BW)``.
+
+* Input prior: an integrated Wiener process, ``d(xddot)/dt = w(t)`` with white
+  noise of intensity ``q`` (Särkkä 2013, Sect. 4.3 and 6.6). Over a sample
+  interval ``dt`` the input part is linear-Gaussian with the usual transition
+  and process-noise covariance ``q [dt^5/20, dt^4/8, dt^3/6; ...; dt]``.
+* ``z_BW`` follows Eq. 2 / Eq. 6b along the input path. Over one interval the
+  path of a sigma point is ``xdot(t) = xdot + xddot t``; since the Bouc--Wen
+  part is rate independent, ``z_BW`` is integrated in the displacement
+  (``dz_BW/dx = alpha - |z_BW|^n (gamma + beta sgn(xdot z_BW))``, one RK4
+  step per monotone piece, split at a reversal inside the interval). The
+  process noise of the displacement is carried into ``z_BW`` by the mean slope
+  ``dz_BW/dx`` (exact for the linear case ``beta = gamma = 0``, ``n = 1``).
+* Observations (Eq. 15): ``x~_k = x_k + eps |x_k| n1``,
+  ``z~_k = z_BW,k + c |xdot_k|^m sgn(xdot_k) + eps |z_k| n2`` (present model,
+  Eq. 6a; ``c = 0`` for Bouc--Wen, Eq. 2). The state-dependent variances are
+  averaged over the state: ``max(eps^2 (mu_x^2 + P_xx), sigma0_x^2)`` for x,
+  the sigma-point mean of ``max(eps^2 z^2, sigma0^2)`` for z, with floors like
+  those of the conditional likelihood (:func:`bayes_bw.likelihood.default_sigma0`).
+
+The filter
+----------
+A sigma-point (cubature) Kalman filter (Arasaratnam & Haykin 2009; Särkkä
+2013, Ch. 6) gives the marginal likelihood by the prediction-error
+decomposition
+
+.. math:: \\log p(\\tilde x, \\tilde z \\mid \\theta, \\varepsilon, q)
+          = \\sum_k \\log \\mathcal N(y_k;\\, \\hat y_{k|k-1},\\, S_k).
+
+Sigma points are spent only where the model is nonlinear: in ``(xdot,
+xddot, z_BW)`` for the prediction and in ``(xdot, z_BW)`` for the update
+with z; the update with x is an exact linear update. The cross-covariances
+with the other state components follow from the statistical linear
+regression on those points (exact for a Gaussian state). The compiled kernel
+is :mod:`bayes_bw._eiv_kernels`, parallel over parameter sets.
+
+The input-prior intensity ``q`` is set by maximum marginal likelihood at the
+starting estimate and recorded (:attr:`EIVLikelihood.q`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+import warnings
+from collections.abc import Mapping
+
+import numpy as np
+from scipy import optimize
+
+from .._validation import as_float, as_int
+from ..input_model import relative_input_noise
+from ..models import _kernels, get_model
+from . import _eiv_kernels
+from .base import Prior, as_dataset
+from .noise import SIGMA0_NOISE_REL, default_sigma0
+
+__all__ = ["EIVLikelihood", "point_set", "jerk_envelope", "local_frequency", "transition", "RULES", "Q_PROFILES",
+           "INPUT_PRIORS", "laplace"]
+
+#: Sigma-point rules: the spherical-radial cubature rule (degree 3, ``2 d``
+#: points) and Gauss--Hermite product rules of order 3 and 5 (``3^d``, ``5^d``).
+RULES = ("cubature", "gh3", "gh5")
+#: Input priors: ``d(xddot)/dt = -omega(t)^2 xdot + w(t)`` with ``omega`` the
+#: local angular frequency of the smoothing input model ("resonator": a
+#: sinusoid of the local frequency costs nothing), or ``omega = 0`` (the
+#: integrated Wiener process, "wiener").
+INPUT_PRIORS = ("resonator", "wiener")
+#: Time profiles of the input-prior intensity: constant, or following the
+#: local jerk power of the smoothing input model (:func:`jerk_envelope`).
+Q_PROFILES = ("constant", "envelope")
+#: Length (s) of the moving window of :func:`jerk_envelope`.
+ENVELOPE_WINDOW = 0.5
+#: Bounds of the maximum-marginal-likelihood search for ``q`` (input prior intensity).
+Q_BOUNDS = (1.0e-2, 1.0e12)
+#: Prior standard deviations of the initial input state, relative to the rms of
+#: the input model's x, xdot, xddot (the data dominate within a few samples).
+_INIT_SD_REL = (0.05, 0.2, 0.2)
+#: Prior standard deviation of the initial z_BW (z0 is known), relative to rms z.
+_INIT_SD_ZBW_REL = 1.0e-6
+
+
+def point_set(dim: int, rule: str = "cubature") -> tuple[np.ndarray, np.ndarray]:
+    """Unit sigma points ``xi`` (shape ``(K, dim)``) and weights ``w`` (``(K,)``).
+
+    ``sum_i w_i xi_i = 0`` and ``sum_i w_i xi_i xi_i^T = I``; the points of a
+    Gaussian ``N(mu, L L^T)`` are ``mu + L xi_i``.
+
+    Parameters
+    ----------
+    dim : int
+    rule : {"cubature", "gh3", "gh5"}
+        Spherical-radial cubature (``2 dim`` points, exact for polynomials of
+        degree 3) or Gauss--Hermite product rules (``p^dim`` points, exact to
+        degree ``2 p - 1``).
+
+    Examples
+    --------
+    >>> xi, w = point_set(3)
+    >>> xi.shape, round(float(w.sum()), 12)
+    ((6, 3), 1.0)
+    """
+    if rule == "cubature":
+        xi = np.vstack([math.sqrt(dim) * np.eye(dim), -math.sqrt(dim) * np.eye(dim)])
+        return np.ascontiguousarray(xi), np.full(2 * dim, 1.0 / (2 * dim))
+    if rule in ("gh3", "gh5"):
+        p = int(rule[2:])
+        x1, w1 = np.polynomial.hermite_e.hermegauss(p)
+        w1 = w1 / w1.sum()
+        grids = np.meshgrid(*([x1] * dim), indexing="ij")
+        wgrids = np.meshgrid(*([w1] * dim), indexing="ij")
+        xi = np.column_stack([g.ravel() for g in grids])
+        w = np.prod(np.column_stack([g.ravel() for g in wgrids]), axis=1)
+        return np.ascontiguousarray(xi), np.ascontiguousarray(w)
+    raise ValueError(f"rule must be one of {', '.join(RULES)}, got {rule!r}")
+
+
+def local_frequency(xdot, xddot, dt: float, window: float = ENVELOPE_WINDOW) -> np.ndarray:
+    """Local angular frequency ``sqrt(<xddot^2> / <xdot^2>)`` (moving Hann window), shape (N,)."""
+    v2, a2 = _moving_power(xdot, xddot, dt, window)
+    return np.sqrt(a2 / np.maximum(v2, 1e-300 + 1e-12 * float(np.mean(v2))))
+
+
+def _moving_power(xdot, xddot, dt, window):
+    k = max(1, int(round(window / dt)))
+    ker = np.hanning(k + 2)[1:-1]
+    ker /= ker.sum()
+    return (np.convolve(np.asarray(xdot, dtype=float) ** 2, ker, mode="same"),
+            np.convolve(np.asarray(xddot, dtype=float) ** 2, ker, mode="same"))
+
+
+def transition(omega, dt: float, q_scale=None) -> tuple[np.ndarray, np.ndarray]:
+    """Transition ``F_k`` and process noise ``Q_k`` (per unit q) of ``(x, xdot, xddot)`` per interval.
+
+    The prior ``d(xddot)/dt = -omega_k^2 xdot + w`` over ``[t_k, t_k+1]``
+    (``omega`` held at its value at ``t_k``), discretised exactly by Van
+    Loan's matrix-exponential method (Särkkä 2013, Sect. 4.3); ``Q_k`` is
+    multiplied by ``q_scale[k]``. Returns arrays of shape ``(N - 1, 3, 3)``.
+    """
+    from scipy.linalg import expm
+
+    omega = np.asarray(omega, dtype=float)
+    n = omega.size - 1
+    scale = np.ones(omega.size) if q_scale is None else np.asarray(q_scale, dtype=float)
+    F = np.empty((n, 3, 3))
+    Q = np.empty((n, 3, 3))
+    cache: dict = {}
+    for k in range(n):
+        w2 = float(omega[k] ** 2)
+        key = round(w2, 12)
+        if key not in cache:
+            A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -w2, 0.0]])
+            M = np.zeros((6, 6))
+            M[:3, :3] = -A
+            M[2, 5] = 1.0  # L L^T with L = (0, 0, 1)
+            M[3:, 3:] = A.T
+            E = expm(M * dt)
+            Fk = E[3:, 3:].T
+            Qk = Fk @ E[:3, 3:]
+            cache[key] = (Fk, 0.5 * (Qk + Qk.T))
+        F[k], Q[k] = cache[key]
+        Q[k] *= scale[k]
+    return np.ascontiguousarray(F), np.ascontiguousarray(Q)
+
+
+def jerk_envelope(xdot, xddot, dt: float, window: float = ENVELOPE_WINDOW) -> np.ndarray:
+    """Relative local power of the third derivative of the input, shape (N,), mean 1.
+
+    With ``<.>`` a moving average over ``window`` seconds, a locally sinusoidal
+    input of angular frequency ``omega`` has ``omega^2 = <xddot^2> / <xdot^2>``
+    and jerk power ``omega^2 <xddot^2> = <xddot^2>^2 / <xdot^2>``. A swept sine
+    whose amplitude falls as ``f^-1.5`` has a jerk power growing as ``f^3``
+    (500-fold over 1--8 Hz): a constant intensity ``q`` is far too large at the
+    start of the sweep, where it lets the latent input follow the x-noise.
+    """
+    v2, a2 = _moving_power(xdot, xddot, dt, window)
+    tiny = 1e-300 + 1e-12 * float(np.mean(v2))
+    j2 = a2**2 / np.maximum(v2, tiny)
+    j2 = np.maximum(j2, 1e-6 * float(np.mean(j2)))
+    return np.ascontiguousarray(j2 / np.mean(j2))
+
+
+def _rms(a) -> float:
+    return float(np.sqrt(np.mean(np.asarray(a, dtype=float) ** 2)))
+
+
+class EIVLikelihood:
+    """Errors-in-variables log-likelihood ``log p(x~, z~ | theta, eps)`` by a cubature Kalman filter.
+
+    Parameters
+    ----------
+    data : Dataset or path
+        Record with noisy ``x`` and ``z`` at evenly spaced ``t``.
+    model : {"present", "bw"} or HysteresisModel
+        Eq. 6 or Eq. 2 (the coupled model of Eq. 5 is not supported).
+    priors, constraints, eps
+        As for :class:`bayes_bw.likelihood.Prior`; with ``eps`` given it is fixed.
+    q : float or "ml"
+        Intensity of the white noise driving ``d(xddot)/dt`` (units of x^2 / s^5).
+        ``"ml"`` (default): maximum marginal likelihood at ``start``.
+    start : EstimateResult, mapping or array, optional
+        Starting estimate for ``q`` and for the noise floors. Default: the
+        two-stage estimate :func:`bayes_bw.estimate.estimate` of the record.
+    sigma0, sigma0_x : float, optional
+        Variance floors of the z and x observations. Default
+        ``SIGMA0_NOISE_REL eps_ref rms(.)`` with ``eps_ref`` the noise level of
+        the starting estimate.
+    z0 : float
+        Initial Bouc--Wen state (known).
+    prediction_rule, update_rule : {"cubature", "gh3", "gh5"}
+        Sigma points of the prediction (in 3 dimensions) and of the update
+        with z (in 2), see :func:`point_set`.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Sampled coordinates (the model's parameters, then ``eps`` unless fixed).
+    q : float
+        The input-prior intensity used.
+    q_info : dict
+        How ``q`` was set.
+    prior : Prior
+
+    Examples
+    --------
+    >>> from bayes_bw import CANONICAL_TRUTH, swept_sine, synthetic
+    >>> data = synthetic("present", CANONICAL_TRUTH, swept_sine(1, 8, 4), noise=0.02, seed=0)
+    >>> lik = EIVLikelihood(data, q=5e4, start=CANONICAL_TRUTH)
+    >>> coords = np.array([[0.05, 0.6, 1.0, 0.8, 0.2, 3.0, 0.02]])
+    >>> lik.log_likelihood(coords).shape
+    (1,)
+    """
+
+    name = "eiv"
+
+    def __init__(self, data, model="present", *, priors: Mapping | None = None, constraints="physical",
+                 eps: float | None = None, q="ml", start=None, sigma0: float | None = None,
+                 sigma0_x: float | None = None, z0: float = 0.0, prediction_rule: str = "cubature",
+                 update_rule: str = "cubature", initial_state=None, q_profile: str = "constant",
+                 input_prior: str = "resonator", iterations: int = 0):
+        self.data = data = as_dataset(data)
+        self.model = model = get_model(model)
+        if model.code == _kernels.COUPLED:
+            raise ValueError("model 'coupled' (Eq. 5) is not supported by the errors-in-variables "
+                             "likelihood; use 'present' or 'bw'")
+        self.prior = Prior(model, priors=priors, constraints=constraints, eps=eps)
+        self._k = len(model.param_names)
+        self.z0 = as_float("z0", z0)
+        self.iterations = as_int("iterations", iterations, minimum=0)
+        self.prediction_rule = prediction_rule
+        self.update_rule = update_rule
+        self._xi_p, self._w_p = point_set(3, prediction_rule)
+        self._xi_u, self._w_u = point_set(2, update_rule)
+        t = np.asarray(data.t, dtype=float)
+        if data.n_samples < 8:
+            raise ValueError(f"data has {data.n_samples} samples; the filter needs at least 8")
+        steps = np.diff(t)
+        if np.max(np.abs(steps - steps.mean())) > 1e-6 * steps.mean():
+            raise ValueError("data.t must be evenly spaced for the errors-in-variables likelihood")
+        self.dt = float(steps.mean())
+        self._x = np.ascontiguousarray(data.x, dtype=float)
+        self._z = np.ascontiguousarray(data.z, dtype=float)
+        # initial state from the smoothing input model (a constant of the likelihood)
+        exc = data.excitation()
+        if initial_state is None:
+            self.mu0 = np.array([exc.x[0], exc.xdot[0], exc.xddot[0], self.z0])
+            sd = [r * _rms(a) for r, a in zip(_INIT_SD_REL, (exc.x, exc.xdot, exc.xddot))]
+            sd.append(_INIT_SD_ZBW_REL * _rms(data.z))
+            self.P0 = np.diag(np.square(sd))
+        else:
+            mu0, P0 = initial_state
+            self.mu0 = np.ascontiguousarray(mu0, dtype=float)
+            self.P0 = np.ascontiguousarray(P0, dtype=float)
+            if self.mu0.shape != (4,) or self.P0.shape != (4, 4) or not np.all(np.isfinite(self.P0)):
+                raise ValueError("initial_state must be (mean of shape (4,), covariance of shape (4, 4)) of "
+                                 f"(x, xdot, xddot, z_BW), got shapes {self.mu0.shape} and {self.P0.shape}")
+            if np.any(np.linalg.eigvalsh((self.P0 + self.P0.T) / 2) <= 0):
+                raise ValueError("initial_state covariance must be positive definite")
+        if q_profile not in Q_PROFILES:
+            raise ValueError(f"q_profile must be one of {', '.join(Q_PROFILES)}, got {q_profile!r}")
+        self.q_profile = q_profile
+        self.q_scale = jerk_envelope(exc.xdot, exc.xddot, self.dt) if q_profile == "envelope" else np.ones(t.size)
+        if input_prior not in INPUT_PRIORS:
+            raise ValueError(f"input_prior must be one of {', '.join(INPUT_PRIORS)}, got {input_prior!r}")
+        self.input_prior = input_prior
+        self.omega = (local_frequency(exc.xdot, exc.xddot, self.dt) if input_prior == "resonator"
+                      else np.zeros(t.size))
+        self._F, self._Q = transition(self.omega, self.dt, self.q_scale)
+        # the starting point: floors and q
+
+        self.start = self._start_point(start)
+        eps_ref = float(self.start[-1]) if self.prior.eps_fixed is None else self.prior.eps_fixed
+        if not np.isfinite(eps_ref) or eps_ref <= 0:
+            eps_ref = relative_input_noise(data.x, exc.x)
+        self.eps_ref = eps_ref
+        self.sigma0 = as_float("sigma0", sigma0) if sigma0 is not None else default_sigma0(data.z, eps_ref)
+        self.sigma0_x = (as_float("sigma0_x", sigma0_x) if sigma0_x is not None
+                         else SIGMA0_NOISE_REL * eps_ref * _rms(data.x))
+        if self.sigma0 <= 0 or self.sigma0_x <= 0:
+            raise ValueError(f"sigma0 and sigma0_x must be > 0, got {self.sigma0!r}, {self.sigma0_x!r}")
+        if isinstance(q, str):
+            if q != "ml":
+                raise ValueError(f"q must be a positive float or 'ml', got {q!r}")
+            self.q, self.q_info = self.fit_q(self.start)
+        else:
+            self.q = as_float("q", q, positive=True)
+            self.q_info = {"method": "fixed"}
+
+    # -- setup helpers --------------------------------------------------------
+    def _start_point(self, start) -> np.ndarray:
+        """Coordinates (``ndim``,) of the starting estimate."""
+        if start is None:
+            from .estimate import estimate
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                start = estimate(self.data, model=self.model, z0=self.z0)
+        if hasattr(start, "params") and hasattr(start, "sigma"):  # an EstimateResult
+            if start.params is None:
+                raise ValueError(f"the starting estimate failed: {start.message}")
+            theta = np.asarray(start.params.to_array(), dtype=float)
+            eps = start.sigma if start.sigma is not None else np.nan
+        elif isinstance(start, Mapping):
+            theta = np.array([float(start[k]) for k in self.model.param_names])
+            eps = float(start.get("eps", np.nan))
+        else:
+            arr = np.asarray(start, dtype=float).ravel()
+            if arr.size not in (self._k, self._k + 1):
+                raise ValueError(f"start must have {self._k} or {self._k + 1} values "
+                                 f"({', '.join(self.model.param_names)}[, eps]), got {arr.size}")
+            theta = arr[: self._k]
+            eps = arr[self._k] if arr.size > self._k else np.nan
+        if self.prior.eps_fixed is not None:
+            return theta
+        if not np.isfinite(eps) or eps <= 0:
+
+            eps = relative_input_noise(self.data.x, self.data.excitation().x)
+        return np.concatenate([theta, [eps]])
+
+    # -- coordinates ----------------------------------------------------------
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.prior.names
+
+    @property
+    def ndim(self) -> int:
+        return self.prior.ndim
+
+    @property
+    def n_samples(self) -> int:
+        return int(self._z.size)
+
+    def _split(self, coords):
+        coords = np.atleast_2d(np.asarray(coords, dtype=float))
+        if coords.shape[1] != self.ndim:
+            raise ValueError(f"theta_batch must have {self.ndim} columns ({', '.join(self.names)}), "
+                             f"got {coords.shape[1]}")
+        th = coords[:, : self._k]
+        if self.model.code == _kernels.BOUC_WEN:
+            th = np.column_stack([np.zeros(len(th)), np.ones(len(th)), th])
+        eps = (np.full(len(coords), self.prior.eps_fixed) if self.prior.eps_fixed is not None
+               else coords[:, self._k])
+        return np.ascontiguousarray(th), np.ascontiguousarray(eps)
+
+    def _run(self, coords, q=None, pointwise=False):
+        th, eps = self._split(coords)
+        qq = np.full(len(th), self.q if q is None else q, dtype=float)
+        with np.errstate(all="ignore"):
+            return _eiv_kernels.filter_batch(self.model.code, th, eps, qq, self._F, self._Q, self._x, self._z,
+                                             self.dt, self.mu0, self.P0, self.sigma0_x, self.sigma0, self._xi_p,
+                                             self._w_p, self._xi_u, self._w_u, self.iterations, pointwise)
+
+    # -- the interface --------------------------------------------------------
+    def log_likelihood(self, theta_batch, *, q: float | None = None) -> np.ndarray:
+        """``log p(x~, z~ | theta, eps, q)`` of each row, shape (n,) (``-inf`` where the filter fails).
+
+        ``theta_batch`` has shape ``(n, ndim)`` (columns :attr:`names`).
+        """
+        ll = self._run(theta_batch, q)[0]
+        ll[~np.isfinite(ll)] = -np.inf
+        return ll
+
+    def pointwise(self, theta_batch) -> np.ndarray:
+        """One-step-ahead log predictive density of every sample, shape (n, N).
+
+        ``log p(x~_k, z~_k | x~_<k, z~_<k, theta)``; the rows sum to
+        :meth:`log_likelihood` (prequential terms, not leave-one-out).
+        """
+        th = np.atleast_2d(np.asarray(theta_batch, dtype=float))
+        out = np.empty((th.shape[0], self.n_samples))
+        for lo in range(0, th.shape[0], 256):
+            tot, ll = self._run(th[lo : lo + 256], pointwise=True)
+            ll = ll[:, :, 0]
+            ll[~np.isfinite(tot)] = -np.inf
+            out[lo : lo + 256] = ll
+        return out
+
+    def innovations(self, theta) -> dict:
+        """One-step-ahead innovations of x~ and z~ and their predicted variances at one point.
+
+        Returns a dict of arrays, shape (N,): ``x``, ``var_x``, ``z``, ``var_z``.
+        Under the model, ``x / sqrt(var_x)`` and ``z / sqrt(var_z)`` are
+        approximately independent standard normal: a check of the input prior
+        and of the x-noise model as well as of the output.
+        """
+        _, ll = self._run(np.atleast_2d(np.asarray(theta, dtype=float))[:1], pointwise=True)
+        r = ll[0]
+        return {"x": r[:, 1].copy(), "var_x": r[:, 2].copy(), "z": r[:, 3].copy(), "var_z": r[:, 4].copy()}
+
+    def log_prior(self, theta_batch) -> np.ndarray:
+        return self.prior(theta_batch)
+
+    def __call__(self, coords):
+        """Log-posterior (prior + likelihood) of each row; emcee's ``vectorize=True`` target."""
+        arr = np.asarray(coords, dtype=float)
+        single = arr.ndim == 1
+        arr = np.atleast_2d(arr)
+        lp = self.prior(arr)
+        ok = np.isfinite(lp)
+        if np.any(ok):
+            lp[ok] = lp[ok] + self.log_likelihood(arr[ok])
+        lp[~np.isfinite(lp)] = -np.inf
+        return float(lp[0]) if single else lp
+
+    def describe(self) -> dict:
+        """Name, formula and noise model (JSON-serialisable)."""
+        return {
+            "name": self.name,
+            "formula": ("log p(x~, z~ | theta, eps, q) by a cubature Kalman filter on the state "
+                        "(x, xdot, xddot, z_BW); input prior d(xddot)/dt = white noise of intensity q; "
+                        "z = z_BW + c |xdot|^m sgn(xdot)"),
+            "noise": ("Eq. 15 on x and z: x~ = x + eps|x|n1, z~ = z + eps|z|n2; variances "
+                      "max(eps^2 E[x^2], sigma0_x^2) and E[max(eps^2 z^2, sigma0^2)] over the filter's state"),
+            "model": self.model.name,
+            "q": self.q,
+            "q_info": self.q_info,
+            "q_profile": self.q_profile,
+            "input_prior": self.input_prior,
+            "sigma0": self.sigma0,
+            "sigma0_x": self.sigma0_x,
+            "prediction_rule": self.prediction_rule,
+            "update_rule": self.update_rule,
+            "iterations": self.iterations,
+            "z0": self.z0,
+        }
+
+    def fingerprint(self) -> str:
+        """SHA-256 of everything that defines the likelihood (data, settings, prior)."""
+        h = hashlib.sha256()
+        for a in (self.data.t, self._x, self._z, self.mu0, self.P0, self._F, self._Q):
+            h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+        h.update(json.dumps({**self.describe(), "prior": self.prior.to_dict()}, sort_keys=True,
+                            default=str).encode())
+        return h.hexdigest()
+
+    # -- q ------------------------------------------------------------------------
+    def fit_q(self, point) -> tuple[float, dict]:
+        """Maximum-marginal-likelihood ``q`` at ``point`` (coordinates), searched in log q."""
+        point = np.atleast_2d(np.asarray(point, dtype=float))
+
+        def nll(lq):
+            v = self._run(point, q=10.0**lq)[0][0]
+            return -v if np.isfinite(v) else 1e300
+
+        grid = np.arange(math.log10(Q_BOUNDS[0]), math.log10(Q_BOUNDS[1]) + 1e-9, 1.0)
+        vals = np.array([nll(g) for g in grid])
+        i = int(np.argmin(vals))
+        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+        res = optimize.minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})
+        q = float(10.0**res.x)
+        return q, {"method": "maximum marginal likelihood at the starting estimate", "log10_q": float(res.x),
+                   "log_likelihood": float(-res.fun), "at": [float(v) for v in point[0]]}
+
+    # -- the maximum ---------------------------------------------------------------
+    def maximize(self, start=None, *, maxiter: int = 4000) -> dict:
+        """Maximum-likelihood coordinates by Powell's method (bounded by the prior box).
+
+        Returns a dict with ``point`` (ndim,), ``log_likelihood``, ``nfev``, ``seconds``.
+        """
+        x0 = np.asarray(self.start if start is None else start, dtype=float)
+        lo, hi = self.prior.low, self.prior.high
+        scale = np.maximum(np.abs(x0), 1e-3)
+
+        def f(u):
+            x = x0 + u * scale
+            if not np.all((x >= lo) & (x <= hi)):
+                return 1e300
+            v = self._run(x[None, :])[0][0]
+            return -v if np.isfinite(v) else 1e300
+
+        t0 = time.perf_counter()
+        res = optimize.minimize(f, np.zeros_like(x0), method="Powell",
+                                options={"xtol": 1e-6, "ftol": 1e-10, "maxiter": maxiter, "maxfev": 20 * maxiter})
+        x = x0 + res.x * scale
+        return {"point": x, "log_likelihood": float(-res.fun), "nfev": int(res.nfev),
+                "seconds": time.perf_counter() - t0, "success": bool(res.success)}
+
+    def __repr__(self) -> str:
+        return (f"EIVLikelihood(model={self.model.name!r}, n_samples={self.n_samples}, q={self.q:.3g}, "
+                f"rules=({self.prediction_rule}, {self.update_rule}))")
+
+
+def laplace(fun, point, rel_step: float = 1e-3, lower=None, upper=None) -> np.ndarray:
+    """Covariance ``(-H)^-1`` of a log-density ``fun`` (vectorized over rows) at ``point``.
+
+    The Hessian by central differences with steps ``rel_step * max(|point|, 1e-2)``;
+    all ``2 d^2 + 1`` evaluations in one batch.
+    """
+    x = np.asarray(point, dtype=float)
+    d = x.size
+    h = rel_step * np.maximum(np.abs(x), 1e-2)
+    rows = [x]
+    for i in range(d):
+        for j in range(i, d):
+            for si, sj in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                y = x.copy()
+                y[i] += si * h[i]
+                y[j] += sj * h[j]
+                rows.append(y)
+    vals = np.asarray(fun(np.array(rows)), dtype=float)
+    H = np.empty((d, d))
+    k = 1
+    for i in range(d):
+        for j in range(i, d):
+            f_pp, f_pm, f_mp, f_mm = vals[k : k + 4]
+            k += 4
+            H[i, j] = H[j, i] = (f_pp - f_pm - f_mp + f_mm) / (4 * h[i] * h[j])
+    return np.linalg.inv(-H)

@@ -1,0 +1,151 @@
+"""The errors-in-variables likelihood (bayes_bw.likelihood.eiv): the filter against independent truth."""
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy import integrate, stats
+
+from bayes_bw import CANONICAL_TRUTH, Dataset, swept_sine, synthetic
+from bayes_bw.eiv_posterior import sample_eiv
+from bayes_bw.likelihood.eiv import EIVLikelihood, point_set
+
+
+def _linear_record(n=40, dt=0.005, seed=3):
+    """Arbitrary observations on a short grid (the density holds for any values)."""
+    rng = np.random.default_rng(seed)
+    t = dt * np.arange(n)
+    x = np.sin(2 * np.pi * 2 * t) + 0.05 * rng.standard_normal(n)
+    z = 0.7 * (x - x[0]) + 0.05 * rng.standard_normal(n)
+    return Dataset(t=t, x=x, z=z)
+
+
+def _wiener_cov(ts, q):
+    """Cov of X(t) = int_0^t (t - u)^2 / 2 dW(u), E[dW^2] = q du, in closed form.
+
+    For s <= t, with d = t - s and r = s - u:
+    q/4 int_0^s r^2 (r + d)^2 dr = q/4 (s^5/5 + d s^4/2 + d^2 s^3/3).
+    """
+    s = np.minimum.outer(ts, ts)
+    d = np.abs(np.subtract.outer(ts, ts))
+    return q / 4 * (s**5 / 5 + d * s**4 / 2 + d**2 * s**3 / 3)
+
+
+def test_wiener_covariance_formula_against_quadrature():
+    # the closed form above, checked once against numerical integration
+    q, s, t = 3.0, 0.07, 0.19
+    num = integrate.quad(lambda u: q * (s - u) ** 2 * (t - u) ** 2 / 4, 0, s, epsabs=1e-16, epsrel=1e-13)[0]
+    assert _wiener_cov(np.array([s, t]), q)[0, 1] == pytest.approx(num, rel=1e-10)
+
+
+@pytest.mark.parametrize("model", ["present", "bw"])
+def test_linear_gaussian_case_equals_exact_density(model):
+    """alpha only (beta = gamma = c = 0, n = 1) and eps -> 0: the model is linear-Gaussian,
+
+    x(t) = x0 + v0 t + a0 t^2/2 + X(t), z(t) = w0 + alpha (x(t) - x0), observed with
+    the constant noise sd of the floors, and the filter's log-likelihood must equal
+    the Gaussian log-density of all 2N observations from their joint covariance.
+    """
+    data = _linear_record()
+    alpha, q, sx, sz = 0.7, 2.0e3, 0.03, 0.02
+    mu0 = np.array([0.1, 11.0, -3.0, 0.05])
+    P0 = np.diag([0.2, 4.0, 900.0, 0.01]) + 0.01 * np.ones((4, 4))
+    lik = EIVLikelihood(data, model, eps=1e-12, q=q, start=dict(CANONICAL_TRUTH, eps=0.02), sigma0=sz,
+                        sigma0_x=sx, initial_state=(mu0, P0), q_profile="constant",
+                        input_prior="wiener")
+    theta = {"c": 0.0, "m": 0.6, "alpha": alpha, "beta": 0.0, "gamma": 0.0, "n": 1.0}
+    coords = np.array([[theta[k] for k in lik.names]])
+    ll = lik.log_likelihood(coords)[0]
+
+    t = data.t - data.t[0]
+    n = t.size
+    A = np.zeros((2 * n, 4))  # observations as a linear map of (x0, v0, a0, w0) plus X(t)
+    A[:n] = np.column_stack([np.ones(n), t, t**2 / 2, np.zeros(n)])
+    A[n:] = np.column_stack([np.zeros(n), alpha * t, alpha * t**2 / 2, np.ones(n)])
+    B = np.vstack([np.eye(n), alpha * np.eye(n)])  # loadings of X(t_k)
+    cov = A @ P0 @ A.T + B @ _wiener_cov(t, q) @ B.T + np.diag(np.r_[np.full(n, sx**2), np.full(n, sz**2)])
+    y = np.r_[data.x, data.z]
+    exact = stats.multivariate_normal(A @ mu0, cov).logpdf(y)
+    assert ll == pytest.approx(exact, abs=1e-7 * abs(exact))
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    # the 2 % sweep of the Section 3.4 truth, 1-8 Hz over 10 s at 200 Hz
+    return synthetic("present", CANONICAL_TRUTH, swept_sine(1.0, 8.0, 10.0, 200.0), noise=0.02, seed=0)
+
+
+def test_batch_equals_single_rows(sweep):
+    lik = EIVLikelihood(sweep, q=5e4, start=dict(CANONICAL_TRUTH, eps=0.02))
+    rng = np.random.default_rng(1)
+    truth = np.array(list(CANONICAL_TRUTH.values()) + [0.02])
+    rows = truth * (1 + 0.02 * rng.standard_normal((7, 7)))
+    batch = lik.log_likelihood(rows)
+    single = np.array([lik.log_likelihood(r[None])[0] for r in rows])
+    np.testing.assert_array_equal(batch, single)
+    pw = lik.pointwise(rows[:2])
+    assert pw.shape == (2, sweep.n_samples)
+    np.testing.assert_allclose(pw.sum(axis=1), batch[:2], rtol=1e-12)
+    assert np.all(np.isfinite(batch))
+
+
+def test_point_sets_match_the_first_two_moments():
+    for dim in (2, 3):
+        for rule in ("cubature", "gh3", "gh5"):
+            xi, w = point_set(dim, rule)
+            np.testing.assert_allclose(w @ xi, 0, atol=1e-14)
+            np.testing.assert_allclose((xi * w[:, None]).T @ xi, np.eye(dim), atol=1e-13)
+    with pytest.raises(ValueError, match="rule"):
+        point_set(2, "ukf")
+
+
+def test_bad_arguments_are_named(sweep):
+    with pytest.raises(ValueError, match="coupled"):
+        EIVLikelihood(sweep, "coupled", q=1.0, start=CANONICAL_TRUTH)
+    with pytest.raises(ValueError, match="q must be"):
+        EIVLikelihood(sweep, q="max", start=CANONICAL_TRUTH)
+    lik = EIVLikelihood(sweep, q=5e4, start=dict(CANONICAL_TRUTH, eps=0.02))
+    with pytest.raises(ValueError, match="theta_batch must have 7 columns"):
+        lik.log_likelihood(np.ones((2, 6)))
+
+
+def test_describe_and_fingerprint(sweep):
+    lik = EIVLikelihood(sweep, q=5e4, start=dict(CANONICAL_TRUTH, eps=0.02))
+    d = lik.describe()
+    assert {"name", "formula", "noise"} <= set(d) and d["name"] == "eiv"
+    other = EIVLikelihood(sweep, q=6e4, start=dict(CANONICAL_TRUTH, eps=0.02))
+    assert lik.fingerprint() == EIVLikelihood(sweep, q=5e4, start=dict(CANONICAL_TRUTH, eps=0.02)).fingerprint()
+    assert lik.fingerprint() != other.fingerprint()
+
+
+def test_eiv_maximum_is_closer_to_the_truth_than_the_conditional_one(sweep):
+    """Fixed seed: the conditional likelihood's maximum (its output-error estimate) is far off
+    in beta and n on a sweep with x-noise; the filter's maximum from the same start is closer
+    in every one of the shape parameters (alpha, beta, n) and overall."""
+    from bayes_bw.estimate import estimate
+
+    truth = np.array(list(CANONICAL_TRUTH.values()) + [0.02])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = estimate(sweep)
+    cond = np.r_[est.params.to_array(), est.sigma]
+    lik = EIVLikelihood(sweep, start=est)
+    eiv = lik.maximize()["point"]
+    rel_c = np.abs(cond / truth - 1)
+    rel_e = np.abs(eiv / truth - 1)
+    for k in (2, 3, 5):
+        assert rel_e[k] < rel_c[k], (k, rel_e, rel_c)
+    assert np.sum(rel_e**2) < 0.25 * np.sum(rel_c**2)
+
+
+def test_sample_eiv_runs_the_ensemble_inside_the_support():
+    data = synthetic("present", CANONICAL_TRUTH, swept_sine(1.0, 8.0, 2.0, 200.0), noise=0.02, seed=2)
+    lik = EIVLikelihood(data, q=300.0, start=dict(CANONICAL_TRUTH, eps=0.02))
+    truth = np.array(list(CANONICAL_TRUTH.values()) + [0.02])
+    cov = np.diag((0.01 * truth) ** 2)
+    run = sample_eiv(lik, start=truth, cov=cov, n_walkers=16, seed=0, max_steps=100, check_every=50)
+    assert run.chain.shape == (100, 16, 7) and run.n_steps == 100 and not run.converged
+    assert np.all(np.isfinite(run.log_prob))
+    assert np.all(lik.prior.in_support(run.chain.reshape(-1, 7)))
+    # every walker moved (DE moves from a ball of 1 % around the truth are accepted often)
+    assert np.all(np.any(run.chain[1:] != run.chain[:1], axis=(0, 2)))

@@ -5,12 +5,15 @@
 * :mod:`bayes_bw.models._kernels` -- the compiled RK4 kernels they simulate
   through, batched over parameter sets.
 
-A new model family (for example a force-driven oscillator) goes in a module of
-its own beside :mod:`~bayes_bw.models.hysteresis`, with its kernels beside
-:mod:`~bayes_bw.models._kernels`, and registers its names in :data:`MODELS`.
+* :mod:`bayes_bw.models.oscillator` -- force-driven oscillators
+  ``mass yddot + damping ydot + stiffness y + z = u`` with z from each
+  hysteresis model, and their kernels :mod:`bayes_bw.models._oscillator_kernels`.
+  They take a force input, not a displacement, so they have their own registry
+  (:data:`OSCILLATORS`, :func:`get_oscillator`) and are not in :data:`MODELS`
+  (whose names the displacement-driven estimator and sampler accept).
 """
 
-from . import _kernels
+from . import _kernels, _oscillator_kernels
 from .hysteresis import (
     MODELS,
     POSITIVE,
@@ -24,6 +27,15 @@ from .hysteresis import (
     get_model,
     restoring_force,
     z_from_force,
+)
+from .oscillator import (
+    OSCILLATORS,
+    BoucWenOscillator,
+    CoupledBoucWenOscillator,
+    GeneralizedBoucWenOscillator,
+    Oscillator,
+    OscillatorSimulation,
+    get_oscillator,
 )
 
 __all__ = [
@@ -40,4 +52,12 @@ __all__ = [
     "restoring_force",
     "z_from_force",
     "_kernels",
+    "Oscillator",
+    "BoucWenOscillator",
+    "GeneralizedBoucWenOscillator",
+    "CoupledBoucWenOscillator",
+    "OscillatorSimulation",
+    "OSCILLATORS",
+    "get_oscillator",
+    "_oscillator_kernels",
 ]

@@ -26,6 +26,7 @@ import numpy as np
 from ._io import write_text_atomic
 from ._validation import as_1d, as_float, as_time
 from .excitation import Excitation, detect_fundamental, fourier_fit, measured
+from .force_record import ForceRecord, is_force_header, read_force_csv
 from .models import get_model, z_from_force
 
 __all__ = ["Dataset", "synthetic", "read_csv", "write_csv", "relative_error_Ez", "periodicity_check"]
@@ -353,7 +354,7 @@ def write_csv(data: Dataset, path) -> Path:
     return path
 
 
-def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Dataset:
+def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Dataset | ForceRecord:
     """Read a dataset from a CSV file (and its JSON sidecar, if present).
 
     Parameters
@@ -362,7 +363,10 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
         CSV with a header line; columns ``t, x, z`` (or ``t, x, f`` together
         with ``k`` and ``k_n``, from which z follows by Eq. 1), optional
         ``xdot, xddot, f, x_true, z_true``. Lines starting with ``#`` are
-        comments.
+        comments. A file with columns ``t, u, y`` (optionally ``ydot,
+        yddot``) and no ``x`` is a force-input record: it is read by
+        :func:`bayes_bw.force_record.read_force_csv` and returned as a
+        :class:`~bayes_bw.force_record.ForceRecord`.
     k, k_n : float, optional
         Eq. 1 constants; override the sidecar's.
 
@@ -394,6 +398,8 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
                 continue
             if header is None:
                 header = [h.strip().lower() for h in rec]
+                if is_force_header(header):  # a force-input record: t, u, y
+                    return read_force_csv(path)
                 allowed = set(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)
                 unknown = [h for h in header if h not in allowed]
                 if unknown:

@@ -113,8 +113,11 @@ def write_force_csv(record: ForceRecord, path) -> Path:
     return path
 
 
-def read_force_csv(path) -> ForceRecord:
+def read_force_csv(path, *, require_y: bool = True) -> ForceRecord:
     """Read a force-input record written by :func:`write_force_csv` (or by hand).
+
+    With ``require_y=False`` a file of ``t, u`` only (an input to predict
+    from) is accepted too; its ``y`` is then all zeros.
 
     Raises
     ------
@@ -147,9 +150,12 @@ def read_force_csv(path) -> ForceRecord:
                 if unknown:
                     raise ValueError(f"{path.name}: unknown column {unknown[0]!r} in a force-input record; "
                                      f"expected columns t, u, y and optionally ydot, yddot")
-                missing = [c for c in FORCE_COLUMNS if c not in header]
+                needed = FORCE_COLUMNS if require_y else ("t", "u")
+                missing = [c for c in needed if c not in header]
                 if missing:
-                    raise ValueError(f"{path.name}: missing column {missing[0]!r}; expected columns t, u, y")
+                    raise ValueError(
+                        f"{path.name}: missing column {missing[0]!r}; expected columns {', '.join(needed)}"
+                    )
                 if len(set(header)) != len(header):
                     raise ValueError(f"{path.name}: a column appears twice in {','.join(header)!r}")
                 continue
@@ -169,7 +175,8 @@ def read_force_csv(path) -> ForceRecord:
     arr = np.array(rows)
     cols = {h: arr[:, i] for i, h in enumerate(header)}
     return ForceRecord(
-        t=cols["t"], u=cols["u"], y=cols["y"], ydot=cols.get("ydot"), yddot=cols.get("yddot"),
+        t=cols["t"], u=cols["u"], y=cols["y"] if "y" in cols else np.zeros_like(cols["t"]),
+        ydot=cols.get("ydot"), yddot=cols.get("yddot"),
         period_samples=meta.get("period_samples"), truth=meta.get("truth"), units=meta.get("units", {}),
         provenance=meta.get("provenance", {}), name=meta.get("name") or path.stem,
     )

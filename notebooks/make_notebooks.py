@@ -2,7 +2,7 @@
 
 Run from the repository root: ``python notebooks/make_notebooks.py``. The
 notebooks are executed by ``tests/test_notebooks.py``; they keep their chains
-short so that all four run in a few minutes on two cores. For converged
+short so that all of them run in a few minutes on two cores. For converged
 results raise ``MAX_STEPS`` (or drop it: the sampler's default stopping rule
 runs to 50 autocorrelation times with R-hat <= 1.01 and ESS >= 1000).
 """
@@ -297,12 +297,118 @@ estimates of the two modes differ by more than their scatter across starts; the 
 from different points agree within their standard deviations (up to the Monte Carlo error of these
 short chains). The command line runs the full study: `bayes-bw sensitivity --help`."""),
 ]
+NB05 = [
+    ("md", """\
+# 05 -- The Noël--Schoukens hysteretic benchmark
+
+The field's reference dataset for hysteresis identification (Noël and Schoukens, 2016) is a force-driven
+Bouc--Wen oscillator, `mass yddot + damping ydot + stiffness y + z = u` with z from Eq. 2, sampled at 750 Hz:
+`mass = 2, damping = 10, stiffness = 5e4, alpha = 5e4, beta = 800, gamma = -1100, n = 1` in this package's
+notation. Only the force u and the displacement y are measured.
+
+This notebook makes the benchmark's records with bayes_bw's own simulator from the public description
+(as the benchmark intends: a random-phase multisine 5--150 Hz, rms 50 N, 8192 samples per period, simulated
+at 15 kHz and decimated; output noise sd 8e-6 m), fits `oscillator-bw` by output error, and predicts the
+two test records. The official `.mat` files can be loaded with `bayes_bw.hysteretic_benchmark.load_official`."""),
+    ("code", """\
+import matplotlib.pyplot as plt
+import numpy as np
+
+import bayes_bw
+from bayes_bw import hysteretic_benchmark as hb
+from bayes_bw.models import get_oscillator
+from bayes_bw.oscillator_fit import fit_oscillator, predict, rms_error
+
+print("bayes_bw", bayes_bw.__version__)"""),
+    ("md", """\
+## The records
+
+Estimation: 5 periods from rest (the first holds the transient) with noise. Tests: one period of the
+periodic steady state under another multisine of the same class, and a 40 N sine sweep (153,000 samples)."""),
+    ("code", """\
+est = hb.estimation_record(seed=0, periods=5)
+test_ms = hb.validation_multisine(seed=11)
+test_sw = hb.validation_sweep()
+for r in (est, test_ms, test_sw):
+    print(r, f"rms u {np.sqrt(np.mean(r.u**2)):.1f} N, rms y {np.sqrt(np.mean(r.y**2)):.3g} m")
+
+f = np.fft.rfftfreq(hb.PERIOD, est.dt)
+fig, ax = plt.subplots(1, 2, figsize=(10, 3))
+ax[0].plot(est.t, est.y, lw=0.3)
+ax[0].set(xlabel="t [s]", ylabel="y [m]", title="estimation record")
+ax[1].semilogy(f, np.abs(np.fft.rfft(est.u[-hb.PERIOD:])), lw=0.5)
+ax[1].set(xlabel="f [Hz]", ylabel="|U|", title="input spectrum (last period)")
+fig.tight_layout()"""),
+    ("md", """\
+## The fit
+
+An equation-error start from the period average (Fourier derivatives, variable projection over
+mass/damping/stiffness with the Bouc--Wen terms solved linearly at `n = 1`), then output error on y over the
+whole record with all seven parameters free. The standard errors come from the noise sd (estimated from the
+period-to-period differences) and the Jacobian at the optimum."""),
+    ("code", """\
+fit = fit_oscillator(est, "oscillator-bw")
+print(fit.message, "| rms residual", f"{fit.rms_residual:.3g}", "| noise sd", f"{fit.noise_sd:.3g}")
+print(f"{'':10}{'truth':>12}{'start':>12}{'estimate':>12}{'se':>10}{'error':>9}")
+for k, v in fit.params.items():
+    print(f"{k:10}{hb.TRUTH[k]:>12.6g}{fit.start[k]:>12.6g}{v:>12.6g}{fit.stderr[k]:>10.3g}"
+          f"{v / hb.TRUTH[k] - 1:>9.2%}")"""),
+    ("md", """\
+## Test errors
+
+The multisine test is predicted as a periodic steady state from its one period; the sweep from rest (its input
+interpolated band-limited between the 750 Hz samples). Published black-box results on the official multisine
+test: PNLSS about 1.2e-5 m rms, dynoNet 4.5e-5 m. (Our records come from our own simulator, so these numbers
+measure the fit, not a match to the official files.)"""),
+    ("code", """\
+y_ms = predict(fit, test_ms.u, test_ms.dt, periodic=True)
+y_sw = predict(fit, test_sw.u, test_sw.dt)
+for name, y, rec in (("multisine", y_ms, test_ms), ("sweep", y_sw, test_sw)):
+    rms, db = rms_error(y, rec.y)
+    print(f"{name:10} rms error {rms:.3g} m ({db:.1f} dB)")
+
+fig, ax = plt.subplots(1, 2, figsize=(10, 3))
+ax[0].plot(test_ms.t, y_ms - test_ms.y, lw=0.4)
+ax[0].set(xlabel="t [s]", ylabel="error [m]", title="test multisine")
+ax[1].plot(test_sw.t, y_sw - test_sw.y, lw=0.2)
+ax[1].set(xlabel="t [s]", title="sine sweep")
+fig.tight_layout()"""),
+    ("md", """\
+## The hysteresis loop
+
+The fitted model's restoring force z against y on the test multisine (one period of the steady state)."""),
+    ("code", """\
+osc = get_oscillator("oscillator-bw")
+sim = osc.simulate(fit.params, np.tile(test_ms.u, 3), test_ms.dt, interpolation="fourier")
+last = slice(-hb.PERIOD, None)
+plt.figure(figsize=(4, 3.5))
+plt.plot(sim.y[last], sim.z[last], lw=0.2)
+plt.xlabel("y [m]")
+plt.ylabel("z [N]")
+plt.tight_layout()"""),
+    ("md", """\
+## The official files
+
+`load_official()` reads the validation files from the cache directory of the `nonlinear-benchmarks` package
+if it is there (bayes_bw downloads nothing), or from a directory you name."""),
+    ("code", """\
+cache = hb.official_cache_dir()
+if cache.is_dir():
+    official = hb.load_official(cache)
+    for name, rec in official.items():
+        periodic = name == "multisine"
+        y = predict(fit, rec.u, rec.dt, periodic=periodic)
+        print(name, "official test rms error %.3g m (%.1f dB)" % rms_error(y, rec.y))
+else:
+    print("no official files at", cache)"""),
+]
 
 NOTEBOOKS = {
     "01_reproduce_paper": NB01,
     "02_fit_an_experiment": NB02,
     "03_model_comparison": NB03,
     "04_initial_m_sensitivity": NB04,
+    "05_hysteretic_benchmark": NB05,
 }
 
 

@@ -14,7 +14,8 @@ nbclient = pytest.importorskip("nbclient")
 pytest.importorskip("ipykernel")
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
-NAMES = ("01_reproduce_paper", "02_fit_an_experiment", "03_model_comparison", "04_initial_m_sensitivity")
+NAMES = ("01_reproduce_paper", "02_fit_an_experiment", "03_model_comparison", "04_initial_m_sensitivity",
+         "05_hysteretic_benchmark")
 #: Seconds per cell; the slowest cell (the three-model comparison on 4000 samples) takes ~30 s alone
 #: on 2 cores, so this leaves room for a loaded CI machine.
 CELL_TIMEOUT = 240

@@ -228,12 +228,14 @@ class OscillatorFit:
     nfev: int
     message: str
     settings: dict = field(default_factory=dict)
+    #: Covariance of the free parameters (rows and columns in the order of ``stderr``).
+    covariance: list | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": "oscillator-estimate", "model": self.model, "params": self.params, "fixed": self.fixed,
                 "stderr": self.stderr, "start": self.start, "noise_sd": self.noise_sd,
                 "rms_residual": self.rms_residual, "success": self.success, "nfev": self.nfev,
-                "message": self.message, "settings": self.settings}
+                "message": self.message, "settings": self.settings, "covariance": self.covariance}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2) + "\n"
@@ -243,7 +245,7 @@ class OscillatorFit:
         if d.get("kind") != "oscillator-estimate":
             raise ValueError(f"not an oscillator estimate (kind {d.get('kind')!r}, expected 'oscillator-estimate')")
         keys = ("model", "params", "fixed", "stderr", "start", "noise_sd", "rms_residual", "success", "nfev",
-                "message", "settings")
+                "message", "settings", "covariance")
         return cls(**{k: d.get(k, {} if k == "settings" else None) for k in keys})
 
 
@@ -358,12 +360,14 @@ def fit_oscillator(record: ForceRecord, model="oscillator-bw", *, fix: dict | No
         cov = sd**2 * np.linalg.inv(J.T @ J)
         se = np.sqrt(np.clip(np.diag(cov), 0, None))
     except np.linalg.LinAlgError:
+        cov = None
         se = np.full(len(free), math.nan)
     params = {k: float(fix[k]) if k in fix else float(x[free.index(k)]) for k in osc.param_names}
     return OscillatorFit(
         model=osc.name, params=params, fixed=fix, stderr={k: float(v) for k, v in zip(free, se)},
         start=start, noise_sd=float(sd), rms_residual=rms, success=bool(sol.success), nfev=int(sol.nfev),
         message=str(sol.message), settings={**sim_kw, "record": record.name, "n_samples": record.n_samples},
+        covariance=None if cov is None else cov.tolist(),
     )
 
 

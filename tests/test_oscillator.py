@@ -127,3 +127,29 @@ def test_names_validation_and_registry():
         get_oscillator("oscillator-bw").simulate(TRUTH, _multisine(20), DT, interpolation="cubic")
     with pytest.raises(ValueError, match=r"thetas must have shape \(P, 7\)"):
         get_oscillator("oscillator-bw").simulate_batch(np.zeros((2, 9)), _multisine(20), DT)
+
+
+@pytest.mark.parametrize("name", sorted(OSCILLATORS))
+def test_pure_python_kernel_agrees(name):
+    """The .py_func versions of the kernel give the compiled y: the compiled
+    code is the readable loop. Short record (40 samples) for the Python loop."""
+    from bayes_bw.models import _kernels
+    from bayes_bw.models import _oscillator_kernels as ok
+
+    osc = get_oscillator(name)
+    d = dict(TRUTH, c=20.0, m=1.5)
+    th = osc.kernel_theta([[d[k] for k in osc.param_names]])
+    u = _multisine(40)
+    args = (osc.code, th, u, DT, 4, 1, ok.HOLD_LINEAR, 0.0, 0.0, 0.0)
+    y_c = ok.simulate_batch(*args)
+    mp = pytest.MonkeyPatch()
+    try:
+        for fn in ("_signed_power", "_bw", "_rhs", "_input", "_rk4", "_events", "_argument", "_hermite_root",
+                   "_step", "_simulate_row"):
+            mp.setattr(ok, fn, getattr(ok, fn).py_func)
+        mp.setattr(ok, "_power", _kernels._power.py_func)
+        y_p = ok.simulate_batch.py_func(*args)
+    finally:
+        mp.undo()
+    assert np.max(np.abs(y_p - y_c)) <= 1e-12 * np.max(np.abs(y_c))
+    assert np.max(np.abs(y_c)) > 1e-5

@@ -77,8 +77,9 @@ def _signed_power(v, c, m):
 
 @_inline
 def _bw(v, z, alpha, beta, gamma, n):
-    """Right-hand side of Eq. 2 at velocity ``v`` and state ``z``."""
-    p = _power(abs(z), n)
+    """Right-hand side of Eq. 2 at velocity ``v`` and state ``z`` (``|z|^n`` exact
+    and without the exp2/log2 pair at ``n = 1``, the benchmark's value)."""
+    p = abs(z) if n == 1.0 else _power(abs(z), n)
     return alpha * v - beta * abs(v) * math.copysign(p, z) - gamma * v * p
 
 

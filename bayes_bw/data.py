@@ -186,7 +186,11 @@ class Dataset:
 
     @classmethod
     def from_csv(cls, path, *, k: float | None = None, k_n: float | None = None) -> Dataset:
-        return read_csv(path, k=k, k_n=k_n)
+        data = read_csv(path, k=k, k_n=k_n)
+        if isinstance(data, ForceRecord):
+            raise ValueError(f"{Path(path).name}: a force-input record (columns t, u, y), not a t, x, z dataset; "
+                             f"read it with bayes_bw.read_csv")
+        return data
 
     def __repr__(self) -> str:
         extra = [c for c in OPTIONAL_COLUMNS if getattr(self, c) is not None]

@@ -124,3 +124,12 @@ def test_force_csv_bad_input(tmp_path, text, message):
     p.write_text(text)
     with pytest.raises(ValueError, match=message):
         read_force_csv(p)
+
+
+def test_dataset_from_csv_refuses_a_force_record(tmp_path):
+    from bayes_bw import Dataset
+
+    rec = ForceRecord(t=np.arange(16) / 750, u=np.ones(16), y=np.zeros(16))
+    path = write_force_csv(rec, tmp_path / "f.csv")
+    with pytest.raises(ValueError, match="f.csv: a force-input record"):
+        Dataset.from_csv(path)

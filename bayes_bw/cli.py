@@ -787,6 +787,8 @@ def _run_compare(args) -> int:
 # --------------------------------------------------------------------------
 OSCILLATOR_EPILOG = """\
 examples:
+  bayes-bw benchmark-data -o bench                  # the Noel-Schoukens records as t,u,y CSV
+  bayes-bw oscillator-estimate bench/estimation.csv -o est.json
   bayes-bw oscillator-estimate est.csv --model oscillator-bw -o est.json
   bayes-bw oscillator-estimate est.csv --fix mass=2,n=1 --json
   bayes-bw predict est.json test.csv -o pred.csv --periodic
@@ -811,6 +813,20 @@ def _add_oscillator_commands(sub):
     p.add_argument("-o", "--output", default=None, help="write the estimate to this JSON file")
     p.add_argument("--json", action="store_true", help="print the estimate as one JSON object")
     p.set_defaults(func=_run_oscillator_estimate)
+
+    b = sub.add_parser(
+        "benchmark-data", help="write the Noel-Schoukens hysteretic benchmark records as CSV",
+        description="Simulate the Noel-Schoukens hysteretic benchmark from its public description (multisine "
+        "5-150 Hz, rms 50 N, 8192 samples per period at 750 Hz, simulated at 15 kHz; noise sd 8e-6 m on the "
+        "estimation record) and write estimation.csv, test_multisine.csv and test_sweep.csv with sidecars.",
+        epilog=OSCILLATOR_EPILOG, formatter_class=_Formatter,
+    )
+    b.add_argument("-o", "--output", required=True, help="directory to write the records to")
+    b.add_argument("--seed", type=int, default=0, help="seed of the estimation multisine and its noise")
+    b.add_argument("--periods", type=int, default=5, help="periods of the estimation record")
+    b.add_argument("--no-sweep", action="store_true", help="skip the 153,000-sample sweep")
+    b.add_argument("--json", action="store_true", help="print the written paths as one JSON object")
+    b.set_defaults(func=_run_benchmark_data)
 
     for name, helptext in (("predict", "predict y of a force-driven oscillator for an input"),
                            ("validate", "rms error of a force-driven oscillator's prediction on a t,u,y record")):
@@ -892,6 +908,29 @@ def _run_oscillator_estimate(args) -> int:
             print(f"  {k:<10} {v:>14.6g}" + (f"  +- {se:.3g}" if se is not None else "  (fixed)"))
         print(f"  rms residual {fit.rms_residual:.3g}, noise sd {fit.noise_sd:.3g}; {fit.message}")
     return 0 if fit.success else 1
+
+
+def _run_benchmark_data(args) -> int:
+    from . import hysteretic_benchmark as hb
+    from .force_record import write_force_csv
+
+    if args.periods < 2:
+        raise UsageError(f"--periods: the estimation record needs at least 2 periods, got {args.periods}")
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o: {str(out)!r} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    written = {"estimation": str(write_force_csv(hb.estimation_record(args.seed, periods=args.periods),
+                                                 out / "estimation.csv")),
+               "test_multisine": str(write_force_csv(hb.validation_multisine(), out / "test_multisine.csv"))}
+    if not args.no_sweep:
+        written["test_sweep"] = str(write_force_csv(hb.validation_sweep(), out / "test_sweep.csv"))
+    if args.json:
+        print(json.dumps(written))
+    else:
+        for k, v in written.items():
+            print(f"{k:15} {v}")
+    return 0
 
 
 def _run_predict(args) -> int:

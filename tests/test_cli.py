@@ -20,7 +20,7 @@ from bayes_bw.cli import EXIT_BROKEN_PIPE, build_parser, main
 
 SCRIPT = Path(sys.executable).with_name("bayes-bw")
 COMMANDS = ("simulate", "datasets", "estimate", "reproduce", "sample", "fit", "report", "compare", "sensitivity",
-            "oscillator-estimate", "predict", "validate")
+            "oscillator-estimate", "predict", "validate", "benchmark-data")
 DATA_COMMANDS = ("estimate", "sample", "fit")
 
 

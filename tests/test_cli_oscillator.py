@@ -76,3 +76,14 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
     assert main([a.format(**fill) for a in argv]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "error:" in err and message in err
+
+
+def test_benchmark_data_writes_force_records(tmp_path, capsys):
+    from bayes_bw import read_csv
+
+    assert main(["benchmark-data", "-o", str(tmp_path / "b"), "--periods", "2", "--no-sweep", "--json"]) == 0
+    paths = json.loads(capsys.readouterr().out)
+    assert set(paths) == {"estimation", "test_multisine"}
+    est = read_csv(paths["estimation"])
+    assert est.n_samples == 2 * 8192 and est.period_samples == 8192 and est.truth["params"] == hb.TRUTH
+    assert main(["benchmark-data", "-o", str(tmp_path / "c"), "--periods", "1"]) == 2

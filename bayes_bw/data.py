@@ -29,8 +29,9 @@ from ._io import dumps_json, write_text_atomic
 from ._validation import as_1d, as_float, as_time, check_magnitude
 from .exceptions import DataFileError
 from .excitation import Excitation
+from .force_record import ForceRecord, is_force_header, read_force_csv
 from .input_model import PERIODIC_MIN_CYCLES, PERIODIC_R2, input_model, periodicity_check  # noqa: F401 (re-exported)
-from .models import MODELS, get_model, z_from_force
+from .models import MODELS, OSCILLATORS, get_model, get_oscillator, z_from_force
 
 __all__ = ["Dataset", "DataFileError", "synthetic", "read_csv", "write_csv", "relative_error_Ez"]
 
@@ -166,7 +167,11 @@ class Dataset:
 
     @classmethod
     def from_csv(cls, path, *, k: float | None = None, k_n: float | None = None) -> Dataset:
-        return read_csv(path, k=k, k_n=k_n)
+        data = read_csv(path, k=k, k_n=k_n)
+        if isinstance(data, ForceRecord):
+            raise DataFileError(f"{Path(path).name}: a force-input record (columns t, u, y), not a t, x, z dataset; "
+                                f"read it with bayes_bw.read_csv")
+        return data
 
     def __repr__(self) -> str:
         extra = [c for c in OPTIONAL_COLUMNS if getattr(self, c) is not None]
@@ -358,9 +363,10 @@ def _check_sidecar(meta, side: Path) -> dict[str, Any]:
         if truth:
             name = truth.get("model")
             try:
-                model = get_model(name)
+                model = get_oscillator(name) if isinstance(name, str) and name in OSCILLATORS else get_model(name)
             except (TypeError, ValueError):
-                raise DataFileError(f"{where}: key 'truth.model' must name a model ({', '.join(sorted(MODELS))}), "
+                names = ", ".join(sorted(MODELS) + sorted(OSCILLATORS))
+                raise DataFileError(f"{where}: key 'truth.model' must name a model ({names}), "
                                     f"got {name!r:.60}") from None
             params = truth.get("params")
             if not isinstance(params, dict):
@@ -409,7 +415,7 @@ def _check_fundamental(data: Dataset, side: Path) -> None:
         )
 
 
-def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Dataset:
+def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Dataset | ForceRecord:
     """Read a dataset from a CSV file (and its JSON sidecar, if present).
 
     Parameters
@@ -420,7 +426,10 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
         which z follows by Eq. 1), optional ``xdot, xddot, f, x_true,
         z_true``. Lines starting with ``#`` are comments. Values are ASCII
         decimal or scientific numbers (``1_0`` and non-ASCII digits are
-        refused).
+        refused). A file with columns ``t, u, y`` (optionally ``ydot,
+        yddot``) and no ``x`` is a force-input record: it is read by
+        :func:`bayes_bw.force_record.read_force_csv` and returned as a
+        :class:`~bayes_bw.force_record.ForceRecord`.
     k, k_n : float, optional
         Eq. 1 constants; override the sidecar's.
 
@@ -480,6 +489,8 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
             continue
         if header is None:
             header = [h.strip().lower() for h in rec]
+            if is_force_header(header):  # a force-input record: t, u, y
+                return read_force_csv(path)
             allowed = set(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)
             unknown = [h for h in header if h not in allowed]
             if unknown:

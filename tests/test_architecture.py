@@ -35,20 +35,24 @@ LAYERS: dict[str, int] = {
     "bayes_bw._format": 0,
     # 1: compiled kernels and array-level helpers
     "bayes_bw.models._kernels": 1,
+    "bayes_bw.models._oscillator_kernels": 2,
     "bayes_bw._arviz": 1,
     "bayes_bw.plots": 1,
-    # 2: inputs
+    # 2: inputs; kernels built on the hysteresis kernels
     "bayes_bw.excitation": 2,
     # 3: models
     "bayes_bw.models": 3,
     # 4: the one input model built from a record
     "bayes_bw.input_model": 4,
+    "bayes_bw.force_record": 4,
     # 5-6: records, then the bundled ones
     "bayes_bw.data": 5,
     "bayes_bw.datasets": 6,
+    "bayes_bw.hysteretic_benchmark": 6,
     # 7: estimators and likelihoods
     "bayes_bw.estimate": 7,
     "bayes_bw.likelihood": 7,
+    "bayes_bw.oscillator_fit": 7,
     # 8: statistics of chains and runs
     "bayes_bw.diagnostics": 8,
     # 9-10: the posterior sampler: run loop, HDF5 backend and results, then sample()
@@ -56,6 +60,7 @@ LAYERS: dict[str, int] = {
     "bayes_bw._run": 9,
     "bayes_bw.results": 9,
     "bayes_bw.sampler": 10,
+    "bayes_bw.oscillator_posterior": 10,
     # 11: applications of the posterior
     "bayes_bw.joint": 11,
     "bayes_bw.compare": 11,

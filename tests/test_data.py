@@ -346,7 +346,7 @@ def test_read_csv_of_a_directory_says_so(tmp_path):
     ('{"units": {"x": 1}}', r"key 'units.x' must be a string"),
     ('{"k": "a"}', r"key 'k' must be a finite number or null"),
     ('{"truth": 1}', r"key 'truth' must be an object or null, got int"),
-    ('{"truth": {"model": "wen", "params": {}}}', r"key 'truth.model' must name a model \(bw, coupled, present\)"),
+    ('{"truth": {"model": "wen", "params": {}}}', r"key 'truth.model' must name a model \(bw, coupled, present, oscillator-bw, "),
     ('{"truth": {"model": "present", "params": {"m": 0.6}}}', r"key 'truth.params' lacks 'c', 'alpha'"),
     ('{"truth": {"model": "bw", "params": {"alpha": 1, "beta": 1, "gamma": 0, "n": null}}}',
      r"key 'truth.params.n' must be a finite number, got None"),

@@ -15,6 +15,7 @@ import warnings
 
 from .._version import __version__
 from ._common import EXIT_BROKEN_PIPE, EXIT_USAGE, UsageError, _Formatter, _one_line, _Parser
+from .oscillator import _add_oscillator_commands
 from .posterior import _add_fit, _add_report, _add_sample
 from .records import _add_datasets, _add_simulate
 from .studies import _add_compare, _add_estimate, _add_reproduce, _add_sensitivity
@@ -59,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_report(sub)
     _add_sensitivity(sub)
     _add_compare(sub)
+    _add_oscillator_commands(sub)
     return parser
 
 

@@ -724,9 +724,11 @@ examples:
   bayes-bw estimate data.csv --json              # two-stage estimate only, as JSON
   bayes-bw simulate --noise 0.05 -o data.csv     # Eq. 15 synthetic data
   bayes-bw datasets                              # the bundled datasets
+  bayes-bw batch a.csv b.csv c.csv -o out        # many records at once (dask), out/batch.html
   bayes-bw COMMAND --help                        # options and examples of one command
 
-exit status: 0 success, 1 a fit did not converge (estimate) or the report could not be written (fit),
+exit status: 0 success, 1 a fit did not converge (estimate), the report could not be written (fit) or a
+record failed (batch),
 2 bad input (one line on stderr: "bayes-bw COMMAND: error: ..."), 130 interrupted,
 141 the reader of the output went away (e.g. `| head`).
 """
@@ -782,6 +784,109 @@ def _run_compare(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------
+# batch
+# --------------------------------------------------------------------------
+BATCH_EPILOG = """\
+examples:
+  bayes-bw batch table5_3hz table5_5hz table5_7hz -o t5        # 3 bundled records on a local cluster
+  bayes-bw batch records/ -o out --workers 4 --max-steps 5000  # every CSV of a folder, 4 worker processes
+  bayes-bw batch records/*.csv -o out --scheduler tcp://head:8786   # on a running dask scheduler
+  bayes-bw batch records/ -o out --mode estimate --json        # two-stage estimates only
+
+Run the same command again to resume: complete records are skipped, failed ones are tried again.
+
+exit status: 0 every record ran (converged or not), 1 some record failed (see the reason column),
+2 bad input.
+"""
+
+
+def _add_batch(sub):
+    p = sub.add_parser(
+        "batch", help="estimate / sample / fit many records at once on dask.distributed",
+        description="Run `bayes-bw fit` (or sample, or estimate) over many records, one dask.distributed task "
+        "per record: on a local cluster of --workers processes by default, or on a running scheduler "
+        "(--scheduler; start it with `dask scheduler` and workers with `dask worker ADDRESS`). Writes one run "
+        "directory per record under OUT/, and OUT/batch.csv, OUT/batch.json (one row per record: status, "
+        "steps, wall time, each parameter's mean, sd and HDI, E_z) and OUT/batch.html (the table, the "
+        "parameters against frequency and amplitude, links to each record's report). OUT must be on a file "
+        "system every worker can write.",
+        epilog=BATCH_EPILOG, formatter_class=_Formatter,
+    )
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="CSV files with columns t, x, z, folders of them, or bundled dataset names")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="batch folder")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="local cluster of N worker processes (default: cores / threads; 0: no dask, "
+                       "one record after another in this process)")
+    where.add_argument("--scheduler", metavar="ADDR",
+                       help="address of a running dask scheduler (tcp://host:8786) or its scheduler file")
+    p.add_argument("--mode", default="fit", choices=["fit", "sample", "estimate"],
+                   help="per record: estimate + posterior + report.html, posterior only, or estimate only")
+    p.add_argument("--threads", type=int, default=1, help="numba threads per record")
+    p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every record's posterior")
+    p.add_argument("--eps", type=float, default=None, metavar="FIXED",
+                   help="fix the Eq. 15 noise level (default: sample it, log-uniform prior)")
+    p.add_argument("--max-steps", type=int, default=20000, help="cap on each chain's length (steps)")
+    p.add_argument("--walkers", type=int, default=32, help="ensemble size (>= 2 x number of sampled coordinates)")
+    p.add_argument("--prior", action="append", metavar="NAME=LOW:HIGH",
+                   help="uniform prior bounds of one parameter (repeatable); default: the model's bounds")
+    p.add_argument("--no-constraints", action="store_true",
+                   help="drop the physical constraints alpha > 0, beta + gamma > 0")
+    p.add_argument("--m0", type=float, default=0.4, help="initial m of the two-stage estimator (Table 2)")
+    p.add_argument("--n0", type=float, default=1.0, help="initial n of the two-stage estimator (Table 2)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots of each record")
+    p.add_argument("--no-report", action="store_true", help="skip each record's report.html (fit)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (default: on a terminal only)")
+    p.add_argument("--json", action="store_true", help="print batch.json to stdout instead of a table")
+    p.set_defaults(func=_run_batch)
+
+
+def _run_batch(args) -> int:
+    from .batch import run_batch
+
+    if args.workers is not None and args.workers < 0:
+        raise UsageError(f"--workers must be >= 0, got {args.workers}")
+    if args.threads < 1:
+        raise UsageError(f"--threads must be >= 1, got {args.threads}")
+    if args.max_steps < 1:
+        raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.walkers < 1:
+        raise UsageError(f"--walkers must be >= 1, got {args.walkers}")
+    if args.eps is not None and not (np.isfinite(args.eps) and args.eps > 0):
+        raise UsageError(f"--eps must be a positive number, got {args.eps}")
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
+    priors = _parse_priors(args.prior)
+    opts = {"seed": args.seed, "max_steps": args.max_steps, "n_walkers": args.walkers}
+    if args.eps is not None:
+        opts["eps"] = args.eps
+    if priors:
+        opts["priors"] = {k: list(v) for k, v in priors.items()}
+    if args.no_constraints:
+        opts["constraints"] = None
+    res = run_batch(args.inputs, out, mode=args.mode, model=args.model, workers=args.workers,
+                    scheduler=args.scheduler, threads_per_task=args.threads,
+                    sample_options=None if args.mode == "estimate" else opts,
+                    estimate_options={"m0": args.m0, "n0": args.n0}, plots=not args.no_plots,
+                    report=not args.no_report, progress=False if args.no_progress else None)
+    if args.json:
+        print(json.dumps({"directory": str(res.directory), "rows": res.rows, "run": res.n_run,
+                          "skipped": res.n_skipped, "failed": res.n_failed, "seconds": res.wall_s}))
+    else:
+        print(f"bayes_bw {__version__} -- batch of {len(res.rows)} records in {out} ({args.mode}, "
+              + (f"scheduler {res.scheduler}" if res.scheduler else
+                 "this process" if res.workers == 0 else f"{res.workers} local workers" if res.workers
+                 else "nothing to run") + ")")
+        print(res.table())
+        print(f"  {res.n_run} run, {res.n_skipped} already complete, {res.n_failed} failed; wrote batch.csv, "
+              f"batch.json, batch.html in {out} ({res.wall_s:.1f} s)")
+    return 1 if res.n_failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="bayes-bw",
@@ -800,6 +905,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_report(sub)
     _add_sensitivity(sub)
     _add_compare(sub)
+    _add_batch(sub)
     return parser
 
 

@@ -19,7 +19,8 @@ from bayes_bw import CANONICAL_TRUTH, harmonic, list_datasets, synthetic
 from bayes_bw.cli import EXIT_BROKEN_PIPE, build_parser, main
 
 SCRIPT = Path(sys.executable).with_name("bayes-bw")
-COMMANDS = ("simulate", "datasets", "estimate", "reproduce", "sample", "fit", "report", "compare", "sensitivity")
+COMMANDS = ("simulate", "datasets", "estimate", "reproduce", "sample", "fit", "report", "compare", "sensitivity",
+            "batch")
 DATA_COMMANDS = ("estimate", "sample", "fit")
 
 

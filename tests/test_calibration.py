@@ -50,21 +50,22 @@ intervals about half as wide, so the expected 90 % coverage is about
 P(|Z| < 1.645 / 2) = 0.59 and the 50 % coverage 0.26. The test asserts that
 the band flags it (for every parameter at the 90 % level).
 
-Measured cost (2 cores): see ``docs/calibration.md``; the three runs of R
-sample 180 chains in one process, sharing the compiled kernel.
+Measured cost (2 cores): see ``docs/calibration.md``. The three runs of R
+are one batch of 180 records (:func:`bayes_bw.batch.run_batch`, one local
+dask worker per core, one numba thread each); the coverage of each record is
+computed in its task (:mod:`bayes_bw.batch.studies`: posterior quantiles
+0.25/0.75 and 0.05/0.95 of the kept draws, as above).
 """
 
-import time
-import warnings
-from functools import cache
+import os
+import tempfile
 
 import numpy as np
 import pytest
 from scipy.stats import binom, norm
 
-from bayes_bw import CANONICAL_TRUTH, harmonic, synthetic
-from bayes_bw.exceptions import ConvergenceWarning
-from bayes_bw.sampler import sample
+from bayes_bw import CANONICAL_TRUTH
+from bayes_bw.batch import run_batch, synthetic_records
 
 pytestmark = pytest.mark.calibration
 
@@ -104,15 +105,17 @@ def alpha_cell(n_cells: int) -> float:
     return ALPHA_FAMILY / n_cells
 
 
-def central_intervals(flat: np.ndarray, level: float) -> np.ndarray:
-    """Central interval of each column of ``flat`` (draws, ndim) -> (ndim, 2)."""
-    q = (1 - level) / 2
-    return np.quantile(flat, [q, 1 - q], axis=0).T
+def replicate_records(setting: str, n_rep: int, eps_fixed: float | None = None, eps: float = EPS,
+                      seed0: int = SEED0) -> list:
+    """The ``n_rep`` replicated records of ``setting`` as batch records (record seed ``seed0 + i``, sampler seed i)."""
+    truth, (amp, freq) = SETTINGS[setting]
+    tag = setting if eps_fixed is None else f"{setting}_eps_fixed"
+    return synthetic_records(tag, truth, {"kind": "harmonic", "amplitude": amp, "frequency": freq}, noise=eps,
+                             seeds=range(seed0, seed0 + n_rep), options={} if eps_fixed is None else {"eps": eps_fixed})
 
 
-def run_replicates(setting: str, n_rep: int, eps_fixed: float | None = None, eps: float = EPS,
-                   seed0: int = SEED0, run_opts=None):
-    """Sample ``n_rep`` replicated records of ``setting``.
+def collect(rows, names) -> tuple[np.ndarray, dict]:
+    """Hits and diagnostics of the batch rows of one setting.
 
     Returns
     -------
@@ -120,36 +123,56 @@ def run_replicates(setting: str, n_rep: int, eps_fixed: float | None = None, eps
     info : dict
         ``names``, ``ess_min`` (n_rep,), ``converged`` (n_rep,), ``wall_s`` (n_rep,).
     """
-    truth, (amp, freq) = SETTINGS[setting]
-    ex = harmonic(amp, freq)
-    names = NAMES if eps_fixed is None else NAMES[:6]
-    true = np.array([truth[k] for k in NAMES[:6]] + ([eps] if eps_fixed is None else []))
+    failed = [(r["name"], r["reason"]) for r in rows if r["status"] == "failed"]
+    assert not failed, failed
+    hits = np.zeros((len(rows), len(names), len(LEVELS)), dtype=bool)
+    for i, r in enumerate(rows):
+        cov = r["analysis"]["coverage"]
+        assert tuple(cov["names"]) == names
+        for j, level in enumerate(LEVELS):
+            hits[i, :, j] = [cov["hits"][f"{level:g}"][k] for k in names]
+    info = dict(names=names, ess_min=np.array([r["ess_bulk_min"] for r in rows]),
+                converged=np.array([r["status"] == "converged" for r in rows]),
+                wall_s=np.array([r["wall_s"] for r in rows]))
+    return hits, info
+
+
+def run_replicates(setting: str, n_rep: int, eps_fixed: float | None = None, eps: float = EPS,
+                   seed0: int = SEED0, run_opts=None, out=None, workers: int | None = None):
+    """Sample ``n_rep`` replicated records of ``setting`` through the batch runner; see :func:`collect`.
+
+    ``out`` is the batch folder (default: a new temporary one); a folder of an
+    earlier run is resumed.
+    """
     opts = dict(RUN)
     opts.update(run_opts or {})
-    hits = np.zeros((n_rep, len(names), len(LEVELS)), dtype=bool)
-    ess_min = np.zeros(n_rep)
-    converged = np.zeros(n_rep, dtype=bool)
-    wall = np.zeros(n_rep)
-    for i in range(n_rep):
-        data = synthetic("present", truth, ex, noise=eps, seed=seed0 + i)
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            res = sample(data, eps=eps_fixed, seed=i, **opts)
-        wall[i] = time.perf_counter() - t0
-        assert tuple(res.names) == names
-        flat = res.flat_samples()
-        for j, level in enumerate(LEVELS):
-            iv = central_intervals(flat, level)
-            hits[i, :, j] = (iv[:, 0] <= true) & (true <= iv[:, 1])
-        ess_min[i] = float(np.min(res.summary()["ess_bulk"]))
-        converged[i] = res.converged
-    return hits, dict(names=names, ess_min=ess_min, converged=converged, wall_s=wall)
+    opts.pop("progress")
+    names = NAMES if eps_fixed is None else NAMES[:6]
+    res = run_batch(replicate_records(setting, n_rep, eps_fixed, eps, seed0), out or tempfile.mkdtemp(),
+                    mode="sample", workers=workers, sample_options=opts, plots=False, report=False,
+                    batch_report=False, progress=False, analyses={"coverage": {"levels": list(LEVELS)}})
+    return collect(res.rows, names)
 
 
-@cache
-def _cached(setting: str, eps_fixed: float | None):
-    return run_replicates(setting, R, eps_fixed=eps_fixed)
+#: The three runs of R records: (setting, eps_fixed).
+RUNS = (("canonical", None), ("table5_3hz", None), ("canonical", EPS / 2))
+
+
+@pytest.fixture(scope="module")
+def replicates(tmp_path_factory):
+    """All 3 R records in one batch (one local cluster, one worker per core); ``(setting, eps_fixed) -> (hits, info)``.
+
+    ``BAYES_BW_CALIBRATION_DIR`` names a batch folder to keep (and resume) instead of a temporary one.
+    """
+    out = os.environ.get("BAYES_BW_CALIBRATION_DIR") or tmp_path_factory.mktemp("calibration")
+    groups = {key: replicate_records(key[0], R, key[1]) for key in RUNS}
+    opts = {k: v for k, v in RUN.items() if k != "progress"}
+    res = run_batch([rec for recs in groups.values() for rec in recs], out, mode="sample", sample_options=opts,
+                    plots=False, report=False, batch_report=False, progress=False,
+                    analyses={"coverage": {"levels": list(LEVELS)}})
+    rows = {r["name"]: r for r in res.rows}
+    return {key: collect([rows[rec.name] for rec in recs], NAMES if key[1] is None else NAMES[:6])
+            for key, recs in groups.items()}
 
 
 def coverage_table(hits: np.ndarray, names, title: str) -> str:
@@ -195,9 +218,9 @@ def test_band_power():
 
 
 @pytest.mark.parametrize("setting", list(SETTINGS))
-def test_coverage(setting):
+def test_coverage(setting, replicates):
     """Central 50 % / 90 % intervals contain the truth at the nominal rate (binomial band)."""
-    hits, info = _cached(setting, None)
+    hits, info = replicates[(setting, None)]
     print()
     print(coverage_table(hits, info["names"], setting))
     print(f"  min bulk ESS: median {np.median(info['ess_min']):.0f}, min {info['ess_min'].min():.0f}; "
@@ -208,9 +231,9 @@ def test_coverage(setting):
     assert not bad, f"coverage outside the binomial band for {bad}\n" + coverage_table(hits, info["names"], setting)
 
 
-def test_negative_control_half_eps_is_flagged():
+def test_negative_control_half_eps_is_flagged(replicates):
     """Fixing eps at half its true value must be detected as miscalibrated."""
-    hits, info = _cached("canonical", EPS / 2)
+    hits, info = replicates[("canonical", EPS / 2)]
     print()
     print(coverage_table(hits, info["names"], "canonical, eps fixed at eps_true / 2"))
     print(f"  wall {info['wall_s'].sum():.0f} s")

@@ -421,6 +421,29 @@ def _thread_env(threads: int) -> dict:
     return {"NUMBA_NUM_THREADS": t, "OMP_NUM_THREADS": t, "OPENBLAS_NUM_THREADS": t, "MKL_NUM_THREADS": t}
 
 
+@contextlib.contextmanager
+def _spawn_env(env: Mapping):
+    """Set ``env`` in this process while the local cluster spawns its workers, then restore it.
+
+    The workers inherit it from their first instruction: numba reads
+    ``NUMBA_NUM_THREADS`` when it is imported, which may happen before the
+    nanny applies its ``env`` (a spawned worker first re-imports the caller's
+    main module). Restored afterwards because a changed ``NUMBA_NUM_THREADS``
+    in a process whose numba threads are running is an error at numba's next
+    configuration reload.
+    """
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _cleanup_staging(out: Path) -> None:
     root = out / STAGING
     if root.is_dir():
@@ -611,8 +634,9 @@ def _run_dask(todo, out, settings, fps, threads, workers, scheduler, client, wor
         elif client is None:
             n = workers if workers is not None else max(1, (os.cpu_count() or 1) // threads)
             n = max(1, min(n, len(todo)))
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   env=_thread_env(threads), silence_logs=logging.ERROR)
+            with _spawn_env(_thread_env(threads)):
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                       env=_thread_env(threads), silence_logs=logging.ERROR)
             own.append(cluster)
             client = Client(cluster)
             own.insert(0, client)

@@ -14,12 +14,16 @@ The likelihood treats x as known (it conditions on a smoothed model of the
 noisy x); the noise on x therefore enters only through the input model. The
 table shows at which noise level that stops being adequate.
 
-Every replicate is appended to a JSON-lines file (``--out``) as soon as it is
-done, and a rerun skips the replicates already in the file.
+The replicates run through :func:`bayes_bw.batch.run_batch`, one dask task
+per replicate (``--workers`` local processes or a running ``--scheduler``),
+the hits computed in each task (:mod:`bayes_bw.batch.studies`,
+``coverage``). Every replicate writes its run directory under ``--runs`` once
+it is done, and a rerun skips the replicates already there; the results are
+then written to the JSON-lines file ``--out`` (lines of other seeds kept).
 
 Usage::
 
-    python benchmarks/coverage_vs_noise.py --reps 40 --out benchmarks/results/coverage_vs_noise.jsonl
+    python benchmarks/coverage_vs_noise.py --reps 40 --workers 8 --out benchmarks/results/coverage_vs_noise.jsonl
 """
 
 from __future__ import annotations
@@ -30,40 +34,36 @@ import os
 import platform
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 from scipy import stats
 
-from bayes_bw import CANONICAL_TRUTH, harmonic, synthetic
-from bayes_bw.exceptions import ConvergenceWarning
-from bayes_bw.sampler import sample
+from bayes_bw import CANONICAL_TRUTH
+from bayes_bw.batch import run_batch, synthetic_record
 
 NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
 RUN = dict(n_walkers=32, max_steps=1500, check_every=100, n_tau=30.0, tau_rtol=0.05, max_rhat=None,
            min_ess=300.0, progress=False, log_likelihood=False)
 
 
-def one_rep(eps: float, i: int, seed: int) -> dict:
-    data = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=eps,
-                     seed=int(np.random.default_rng([seed, int(round(eps * 1e4)), i]).integers(2**31)))
-    t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        res = sample(data, seed=i, **RUN)
-    wall = time.perf_counter() - t0
-    flat = res.flat_samples()
-    lo, hi = np.quantile(flat, [0.05, 0.95], axis=0)
-    truth = np.array([CANONICAL_TRUTH[k] for k in NAMES[:6]] + [eps])
-    mean = flat.mean(axis=0)
-    sd = flat.std(axis=0)
+def rep_record(eps: float, i: int, seed: int):
+    """Replicate ``i`` at noise level ``eps`` as a batch record (its noise seed; sampler seed i)."""
+    return synthetic_record(
+        f"cvn_s{seed}_e{int(round(eps * 1e4)):05d}_{i:04d}", CANONICAL_TRUTH,
+        {"kind": "harmonic", "amplitude": 1.0, "frequency": 3.0}, noise=eps,
+        seed=int(np.random.default_rng([seed, int(round(eps * 1e4)), i]).integers(2**31)),
+        options={"seed": i}, meta={"eps": eps, "i": i, "seed": seed})
+
+
+def row_record(row: dict) -> dict:
+    """The JSON-lines record of one replicate from its batch row."""
+    cov = row["analysis"]["coverage"]
     return {
-        "eps": eps, "i": i, "seed": seed,
-        "hit90": {k: bool(a <= t <= b) for k, a, t, b in zip(NAMES, lo, truth, hi)},
-        "z": {k: float((m - t) / s) for k, m, t, s in zip(NAMES, mean, truth, sd)},
-        "ess_bulk_min": float(res.summary()["ess_bulk"].min()), "converged": bool(res.converged),
-        "n_steps": int(res.n_steps), "start": res.start_source, "wall_s": wall,
+        "eps": row["meta"]["eps"], "i": row["meta"]["i"], "seed": row["meta"]["seed"],
+        "hit90": cov["hits"]["0.9"], "z": cov["z"], "ess_bulk_min": row["ess_bulk_min"],
+        "converged": row["status"] == "converged", "n_steps": row["steps"], "start": row["start"],
+        "wall_s": row["wall_s"],
     }
 
 
@@ -122,32 +122,37 @@ def main(argv=None) -> int:
                    help="noise levels (default 0.01 0.02 0.05 0.10)")
     p.add_argument("--seed", type=int, default=7, help="master seed (default 7)")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/coverage_vs_noise.jsonl"))
+    p.add_argument("--runs", type=Path, default=Path("benchmarks/runs/coverage_vs_noise"),
+                   help="batch folder of the replicates' run directories (resumable)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None,
+                       help="local dask workers (default: one per core; 0: in this process, no dask)")
+    where.add_argument("--scheduler", help="address or scheduler file of a running dask scheduler")
     p.add_argument("--analyse", action="store_true", help="only print the tables of the existing file")
     args = p.parse_args(argv)
     if args.reps < 1 or any(not 0 < e < 1 for e in args.eps):
         print("coverage_vs_noise.py: --reps must be >= 1 and every --eps in (0, 1)", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    records = [r for r in read_records(args.out) if r["seed"] == args.seed]
     if not args.analyse:
-        done = {(r["eps"], r["i"]) for r in records}
-        print(f"# {platform.node()}, {os.cpu_count()} cores, load {os.getloadavg()}; "
-              f"{len(done)} replicates already in {args.out}", flush=True)
+        print(f"# {platform.node()}, {os.cpu_count()} cores, load {os.getloadavg()}", flush=True)
         t_all = time.perf_counter()
         # Interleave the levels so that a stopped run has every level at similar R.
-        for i in range(args.reps):
-            for eps in args.eps:
-                if (eps, i) in done:
-                    continue
-                rec = one_rep(eps, i, args.seed)
-                with open(args.out, "a") as fh:
-                    fh.write(json.dumps(rec) + "\n")
-                    fh.flush()
-                    os.fsync(fh.fileno())
-                records.append(rec)
-                print(f"eps {eps:g} rep {i}: misses "
-                      f"{[k for k, h in rec['hit90'].items() if not h]} {rec['wall_s']:.1f} s", flush=True)
-        print(f"# wall {time.perf_counter() - t_all:.0f} s, load {os.getloadavg()}")
+        recs = [rep_record(eps, i, args.seed) for i in range(args.reps) for eps in args.eps]
+        opts = {k: v for k, v in RUN.items() if k != "progress"}
+        res = run_batch(recs, args.runs, mode="sample", sample_options=opts, plots=False, report=False,
+                        analyses={"coverage": {"levels": [0.9]}}, workers=args.workers, scheduler=args.scheduler)
+        for r in res.rows:
+            if r["status"] == "failed":
+                print(f"eps {r['meta']['eps']:g} rep {r['meta']['i']} failed: {r['reason']}", file=sys.stderr)
+        new = [row_record(r) for r in res.rows if r["status"] != "failed"]
+        from bayes_bw._io import write_text_atomic
+
+        keep = [r for r in read_records(args.out) if r.get("seed") != args.seed]
+        write_text_atomic(args.out, "".join(json.dumps(r) + "\n" for r in keep + new))
+        print(f"# {res.n_run} replicates sampled, {res.n_skipped} already in {args.runs}; "
+              f"wall {time.perf_counter() - t_all:.0f} s, load {os.getloadavg()}")
+    records = [r for r in read_records(args.out) if r["seed"] == args.seed]
     print("90 % coverage [95 % Clopper-Pearson]; **(low)**: below the 1 % quantile of Binomial(R, 0.9)")
     print(table(records, args.eps, args.reps))
     print()

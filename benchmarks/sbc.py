@@ -18,10 +18,14 @@ smoothed model of the noisy x (the input model of :func:`bayes_bw.sample`);
 SBC therefore also tests whether that treatment of input noise is adequate
 at these noise levels (1--5 %).
 
-Each finished draw is appended to a JSON-lines file at once (``--out``), so a
-stopped run loses at most the draw in progress, and a rerun with the same
-arguments continues where it stopped (draws already in the file are
-skipped). ``--analyse`` only reads the file and writes the plot.
+The draws run through :func:`bayes_bw.batch.run_batch`, one dask task per
+draw (a local cluster of ``--workers`` processes, or a running scheduler with
+``--scheduler``); the ranks are computed in each task
+(:mod:`bayes_bw.batch.studies`, ``sbc``). Every draw writes its run directory
+under ``--runs`` once it is done, so a stopped run loses at most the draws in
+progress and a rerun with the same arguments continues where it stopped. The
+ranks of all draws are then written to the JSON-lines file ``--out`` (lines of
+other seeds or L kept). ``--analyse`` only reads that file and writes the plot.
 
 Uniformity is tested per coordinate with a chi-square test on ``--bins``
 equal bins of the rank (L + 1 must be a multiple of the number of bins) and
@@ -31,10 +35,11 @@ the rank histograms with the 99 % band of a bin count under uniformity and
 the ECDF difference ``F_hat(u) - u`` with 95 % pointwise and simultaneous
 (Bonferroni over the grid) bands.
 
-Usage::
+Usage (one command, resumable; 200 draws take about 8 min on 8 cores)::
 
-    python benchmarks/sbc.py --draws 200 --seed 1 --out benchmarks/results/sbc.jsonl \
+    python benchmarks/sbc.py --draws 200 --seed 1 --workers 8 --out benchmarks/results/sbc.jsonl \
         --png docs/sbc.png
+    python benchmarks/sbc.py --draws 200 --scheduler tcp://head:8786 --runs /shared/sbc   # on a cluster
 """
 
 from __future__ import annotations
@@ -45,16 +50,13 @@ import os
 import platform
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
+from _machine import cpu_model  # benchmarks/_machine.py
 from scipy import stats
 
-from bayes_bw import harmonic, synthetic
-from bayes_bw.estimate import estimate
-from bayes_bw.exceptions import ConvergenceWarning
-from bayes_bw.sampler import sample
+from bayes_bw.batch import run_batch, synthetic_record
 
 NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
 #: The restricted prior (uniform on each interval), shared by simulation and sampler.
@@ -77,61 +79,60 @@ def draw_theta(seed: int, i: int) -> dict:
     return {k: float(rng.uniform(*BOX[k])) for k in NAMES}
 
 
-def box_start(data):
-    """The two-stage estimate, moved into the box when it lies outside.
+def draw_record(seed: int, i: int, L: int, thin: int, max_steps: int):
+    """Draw ``i`` as a batch record: theta from the box, the record's noise seed, the sampler's seed.
 
-    :func:`sample` starts from prior draws when the estimate is outside the
-    prior support, which happens here whenever the truth is near a face of
-    the box; a 7-D start from the prior needs a long burn-in, so the script
-    clips the estimate to just inside the box instead (``start_clipped``).
+    The sampler starts from the two-stage estimate moved just inside the box
+    when it lies outside (``start="clip"`` of :func:`bayes_bw.batch.run_batch`):
+    :func:`sample` would otherwise start from prior draws, which happens here
+    whenever the truth is near a face of the box, and a 7-D start from the
+    prior needs a long burn-in.
     """
-    est = estimate(data)
-    if not est.converged or est.params is None:
-        return "prior", False
-    p = dict(est.params.to_dict() if hasattr(est.params, "to_dict") else est.params)
-    clipped = False
-    for k in NAMES[:6]:
-        lo, hi = BOX[k]
-        pad = 1e-3 * (hi - lo)
-        v = min(max(float(p[k]), lo + pad), hi - pad)
-        clipped |= v != float(p[k])
-        p[k] = v
-    return (p if clipped else est), clipped
-
-
-def one_draw(seed: int, i: int, L: int, thin: int, max_steps: int) -> dict:
     theta = draw_theta(seed, i)
     params = {k: theta[k] for k in NAMES[:6]}
-    data = synthetic("present", params, harmonic(1.0, 3.0), noise=theta["eps"],
-                     seed=int(np.random.default_rng([seed, i, 1]).integers(2**31)))
-    t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        start, clipped = box_start(data)
-        res = sample(data, priors=BOX, seed=int(np.random.default_rng([seed, i, 2]).integers(2**31)),
-                     max_steps=max_steps, start=start, **RUN)
-    wall = time.perf_counter() - t0
-    draws = res.draws[:, ::thin, :]  # (walkers, draws, ndim)
-    flat = draws.reshape(-1, draws.shape[-1])
-    rng = np.random.default_rng([seed, i, 3])
-    if flat.shape[0] < L:
-        pick = rng.choice(flat.shape[0], L, replace=True)
-        short = True
-    else:
-        pick = rng.choice(flat.shape[0], L, replace=False)
-        short = False
-    sub = flat[pick]
-    truth = np.array([theta[k] for k in NAMES])
-    ranks = (sub < truth).sum(axis=0)
-    summ = res.summary()
+    return synthetic_record(
+        f"sbc_s{seed}_L{L}_t{thin}_{i:04d}", params, {"kind": "harmonic", "amplitude": 1.0, "frequency": 3.0},
+        noise=theta["eps"], seed=int(np.random.default_rng([seed, i, 1]).integers(2**31)),
+        options={"priors": {k: list(v) for k, v in BOX.items()}, "max_steps": max_steps,
+                 "seed": int(np.random.default_rng([seed, i, 2]).integers(2**31))},
+        meta={"i": i, "seed": seed, "theta": theta, "rank_seed": [seed, i, 3]})
+
+
+def row_record(row: dict) -> dict:
+    """The JSON-lines record of one draw from its batch row."""
+    sbc = row["analysis"]["sbc"]
+    clipped = row["start"] == "clipped estimate"
     return {
-        "i": i, "seed": seed, "L": L, "thin": thin, "theta": theta,
-        "ranks": {k: int(r) for k, r in zip(NAMES, ranks)},
-        "n_kept": int(flat.shape[0]), "resampled": short,
-        "ess_bulk_min": float(summ["ess_bulk"].min()), "r_hat_max": float(summ["r_hat"].max()),
-        "n_steps": int(res.n_steps), "converged": bool(res.converged),
-        "start": res.start_source, "start_clipped": clipped, "wall_s": wall,
+        "i": row["meta"]["i"], "seed": row["meta"]["seed"], "L": sbc["L"], "thin": sbc["thin"],
+        "theta": row["meta"]["theta"], "ranks": sbc["ranks"], "n_kept": sbc["n_kept"], "resampled": sbc["resampled"],
+        "ess_bulk_min": row["ess_bulk_min"], "r_hat_max": row["r_hat_max"], "n_steps": row["steps"],
+        "converged": row["status"] == "converged", "start": "point" if clipped else row["start"],
+        "start_clipped": clipped, "wall_s": row["wall_s"],
     }
+
+
+def run_draws(args) -> list[dict]:
+    """Sample every draw through the batch runner; the draws' records (failed ones reported, left out)."""
+    recs = [draw_record(args.seed, i, args.L, args.thin, args.max_steps) for i in range(args.draws)]
+    opts = {k: v for k, v in RUN.items() if k != "progress"}
+    res = run_batch(recs, args.runs, mode="sample", start="clip", sample_options=opts, plots=False, report=False,
+                    analyses={"sbc": {"L": args.L, "thin": args.thin}}, workers=args.workers,
+                    scheduler=args.scheduler, progress=None)
+    for r in res.rows:
+        if r["status"] == "failed":
+            print(f"draw {r['meta']['i']} failed: {r['reason']}", file=sys.stderr)
+    print(f"# {res.n_run} draws sampled, {res.n_skipped} already in {args.runs}, {res.n_failed} failed; "
+          f"batch table {res.table_csv}")
+    return [row_record(r) for r in res.rows if r["status"] != "failed"]
+
+
+def write_records(path: Path, records: list[dict], seed: int, L: int) -> None:
+    """Rewrite ``path`` with ``records`` in place of its lines of this (seed, L), atomically."""
+    from bayes_bw._io import write_text_atomic
+
+    keep = [r for r in read_records(path) if (r.get("seed"), r.get("L")) != (seed, L)]
+    lines = [json.dumps(r) for r in keep + sorted(records, key=lambda r: r["i"])]
+    write_text_atomic(path, "\n".join(lines) + "\n")
 
 
 def read_records(path: Path) -> list[dict]:
@@ -215,6 +216,12 @@ def main(argv=None) -> int:
     p.add_argument("--max-steps", type=int, default=2000, help="chain length cap (default 2000)")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/sbc.jsonl"))
     p.add_argument("--png", type=Path, default=Path("docs/sbc.png"))
+    p.add_argument("--runs", type=Path, default=Path("benchmarks/runs/sbc"),
+                   help="batch folder of the draws' run directories (resumable; default benchmarks/runs/sbc)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None,
+                       help="local dask workers (default: one per core; 0: in this process, no dask)")
+    where.add_argument("--scheduler", help="address or scheduler file of a running dask scheduler")
     p.add_argument("--analyse", action="store_true", help="only analyse the existing file")
     args = p.parse_args(argv)
     if args.draws < 1 or args.L < 1 or args.thin < 1:
@@ -224,24 +231,13 @@ def main(argv=None) -> int:
         print(f"sbc.py: --bins must divide L + 1 = {args.L + 1}, got {args.bins}", file=sys.stderr)
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    records = [r for r in read_records(args.out) if r["seed"] == args.seed and r["L"] == args.L]
-    done = {r["i"] for r in records}
     if not args.analyse:
-        print(f"# {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-              f"load {os.getloadavg()}; {len(done)} draws already in {args.out}", flush=True)
+        print(f"# {platform.node()} {cpu_model()}, {os.cpu_count()} cores, load {os.getloadavg()}", flush=True)
         t_all = time.perf_counter()
-        for i in range(args.draws):
-            if i in done:
-                continue
-            rec = one_draw(args.seed, i, args.L, args.thin, args.max_steps)
-            with open(args.out, "a") as fh:
-                fh.write(json.dumps(rec) + "\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-            records.append(rec)
-            print(f"draw {i}: ranks {rec['ranks']} ess_min {rec['ess_bulk_min']:.0f} "
-                  f"steps {rec['n_steps']} {rec['wall_s']:.1f} s", flush=True)
-        print(f"# wall {time.perf_counter() - t_all:.0f} s, load {os.getloadavg()}")
+        records = run_draws(args)
+        write_records(args.out, records, args.seed, args.L)
+        print(f"# wall {time.perf_counter() - t_all:.0f} s, load {os.getloadavg()}; wrote {args.out}")
+    records = [r for r in read_records(args.out) if r["seed"] == args.seed and r["L"] == args.L]
     records = [r for r in records if r["i"] < args.draws]
     if not records:
         print("sbc.py: no draws to analyse", file=sys.stderr)

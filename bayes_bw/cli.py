@@ -725,6 +725,7 @@ examples:
   bayes-bw simulate --noise 0.05 -o data.csv     # Eq. 15 synthetic data
   bayes-bw datasets                              # the bundled datasets
   bayes-bw batch a.csv b.csv c.csv -o out        # many records at once (dask), out/batch.html
+  bayes-bw joint a.csv b.csv -o joint            # one parameter set over several records
   bayes-bw COMMAND --help                        # options and examples of one command
 
 exit status: 0 success, 1 a fit did not converge (estimate), the report could not be written (fit) or a
@@ -887,6 +888,92 @@ def _run_batch(args) -> int:
     return 1 if res.n_failed else 0
 
 
+# --------------------------------------------------------------------------
+# joint
+# --------------------------------------------------------------------------
+JOINT_EPILOG = """\
+examples:
+  bayes-bw joint table5_3hz table5_5hz table5_7hz -o joint     # one theta over the Table 5 records
+  bayes-bw joint a.csv b.csv -o joint --max-steps 4000 --json  # summary.json on stdout
+"""
+
+
+def _add_joint(sub):
+    p = sub.add_parser(
+        "joint", help="one parameter set over several records (joint posterior)",
+        description="Sample the joint posterior of several records that share one parameter set theta, each "
+        "with its own Eq. 15 noise level eps (bayes_bw.joint.sample_joint), started at the per-record two-stage "
+        "estimate that serves all records best. Writes posterior.nc, summary.json (with every record's E_z at "
+        "the joint posterior mean and of its own estimate), summary.csv and report.html into DIR.",
+        epilog=JOINT_EPILOG, formatter_class=_Formatter,
+    )
+    p.add_argument("records", nargs="+", metavar="RECORD",
+                   help="CSV files with columns t, x, z or bundled dataset names (at least two)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for the results")
+    p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start ball and the sampler")
+    p.add_argument("--max-steps", type=int, default=20000, help="cap on the chain length (steps)")
+    p.add_argument("--walkers", type=int, default=None,
+                   help="ensemble size (default: max(32, 2 x coordinates) rounded up to a multiple of 16)")
+    p.add_argument("--prior", action="append", metavar="NAME=LOW:HIGH",
+                   help="uniform prior bounds of one parameter (repeatable); an eps prior applies to every record")
+    p.add_argument("--no-constraints", action="store_true",
+                   help="drop the physical constraints alpha > 0, beta + gamma > 0")
+    p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of a table")
+    p.set_defaults(func=_run_joint)
+
+
+def _run_joint(args) -> int:
+    import warnings
+
+    from .exceptions import ConvergenceWarning
+    from .joint import sample_joint
+    from .joint_run import save_joint
+
+    if len(args.records) < 2:
+        raise UsageError(f"RECORD: a joint fit needs at least two records, got {len(args.records)}")
+    if args.max_steps < 1:
+        raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.walkers is not None and args.walkers < 1:
+        raise UsageError(f"--walkers must be >= 1, got {args.walkers}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
+    priors = _parse_priors(args.prior)
+    data = [_load_data(r) for r in args.records]
+    labels = [d.name or Path(r).stem for d, r in zip(data, args.records)]
+    if len(set(labels)) != len(labels):
+        labels = [str(i + 1) for i in range(len(data))]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        res = sample_joint(data, args.model, labels=labels, priors=priors or None,
+                           constraints=None if args.no_constraints else "physical", n_walkers=args.walkers,
+                           seed=args.seed, max_steps=args.max_steps)
+    paths = save_joint(res, out, sources=args.records)
+    summ = json.loads(paths["summary_json"].read_text())
+    if args.json:
+        print(json.dumps(summ))
+        return 0
+    print(f"bayes_bw {__version__} -- joint posterior of the {res.model.name} model over {len(data)} records")
+    print(f"  {res.message}")
+    print(f"  {'record':14s} {'E_z joint':>10s} {'E_z own':>9s} {'eps':>8s}")
+    for r in summ["records"]:
+        ez_j = "-" if r["E_z_joint"] is None else f"{100 * r['E_z_joint']:.2f} %"
+        ez_o = "-" if r["E_z_own_estimate"] is None else f"{100 * r['E_z_own_estimate']:.2f} %"
+        eps = "-" if r["eps"] is None else format(r["eps"], ".4g")
+        print(f"  {r['label']:14s} {ez_j:>10s} {ez_o:>9s} {eps:>8s}")
+    print(f"  {'':6s} {'mean':>10s} {'sd':>10s} {'90% HDI':>23s} {'R-hat':>7s}")
+    for name, row in summ["params"].items():
+        if name.startswith("eps_"):
+            continue
+        print(f"  {name:6s} {row['mean']:10.4g} {row['sd']:10.3g} [{row['hdi_low']:10.4g}, {row['hdi_high']:10.4g}]"
+              f" {row['r_hat']:7.4f}")
+    print(f"  wrote {', '.join(sorted(p.name for p in paths.values()))} in {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="bayes-bw",
@@ -906,6 +993,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sensitivity(sub)
     _add_compare(sub)
     _add_batch(sub)
+    _add_joint(sub)
     return parser
 
 

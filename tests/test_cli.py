@@ -20,7 +20,7 @@ from bayes_bw.cli import EXIT_BROKEN_PIPE, build_parser, main
 
 SCRIPT = Path(sys.executable).with_name("bayes-bw")
 COMMANDS = ("simulate", "datasets", "estimate", "reproduce", "sample", "fit", "report", "compare", "sensitivity",
-            "batch")
+            "batch", "joint")
 DATA_COMMANDS = ("estimate", "sample", "fit")
 
 

@@ -823,6 +823,8 @@ def _add_batch(sub):
                        "one record after another in this process)")
     where.add_argument("--scheduler", metavar="ADDR",
                        help="address of a running dask scheduler (tcp://host:8786) or its scheduler file")
+    p.add_argument("--timeout", type=float, default=60.0, metavar="SECONDS",
+                   help="wait this long for --scheduler to answer and for its first worker")
     p.add_argument("--mode", default="fit", choices=["fit", "sample", "estimate"],
                    help="per record: estimate + posterior + report.html, posterior only, or estimate only")
     p.add_argument("--threads", type=int, default=1, help="numba threads per record")
@@ -852,6 +854,8 @@ def _run_batch(args) -> int:
         raise UsageError(f"--workers must be >= 0, got {args.workers}")
     if args.threads < 1:
         raise UsageError(f"--threads must be >= 1, got {args.threads}")
+    if not (np.isfinite(args.timeout) and args.timeout > 0):
+        raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
     if args.max_steps < 1:
         raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
     if args.walkers < 1:
@@ -873,7 +877,8 @@ def _run_batch(args) -> int:
                     scheduler=args.scheduler, threads_per_task=args.threads,
                     sample_options=None if args.mode == "estimate" else opts,
                     estimate_options={"m0": args.m0, "n0": args.n0}, plots=not args.no_plots,
-                    report=not args.no_report, progress=False if args.no_progress else None)
+                    report=not args.no_report, progress=False if args.no_progress else None,
+                    worker_timeout=args.timeout)
     if args.json:
         print(json.dumps({"directory": str(res.directory), "rows": res.rows, "run": res.n_run,
                           "skipped": res.n_skipped, "failed": res.n_failed, "seconds": res.wall_s}))

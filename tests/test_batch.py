@@ -333,6 +333,17 @@ def test_coverage_analysis_matches_the_draws(done_batch):
     assert a["truth"] == CANONICAL_TRUTH
 
 
+def test_study_without_posterior_keeps_only_the_numbers(done_batch):
+    out, recs, res = done_batch
+    r = run_batch(recs[:1], out.parent / "nopost", workers=0, posterior=False, analyses={"coverage": {}},
+                  **KW).rows[0]
+    d = out.parent / "nopost" / recs[0].name
+    assert {p.name for p in d.iterdir()} == {MARKER, "summary.json", "data.csv", "data.json"}
+    # the same record and seeds as the module's batch: the same posterior summary
+    assert r["params"] == res.rows[0]["params"]
+    assert set(r["analysis"]["coverage"]["hits"]) == {"0.5", "0.9"}
+
+
 # -- CLI ----------------------------------------------------------------------------------------------------
 def test_cli_batch_runs_and_resumes(tmp_path, capsys):
     out = tmp_path / "cli"
@@ -355,6 +366,8 @@ def test_cli_batch_runs_and_resumes(tmp_path, capsys):
     (["table5_3hz", "--prior", "n=1"], r"--prior: expected NAME=LOW:HIGH"),
     (["table5_3hz", "--eps", "-1"], r"--eps must be a positive number, got -1"),
     (["table5_3hz", "-o", "FILE"], r"exists and is not a directory"),
+    (["table5_3hz", "--scheduler", "tcp://127.0.0.1:9", "--timeout", "1"],
+     r"scheduler 'tcp://127.0.0.1:9': no scheduler answered within 1 s"),
 ])
 def test_cli_batch_bad_input_exit_2_one_line(args, match, tmp_path, capsys):
     f = tmp_path / "file"

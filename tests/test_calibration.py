@@ -52,7 +52,8 @@ the band flags it (for every parameter at the 90 % level).
 
 Measured cost (2 cores): see ``docs/calibration.md``. The three runs of R
 are one batch of 180 records (:func:`bayes_bw.batch.run_batch`, one local
-dask worker per core, one numba thread each); the coverage of each record is
+dask worker per core, one numba thread each, keeping only each record's
+summary, not its posterior.nc); the coverage of each record is
 computed in its task (:mod:`bayes_bw.batch.studies`: posterior quantiles
 0.25/0.75 and 0.05/0.95 of the kept draws, as above).
 """
@@ -149,7 +150,7 @@ def run_replicates(setting: str, n_rep: int, eps_fixed: float | None = None, eps
     opts.pop("progress")
     names = NAMES if eps_fixed is None else NAMES[:6]
     res = run_batch(replicate_records(setting, n_rep, eps_fixed, eps, seed0), out or tempfile.mkdtemp(),
-                    mode="sample", workers=workers, sample_options=opts, plots=False, report=False,
+                    mode="sample", workers=workers, sample_options=opts, plots=False, report=False, posterior=False,
                     batch_report=False, progress=False, analyses={"coverage": {"levels": list(LEVELS)}})
     return collect(res.rows, names)
 
@@ -168,7 +169,7 @@ def replicates(tmp_path_factory):
     groups = {key: replicate_records(key[0], R, key[1]) for key in RUNS}
     opts = {k: v for k, v in RUN.items() if k != "progress"}
     res = run_batch([rec for recs in groups.values() for rec in recs], out, mode="sample", sample_options=opts,
-                    plots=False, report=False, batch_report=False, progress=False,
+                    plots=False, report=False, posterior=False, batch_report=False, progress=False,
                     analyses={"coverage": {"levels": list(LEVELS)}})
     rows = {r["name"]: r for r in res.rows}
     return {key: collect([rows[rec.name] for rec in recs], NAMES if key[1] is None else NAMES[:6])

@@ -140,7 +140,8 @@ def csv_record(path, name: str | None = None, *, options: Mapping | None = None,
     path = Path(path)
     if name is None:
         name = re.sub(r"[^A-Za-z0-9._-]", "_", path.stem).lstrip("._-")[:100] or "record"
-    return Record(name, "csv", str(path), dict(options or {}), dict(meta or {}))
+    # absolute: a worker may run in another folder
+    return Record(name, "csv", str(path.resolve()), dict(options or {}), dict(meta or {}))
 
 
 def dataset_record(name: str, *, options: Mapping | None = None, meta: Mapping | None = None) -> Record:

@@ -276,8 +276,11 @@ def _compute(record: Record, settings: Mapping, staging: Path, row: dict) -> Non
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             res = sample(data, model, start=start, estimate_options=est_opts or None, progress=False, **opts)
-        res.save(staging, plots=settings["plots"], estimate=settings["mode"] == "fit")
         summ = res.summary_dict()
+        if settings.get("posterior", True):
+            res.save(staging, plots=settings["plots"], estimate=settings["mode"] == "fit")
+        else:  # a study that keeps only the numbers
+            write_text_atomic(staging / "summary.json", json.dumps(summ, indent=2) + "\n")
         row["status"] = "converged" if res.converged else "not converged"
         row["reason"] = "" if res.converged else _one_line(res.message)
         row["steps"], row["walkers"], row["draws"] = int(res.n_steps), int(res.n_walkers), int(summ["n_draws"])
@@ -296,7 +299,7 @@ def _compute(record: Record, settings: Mapping, staging: Path, row: dict) -> Non
         names = tuple(res.names)
         for aname, aopts in settings["analyses"].items():
             row["analysis"][aname] = ANALYSES[aname](res, data, aopts, record.meta)
-        if settings["report"]:
+        if settings["report"] and settings.get("posterior", True):
             try:
                 from ..report import write_report
 
@@ -456,7 +459,7 @@ def _cleanup_staging(out: Path) -> None:
 def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present", workers: int | None = None,
               scheduler: str | None = None, client=None, threads_per_task: int = 1,
               sample_options: Mapping | None = None, estimate_options: Mapping | None = None,
-              start: str = "estimate", plots: bool = True, report: bool = True,
+              start: str = "estimate", plots: bool = True, report: bool = True, posterior: bool = True,
               analyses: Mapping | None = None, progress: bool | None = None,
               on_result: Callable[[dict], None] | None = None, batch_report: bool = True,
               worker_timeout: float = 60.0) -> BatchResult:
@@ -501,6 +504,10 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
         just inside the ``priors`` box (for studies whose prior is a box, SBC).
     plots, report : bool
         Write the PNG plots / each record's ``report.html`` (``"fit"`` only).
+    posterior : bool
+        Write the posterior's run directory (:meth:`~bayes_bw.sampler.PosteriorResult.save`:
+        ``posterior.nc``, summaries, plots). False keeps only ``summary.json``
+        (and the study analyses in the row): for studies of many records.
     analyses : mapping, optional
         ``name -> options`` of :data:`bayes_bw.batch.studies.ANALYSES`
         (``"coverage"``, ``"sbc"``), run in each record's task.
@@ -511,7 +518,7 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
     batch_report : bool
         Write ``OUT/batch.html`` (:func:`bayes_bw.batch.report.write_batch_report`).
     worker_timeout : float
-        Seconds to wait for a first worker of an existing ``scheduler``.
+        Seconds to wait for an existing ``scheduler`` to answer, and for its first worker.
 
     Returns
     -------
@@ -554,7 +561,10 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
         raise ValueError("analyses need a posterior; mode 'estimate' has none")
     settings = {"mode": mode, "model": model, "sample": _check_options("sample_options", sample_options, SAMPLE_KEYS),
                 "estimate": _check_options("estimate_options", estimate_options, ESTIMATE_KEYS), "start": start,
-                "plots": bool(plots), "report": bool(report) and mode == "fit", "analyses": analyses}
+                "plots": bool(plots) and bool(posterior), "report": bool(report) and mode == "fit" and bool(posterior),
+                "analyses": analyses}
+    if not posterior:
+        settings["posterior"] = False  # absent when True: fingerprints of earlier batches stay valid
     records = records_from_inputs(inputs)
     if not records:
         raise ValueError("inputs: no records given")
@@ -563,7 +573,6 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out {str(out)!r} exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
     fps = {rec.name: fingerprint(rec, settings) for rec in records}
     rows: dict[str, dict] = {}
     for rec in records:
@@ -573,11 +582,16 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
             rows[rec.name] = done
     todo = [rec for rec in records if rec.name not in rows]
     n_skipped = len(rows)
+    info: dict = {"workers": None, "scheduler": None}
+    dask_client, own = None, []
+    if todo and not (workers == 0 and scheduler is None and client is None):
+        dask_client, own = _connect(len(todo), threads_per_task, workers, scheduler, client, worker_timeout, info)
+    elif todo:
+        info["workers"] = 0
     from tqdm.auto import tqdm
 
     show = progress if progress is not None else sys.stderr.isatty()
     bar = tqdm(total=len(records), initial=n_skipped, desc="records", unit="rec", disable=not show, file=sys.stderr)
-    info: dict = {"workers": None, "scheduler": None}
 
     def _arrive(row):
         rows[row["name"]] = row
@@ -588,15 +602,17 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
             on_result(row)
 
     try:
-        if todo and workers == 0 and scheduler is None and client is None:
-            info["workers"] = 0
+        out.mkdir(parents=True, exist_ok=True)
+        if dask_client is not None:
+            _farm(dask_client, todo, out, settings, fps, threads_per_task, _arrive)
+        else:
             for rec in todo:
                 _arrive(run_record(rec, str(out), settings, fps[rec.name], threads_per_task))
-        elif todo:
-            _run_dask(todo, out, settings, fps, threads_per_task, workers, scheduler, client, worker_timeout,
-                      _arrive, info)
     finally:
         bar.close()
+        for obj in own:
+            with contextlib.suppress(Exception):
+                obj.close()
         ordered = [rows[rec.name] for rec in records if rec.name in rows]
         p_csv, p_json = write_table(out, ordered)
     _cleanup_staging(out)
@@ -612,60 +628,70 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
     return res
 
 
-def _run_dask(todo, out, settings, fps, threads, workers, scheduler, client, worker_timeout, arrive, info):
-    from distributed import Client, LocalCluster, as_completed
+def _connect(n_todo, threads, workers, scheduler, client, worker_timeout, info):
+    """The dask client to use and the objects to close afterwards (ValueError if a scheduler does not answer)."""
+    from distributed import Client, LocalCluster
 
-    own: list = []
-    try:
-        if client is None and scheduler is not None:
-            sched = str(scheduler)
+    if client is not None:
+        info["scheduler"] = str(getattr(getattr(client, "scheduler", None), "address", "") or "") or None
+        return client, []
+    if scheduler is not None:
+        sched = str(scheduler)
+        try:
             if not sched.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://", "ucx://")) \
                     and Path(sched).is_file():
                 client = Client(scheduler_file=sched, timeout=worker_timeout)
             else:
                 client = Client(sched, timeout=worker_timeout)
-            own.append(client)
-            try:
-                client.wait_for_workers(1, timeout=worker_timeout)
-            except TimeoutError:
-                raise ValueError(f"scheduler {sched!r}: no worker connected within {worker_timeout:g} s; "
-                                 "start some with `dask worker ADDRESS`") from None
-            info["scheduler"] = sched
-        elif client is None:
-            n = workers if workers is not None else max(1, (os.cpu_count() or 1) // threads)
-            n = max(1, min(n, len(todo)))
-            with _spawn_env(_thread_env(threads)):
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                       env=_thread_env(threads), silence_logs=logging.ERROR)
-            own.append(cluster)
-            client = Client(cluster)
-            own.insert(0, client)
-            info["workers"] = n
-        else:
-            info["scheduler"] = getattr(client, "scheduler", None) and str(client.scheduler.address)
-        by_key = {}
-        futures = []
-        for rec in todo:
-            fut = client.submit(run_record, rec, str(out), settings, fps[rec.name], threads,
-                                key=f"bayes-bw-batch-{rec.name}-{fps[rec.name][:16]}", pure=False)
-            by_key[fut.key] = rec.name
-            futures.append(fut)
-        for fut in as_completed(futures):
-            try:
-                row = fut.result()
-            except Exception as exc:  # the task itself died (e.g. its workers were killed too often)
-                row = _base_row(next(r for r in todo if r.name == by_key[fut.key]), settings)
-                row.update(reason=_one_line(f"{type(exc).__name__}: {exc}"))
-                row = clean_row(row)
-            # not complete before this batch: a rerun of the task (its first result lost with a dead worker)
-            # finds the directory it wrote, but the record ran in this batch
-            row["skipped"] = False
-            arrive(row)
-            fut.release()
-    finally:
-        for obj in own:
-            with contextlib.suppress(Exception):
-                obj.close()
+        except (OSError, TimeoutError) as exc:
+            raise ValueError(f"scheduler {sched!r}: no scheduler answered within {worker_timeout:g} s "
+                             f"({type(exc).__name__}: {_one_line(exc)}); give its address tcp://HOST:PORT "
+                             "or its scheduler file") from None
+        try:
+            client.wait_for_workers(1, timeout=worker_timeout)
+        except TimeoutError:
+            client.close()
+            raise ValueError(f"scheduler {sched!r}: no worker connected within {worker_timeout:g} s; "
+                             "start some with `dask worker ADDRESS`") from None
+        info["scheduler"] = sched
+        return client, [client]
+    n = workers if workers is not None else max(1, (os.cpu_count() or 1) // threads)
+    n = max(1, min(n, n_todo))
+    with _spawn_env(_thread_env(threads)):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               env=_thread_env(threads), silence_logs=logging.ERROR)
+    info["workers"] = n
+    try:
+        client = Client(cluster)
+    except BaseException:
+        cluster.close()
+        raise
+    return client, [client, cluster]
+
+
+def _farm(client, todo, out, settings, fps, threads, arrive):
+    """Submit one task per record and hand each row to ``arrive`` as it completes."""
+    from distributed import as_completed
+
+    by_key = {}
+    futures = []
+    for rec in todo:
+        fut = client.submit(run_record, rec, str(out), settings, fps[rec.name], threads,
+                            key=f"bayes-bw-batch-{rec.name}-{fps[rec.name][:16]}", pure=False)
+        by_key[fut.key] = rec
+        futures.append(fut)
+    for fut in as_completed(futures):
+        try:
+            row = fut.result()
+        except Exception as exc:  # the task itself died (e.g. its workers were killed too often)
+            row = _base_row(by_key[fut.key], settings)
+            row.update(reason=_one_line(f"{type(exc).__name__}: {exc}"))
+            row = clean_row(row)
+        # not complete before this batch: a rerun of the task (its first result lost with a dead worker)
+        # finds the directory it wrote, but the record ran in this batch
+        row["skipped"] = False
+        arrive(row)
+        fut.release()
 
 
 #: Files a batch folder holds besides the run directories.

@@ -657,7 +657,9 @@ def _connect(n_todo, threads, workers, scheduler, client, worker_timeout, info):
         return client, [client]
     n = workers if workers is not None else max(1, (os.cpu_count() or 1) // threads)
     n = max(1, min(n, n_todo))
-    with _spawn_env(_thread_env(threads)):
+    with _spawn_env(_thread_env(threads)), warnings.catch_warnings():
+        # the scheduler's HTTP endpoint moves to a free port when 8787 is taken (another cluster): not news
+        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                env=_thread_env(threads), silence_logs=logging.ERROR)
     info["workers"] = n

@@ -163,12 +163,16 @@ RUNS = (("canonical", None), ("table5_3hz", None), ("canonical", EPS / 2))
 def replicates(tmp_path_factory):
     """All 3 R records in one batch (one local cluster, one worker per core); ``(setting, eps_fixed) -> (hits, info)``.
 
-    ``BAYES_BW_CALIBRATION_DIR`` names a batch folder to keep (and resume) instead of a temporary one.
+    ``BAYES_BW_CALIBRATION_DIR`` names a batch folder to keep (and resume) instead of a temporary one;
+    ``BAYES_BW_CALIBRATION_WORKERS`` sets the number of local workers (0: the records one after another in
+    this process, without dask).
     """
     out = os.environ.get("BAYES_BW_CALIBRATION_DIR") or tmp_path_factory.mktemp("calibration")
+    workers = os.environ.get("BAYES_BW_CALIBRATION_WORKERS")
     groups = {key: replicate_records(key[0], R, key[1]) for key in RUNS}
     opts = {k: v for k, v in RUN.items() if k != "progress"}
     res = run_batch([rec for recs in groups.values() for rec in recs], out, mode="sample", sample_options=opts,
+                    workers=None if workers is None else int(workers),
                     plots=False, report=False, posterior=False, batch_report=False, progress=False,
                     analyses={"coverage": {"levels": list(LEVELS)}})
     rows = {r["name"]: r for r in res.rows}

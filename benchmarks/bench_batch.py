@@ -17,7 +17,8 @@ With ``--repeats R`` the pair is run R times, in alternating order (one
 process first, then the workers first, ...), so that a load that drifts
 during the run biases neither side. It prints the machine, the load average
 around each run, every wall time, the ratio of each pair and of the summed
-wall times, and checks that every run gives the same posterior means (the
+wall times, the CPU seconds of each run (this process and the workers, which are
+its children), and checks that every run gives the same posterior means (the
 records and seeds are the same; only the scheduling differs). With ``--json
 FILE`` the numbers are written there. Timings on a shared machine move with
 its load: compare the ratios within one run.
@@ -29,6 +30,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import sys
 import tempfile
 import time
@@ -39,6 +41,12 @@ from _machine import cpu_model  # benchmarks/_machine.py
 from bayes_bw import CANONICAL_TRUTH, __version__
 from bayes_bw._io import write_text_atomic
 from bayes_bw.batch import run_batch, synthetic_records
+
+
+def _cpu() -> float:
+    """User + system CPU seconds of this process and its finished children (the local cluster's workers)."""
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
 def main(argv=None) -> int:
@@ -67,16 +75,18 @@ def main(argv=None) -> int:
         for rep in range(args.repeats):
             for label, workers in (configs if rep % 2 == 0 else configs[::-1]):
                 load_before = os.getloadavg()[0]
+                cpu0 = _cpu()
                 t0 = time.perf_counter()
                 res = run_batch(recs, os.path.join(tmp, f"r{rep}w{workers}"), mode="sample", workers=workers,
                                 plots=False, report=False, batch_report=False, progress=False, sample_options=opts)
                 wall = time.perf_counter() - t0
+                cpu = _cpu() - cpu0
                 assert res.n_failed == 0, [r["reason"] for r in res.rows]
                 means = np.array([[r["params"][k]["mean"] for k in r["params"]] for r in res.rows])
-                runs.append({"repeat": rep, "label": label, "workers": workers, "wall_s": wall,
+                runs.append({"repeat": rep, "label": label, "workers": workers, "wall_s": wall, "cpu_s": cpu,
                              "steps": [r["steps"] for r in res.rows], "task_wall_s": [r["wall_s"] for r in res.rows],
                              "means": means.tolist(), "load_before": load_before, "load_after": os.getloadavg()[0]})
-                print(f"  repeat {rep} {label:12s}: {wall:6.1f} s wall for {len(recs)} records "
+                print(f"  repeat {rep} {label:12s}: {wall:6.1f} s wall, {cpu:6.1f} s CPU for {len(recs)} records "
                       f"(steps {sum(runs[-1]['steps'])}; load average {load_before:.1f} -> "
                       f"{runs[-1]['load_after']:.1f})", flush=True)
     one = [r for r in runs if r["workers"] == 0]

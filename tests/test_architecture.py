@@ -68,11 +68,12 @@ LAYERS: dict[str, int] = {
     "bayes_bw.reproduce": 11,
     "bayes_bw.report": 11,
     "bayes_bw.eiv_posterior": 11,
-    # 12: many records
-    "bayes_bw.batch": 12,
-    # 13-14: the package's namespace, then the command line
-    "bayes_bw": 13,
-    "bayes_bw.cli": 14,
+    "bayes_bw.joint_run": 12,
+    # 12-13: run directories of joint fits, then many records
+    "bayes_bw.batch": 13,
+    # 14-15: the package's namespace, then the command line
+    "bayes_bw": 14,
+    "bayes_bw.cli": 15,
 }
 
 MAX_MODULE_LINES = 800

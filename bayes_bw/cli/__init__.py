@@ -15,6 +15,7 @@ import warnings
 
 from .._version import __version__
 from ._common import EXIT_BROKEN_PIPE, EXIT_USAGE, UsageError, _Formatter, _one_line, _Parser
+from .batch import _add_batch, _add_joint
 from .oscillator import _add_oscillator_commands
 from .posterior import _add_fit, _add_report, _add_sample
 from .records import _add_datasets, _add_simulate
@@ -33,10 +34,12 @@ examples:
   bayes-bw estimate data.csv --json              # two-stage estimate only, as JSON
   bayes-bw simulate --noise 0.05 -o data.csv     # Eq. 15 synthetic data
   bayes-bw datasets                              # the bundled datasets
+  bayes-bw batch a.csv b.csv c.csv -o out        # many records at once (dask), out/batch.html
+  bayes-bw joint a.csv b.csv -o joint            # one parameter set over several records
   bayes-bw COMMAND --help                        # options and examples of one command
 
-exit status: 0 success, 1 a fit did not converge (estimate) or the report could not be written (fit),
-2 bad input (one line on stderr: "bayes-bw COMMAND: error: ..."), 130 interrupted,
+exit status: 0 success, 1 a fit did not converge (estimate), the report could not be written (fit) or a
+record failed (batch), 2 bad input (one line on stderr: "bayes-bw COMMAND: error: ..."), 130 interrupted,
 141 the reader of the output went away (e.g. `| head`).
 """
 
@@ -60,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_report(sub)
     _add_sensitivity(sub)
     _add_compare(sub)
+    _add_batch(sub)
+    _add_joint(sub)
     _add_oscillator_commands(sub)
     return parser
 

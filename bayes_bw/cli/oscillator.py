@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .._io import dumps_json
 from .._version import __version__
-from ._common import UsageError, _Formatter, _load_data
+from ._common import _SEED, _SEED_HELP, UsageError, _Formatter, _int_type, _load_data
 
 # --------------------------------------------------------------------------
 # force-driven oscillators: oscillator-estimate, predict, validate
@@ -36,7 +36,7 @@ def _add_oscillator_commands(sub):
     p.add_argument("data", help="CSV with columns t, u, y (sidecar with period_samples for a periodic record)")
     p.add_argument("--model", default="oscillator-bw", choices=sorted(OSCILLATORS), help="oscillator model")
     p.add_argument("--fix", default=None, metavar="NAME=VALUE,...", help="parameters held fixed")
-    p.add_argument("--max-nfev", type=int, default=60, help="most Jacobian evaluations")
+    p.add_argument("--max-nfev", type=_int_type(1, 10_000), default=60, help="most Jacobian evaluations")
     p.add_argument("-o", "--output", default=None, help="write the estimate to this JSON file")
     p.add_argument("--json", action="store_true", help="print the estimate as one JSON object")
     p.set_defaults(func=_run_oscillator_estimate)
@@ -49,8 +49,8 @@ def _add_oscillator_commands(sub):
         epilog=OSCILLATOR_EPILOG, formatter_class=_Formatter,
     )
     b.add_argument("-o", "--output", required=True, help="directory to write the records to")
-    b.add_argument("--seed", type=int, default=0, help="seed of the estimation multisine and its noise")
-    b.add_argument("--periods", type=int, default=5, help="periods of the estimation record")
+    b.add_argument("--seed", type=_SEED, default=0, help="seed of the estimation multisine and its noise" + _SEED_HELP)
+    b.add_argument("--periods", type=_int_type(1, 100), default=5, help="periods of the estimation record")
     b.add_argument("--no-sweep", action="store_true", help="skip the 153,000-sample sweep")
     b.add_argument("--json", action="store_true", help="print the written paths as one JSON object")
     b.set_defaults(func=_run_benchmark_data)

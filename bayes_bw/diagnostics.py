@@ -44,6 +44,7 @@ stopping message), its kept draws, and ``estimate.json``.
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -54,6 +55,7 @@ import numpy as np
 from . import _arviz
 from ._format import pc, plain, short
 from ._validation import as_float, as_int
+from .input_model import relative_input_noise
 
 __all__ = [
     "integrated_time",
@@ -305,6 +307,13 @@ MIN_TAU_MULTIPLE = 50.0
 BOUND_EDGE = 0.05
 #: Warn when fewer measured z than this lie inside the 90 % predictive band.
 MIN_PREDICTIVE_COVERAGE = 0.8
+#: Input noise (Eq. 15 level of the noise on x, from its fourth differences) above this fraction of
+#: the sampled eps, under the conditional likelihood and an input model that does not average over
+#: cycles, is reported: the noise reaches the likelihood as an error in the simulated z.
+INPUT_NOISE_FRACTION = 0.25
+#: ... and above this absolute level (the fourth differences of a noise-free record sampled at 20+
+#: points per cycle leak at most ~0.1-0.5 % of the signal, see ``relative_input_noise``).
+INPUT_NOISE_FLOOR = 0.005
 
 
 @dataclass
@@ -521,6 +530,70 @@ def _predictive_check(stats: dict | None) -> Diagnostic | None:
         "Eq. 15 noise model does not describe these data (look at the residuals over time below).")
 
 
+def _recorded_likelihood_name(attrs: dict) -> str | None:
+    raw = attrs.get("likelihood")
+    if isinstance(raw, str):
+        try:
+            raw = json.loads(raw)
+        except json.JSONDecodeError:
+            return None
+    return raw.get("name") if isinstance(raw, dict) and isinstance(raw.get("name"), str) else None
+
+
+def _input_noise_check(run) -> Diagnostic | None:
+    """Noise on x that a conditional likelihood does not propagate (non-periodic input model).
+
+    The conditional likelihood simulates z from one input model built from the
+    noisy x. A Fourier input model of a periodic record averages the noise over
+    the cycles; a smoothing spline (or Savitzky-Golay filter) of a non-periodic
+    record does not, and the remaining velocity error biases the posterior by
+    many sd while every convergence check passes (measured: 19 sd in beta on a
+    2 % swept sine). The check compares the Eq. 15 level of the noise on x,
+    from its fourth differences (:func:`~bayes_bw.input_model.relative_input_noise`),
+    with the sampled eps.
+    """
+    x_model = getattr(run, "x_model", None)
+    data = getattr(run, "data", None)
+    info = run.attrs.get("input_model")
+    if x_model is None or data is None or not isinstance(info, dict):
+        return None
+    name = _recorded_likelihood_name(run.attrs) or "conditional"
+    if name != "conditional":
+        return None
+    x = np.asarray(data.x, dtype=float)
+    x_model = np.asarray(x_model, dtype=float)
+    if x.shape != x_model.shape or x.size < 8:
+        return None
+    eps_x = relative_input_noise(x, x_model)
+    row = run.summary.get("params", {}).get("eps") if isinstance(run.summary, dict) else None
+    eps = row.get("mean") if isinstance(row, dict) else run.attrs.get("eps_fixed")
+    try:
+        eps = float(eps)
+    except (TypeError, ValueError):
+        return None
+    method = str(info.get("method", ""))
+    averaged = method == "fourier" or info.get("xdot") == "measured"
+    threshold = (f"noise on x below {plain(INPUT_NOISE_FRACTION, 2)} eps (or {plain(INPUT_NOISE_FLOOR, 2)}), "
+                 "unless the input model averages over cycles (Fourier) or the velocity is measured")
+    value = f"noise on x ≈ {plain(eps_x, 3)} (fourth differences), eps = {plain(eps, 3)}, input model {method}"
+    if averaged or eps_x < max(INPUT_NOISE_FLOOR, INPUT_NOISE_FRACTION * eps):
+        if info.get("xdot") == "measured":
+            why = "the velocity is measured"
+        elif method == "fourier" and eps_x >= INPUT_NOISE_FLOOR:
+            why = "the Fourier input model averages it over the cycles"
+        else:
+            why = "it is small beside eps"
+        return Diagnostic("input noise", True, value, threshold,
+                          f"The noise on the measured x does not bias this posterior: {why}.")
+    return Diagnostic(
+        "input noise", False, value, threshold,
+        f"The measured x carries noise of about {plain(eps_x, 2)} (relative), which the conditional likelihood "
+        f"does not propagate through this non-periodic ({method}) input model: the velocity error reaches the "
+        "simulated z, and the posterior can be many sd from the truth with every other check passing. Treat "
+        "the intervals as too narrow and biased; compare with `bayes-bw estimate DATA --bootstrap 20`, or use "
+        "the errors-in-variables likelihood (bayes_bw.likelihood.eiv).", ["eps"])
+
+
 def diagnose(run) -> list[Diagnostic]:
     """Check a run: ESS, R-hat, stuck walkers, prior bounds, chain length, stopping rule, two-stage
     estimate and posterior-predictive coverage (see the module notes for the rules).
@@ -542,7 +615,7 @@ def diagnose(run) -> list[Diagnostic]:
     """
     out = [_ess_check(run), _rhat_check(run), _walker_check(run), _bound_check(run), _length_check(run),
            _stopping_check(run)]
-    for extra in (_estimate_check(run), _predictive_check(run.predictive_stats())):
+    for extra in (_estimate_check(run), _predictive_check(run.predictive_stats()), _input_noise_check(run)):
         if extra is not None:
             out.append(extra)
     return out

@@ -80,6 +80,7 @@ class RunRecord:
     result: Any = None
     note: str = ""
     files: dict = field(default_factory=dict)
+    x_model: Any = None
     _predictive: Any = field(default=None, repr=False)
 
     def predictive_stats(self) -> dict | None:
@@ -363,7 +364,8 @@ def load_run(run_dir, data=None) -> RunRecord:
              if p.is_file() and not p.is_symlink() and not p.name.startswith(".")}
     run = RunRecord(directory=directory, idata=idata, attrs=attrs, names=names, model=model, summary=summary,
                     estimate=estimate, data=dataset, data_source=source, draws=draws, files=files)
-    run.result, run.note = _rebuild_result(run, _arviz.constant(idata, "x_model"))
+    run.x_model = _arviz.constant(idata, "x_model")
+    run.result, run.note = _rebuild_result(run, run.x_model)
     return run
 
 

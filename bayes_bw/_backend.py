@@ -15,8 +15,10 @@ from pathlib import Path
 import emcee
 import numpy as np
 
+from ._staging import ensure_room
+
 __all__ = ["HDF5_GROUP", "BufferedHDFBackend", "problem_fingerprint", "stored_problem", "open_backend",
-           "record_start", "read_start"]
+           "record_start", "read_start", "read_seed"]
 
 #: Name of the group emcee's HDF5 backend writes to.
 HDF5_GROUP = "bayes_bw"
@@ -54,8 +56,11 @@ class BufferedHDFBackend(emcee.backends.HDFBackend):
         """Write the buffered steps."""
         if not self._buffer:
             return
+        n = len(self._buffer)
+        shape = self._buffer[0][0].shape
+        # chain + log_prob, twice for chunk slack, plus room for HDF5's metadata
+        ensure_room(self.filename, 2 * n * shape[0] * (shape[1] + 1) * 8 + 262144, f"the next {n} steps of the chain")
         buf, self._buffer = self._buffer, []
-        n = len(buf)
         with self.open("a") as f:
             g = f[self.name]
             it = int(g.attrs["iteration"])
@@ -113,21 +118,58 @@ def check_backend_path(path) -> Path:
     return path
 
 
-def stored_problem(path) -> dict | None:
-    """The problem description of a chain stored at ``path``, or None (no file, or no step yet)."""
-    path = check_backend_path(path)
-    if not path.is_file():
-        return None
-    backend = emcee.backends.HDFBackend(str(path), name=HDF5_GROUP, read_only=True)
+def _not_ours(path: Path, why: str) -> ValueError:
+    return ValueError(f"backend {str(path)!r} {why}; delete it or choose another file")
+
+
+def _inspect(path: Path) -> tuple[bool, int, dict | None]:
+    """``(ours, iteration, problem)`` of an existing file; ``ValueError`` for a corrupt or foreign one.
+
+    Ours: an HDF5 file whose only content is the group :data:`HDF5_GROUP`
+    (a file emcee or bayes_bw created). Anything else -- a truncated or
+    corrupt file, an unrelated HDF5 file -- is refused instead of being
+    written into.
+    """
+    import h5py
+
+    if path.stat().st_size == 0:
+        raise _not_ours(path, "is an empty file, not an HDF5 chain")
     try:
-        if not backend.initialized or backend.iteration == 0:
-            return None
-        with backend.open() as f:
-            stored = f[HDF5_GROUP].attrs.get("bayes_bw_problem")
-    except (OSError, KeyError):
-        raise ValueError(f"backend {str(path)!r} is not an HDF5 chain written by bayes_bw; delete it or choose "
-                         "another file") from None
-    return json.loads(stored) if stored is not None else {}
+        if not h5py.is_hdf5(str(path)):
+            raise _not_ours(path, "is not an HDF5 file")
+        with h5py.File(str(path), "r") as f:
+            keys = list(f.keys())
+            if keys != [HDF5_GROUP]:
+                raise _not_ours(path, f"is an HDF5 file of something else (it holds {', '.join(keys[:5]) or 'nothing'},"
+                                      f" not only the group {HDF5_GROUP!r} of a bayes_bw chain)")
+            g = f[HDF5_GROUP]
+            it = int(g.attrs.get("iteration", 0))
+            stored = g.attrs.get("bayes_bw_problem")
+            if it > 0:
+                g["chain"].shape, g["log_prob"].shape  # noqa: B018 -- the datasets must be readable
+            problem = json.loads(stored) if stored is not None else None
+    except ValueError:
+        raise
+    except (OSError, KeyError, TypeError, json.JSONDecodeError):
+        raise _not_ours(path, "is corrupt or truncated (HDF5 cannot read it)") from None
+    return True, it, problem
+
+
+def stored_problem(path) -> dict | None:
+    """The problem description of a chain stored at ``path``, or None (no file, or no step yet).
+
+    A file that exists but is not a bayes_bw chain (corrupt, truncated, an
+    unrelated HDF5 file) raises ``ValueError``.
+    """
+    path = check_backend_path(path)
+    if not path.exists():
+        return None
+    if not path.is_file():
+        raise _not_ours(path, "is not a regular file")
+    _, it, problem = _inspect(path)
+    if it == 0:
+        return None
+    return problem if problem is not None else {}
 
 
 def open_backend(path, lp, n_walkers: int):
@@ -139,6 +181,8 @@ def open_backend(path, lp, n_walkers: int):
     """
     path = check_backend_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        stored_problem(path)  # refuses a corrupt or foreign file before emcee writes into it
     backend = BufferedHDFBackend(str(path), name=HDF5_GROUP)
     fp = problem_fingerprint(lp, n_walkers)
     if path.is_file() and backend.initialized and backend.iteration > 0:
@@ -156,11 +200,19 @@ def open_backend(path, lp, n_walkers: int):
     return backend, False
 
 
-def record_start(backend, positions: np.ndarray, source: str) -> None:
-    """Store the walkers' initial positions with the chain (the first step's predecessor)."""
+def record_start(backend, positions: np.ndarray, source: str, seed: int | None = None) -> None:
+    """Store the walkers' initial positions with the chain (the first step's predecessor), and the seed."""
     with backend.open("a") as f:
         f[HDF5_GROUP].attrs["bayes_bw_start"] = positions
         f[HDF5_GROUP].attrs["bayes_bw_start_source"] = source
+        f[HDF5_GROUP].attrs["bayes_bw_seed"] = json.dumps(seed)
+
+
+def read_seed(backend):
+    """The seed the stored chain was started with (None: fresh entropy), or ``"unknown"`` (not recorded)."""
+    with backend.open() as f:
+        stored = f[HDF5_GROUP].attrs.get("bayes_bw_seed")
+    return "unknown" if stored is None else json.loads(stored)
 
 
 def read_start(backend) -> tuple[np.ndarray, str]:

@@ -26,7 +26,7 @@ import numpy as np
 from .diagnostics import StoppingRule, arrival, integrated_time, kept_part, step_acceptance
 
 __all__ = ["default_moves", "moves_with_weights", "seeded_ensemble", "DeferredInterrupt", "progress_bar",
-           "RunLog", "run_until_rule", "KeptDraws", "kept_draws"]
+           "rule_progress", "RunLog", "run_until_rule", "KeptDraws", "kept_draws"]
 
 
 def default_moves():
@@ -87,15 +87,39 @@ class DeferredInterrupt:
             self._old = None
 
 
-def progress_bar(progress, total: int, initial: int):
-    """A tqdm bar (None when off; ``progress=None``: on when stderr is a terminal)."""
+def progress_bar(progress, max_steps: int, initial: int):
+    """A tqdm bar (None when off; ``progress=None``: on when stderr is a terminal).
+
+    The bar has no total: when the chain stops depends on the stopping rule,
+    not on ``max_steps`` (a converged run ends at a few per cent of it), so a
+    percentage or an ETA would be wrong. It counts steps and shows, after
+    every check, how far the rule is (:func:`rule_progress`); ``max_steps``
+    is in its label.
+    """
     if progress is None:
         progress = bool(getattr(sys.stderr, "isatty", lambda: False)())
     if not progress:
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, initial=initial, desc="sampling", unit="step", dynamic_ncols=True, leave=True)
+    return tqdm(total=None, initial=initial, desc=f"sampling (at most {max_steps} steps)", unit="step",
+                dynamic_ncols=True, leave=True)
+
+
+def rule_progress(rule: StoppingRule, it: int, tau, diag: dict, done: bool) -> str:
+    """The progress bar's postfix after a check: tau, the chain length in tau against the rule's, R-hat, ESS."""
+    tau_max = float(np.max(tau))
+    parts = [f"tau={tau_max:.1f}", f"{it / tau_max:.0f}/{rule.n_tau:g} tau" if np.isfinite(tau_max) and tau_max > 0
+             else "tau not yet estimated"]
+    if "r_hat" in diag:
+        parts.append(f"R-hat {diag['r_hat']:.3f}" + (f"/{rule.max_rhat:g}" if rule.max_rhat is not None else ""))
+    if "ess_bulk" in diag:
+        parts.append(f"ESS {diag['ess_bulk']:.0f}" + (f"/{rule.min_ess:g}" if rule.min_ess is not None else ""))
+    if done:
+        parts.append("converged")
+    elif it >= rule.max_steps:
+        parts.append("max_steps reached")
+    return ", ".join(parts)
 
 
 @dataclass
@@ -132,11 +156,13 @@ def run_until_rule(sampler: emcee.EnsembleSampler, state, rule: StoppingRule, *,
                     raise KeyboardInterrupt
             it = target
             if it % rule.check_every == 0:
-                log.done, tau_now, _ = rule.check(sampler.get_chain(), tau_prev, log_prob=sampler.get_log_prob())
+                log.done, tau_now, diag = rule.check(sampler.get_chain(), tau_prev, log_prob=sampler.get_log_prob())
                 log.history.append((it, tau_now))
                 if bar is not None:
-                    bar.set_postfix_str(f"tau={np.max(tau_now):.1f} ({it / np.max(tau_now):.0f} tau)")
+                    bar.set_postfix_str(rule_progress(rule, it, tau_now, diag, log.done), refresh=False)
                 tau_prev = tau_now
+        if bar is not None and not log.done and it >= rule.max_steps and it % rule.check_every:
+            bar.set_postfix_str("max_steps reached (no check at this step)", refresh=False)
     finally:
         interrupt.restore()
         if backend is not None:
@@ -149,12 +175,20 @@ def run_until_rule(sampler: emcee.EnsembleSampler, state, rule: StoppingRule, *,
 
 @dataclass
 class KeptDraws:
-    """The finished chain and its kept part (burn-in removed, thinned), walkers first."""
+    """The finished chain and its kept part (burn-in removed, thinned), walkers first.
+
+    ``tau`` is *the* autocorrelation time of the run, reported everywhere
+    (message, summary, ``posterior.nc``, report): that of the whole chain,
+    the estimate the stopping rule's last check computed (a run stops at a
+    check, so the two are the same number) and the unit of the burn-in (2 tau)
+    and of the rule (50 tau). ``tau_kept``, re-estimated on the kept part, only
+    sets the thinning (tau_kept / 2).
+    """
 
     chain: np.ndarray  # (n_steps, n_walkers, ndim), every step
     log_prob: np.ndarray  # (n_steps, n_walkers)
-    tau_all: np.ndarray  # tau of the whole chain
-    tau: np.ndarray  # tau of the kept part
+    tau: np.ndarray  # tau of the whole chain: the run's tau
+    tau_kept: np.ndarray  # tau of the kept part (the thinning)
     burn: int
     thin: int
     draws: np.ndarray  # (n_walkers, n_draws, ndim)
@@ -163,6 +197,11 @@ class KeptDraws:
     @property
     def n_steps(self) -> int:
         return int(self.chain.shape[0])
+
+    @property
+    def tau_all(self) -> np.ndarray:
+        """The same as ``tau`` (the whole chain's)."""
+        return self.tau
 
     @property
     def flat(self) -> np.ndarray:
@@ -184,6 +223,6 @@ def kept_draws(sampler: emcee.EnsembleSampler) -> KeptDraws:
     chain = sampler.get_chain()
     log_prob = sampler.get_log_prob()
     tau_all = integrated_time(chain)
-    burn, tau, thin = kept_part(chain, tau_all, arrival(log_prob))
-    return KeptDraws(chain=chain, log_prob=log_prob, tau_all=tau_all, tau=tau, burn=burn, thin=thin,
+    burn, tau_kept, thin = kept_part(chain, tau_all, arrival(log_prob))
+    return KeptDraws(chain=chain, log_prob=log_prob, tau=tau_all, tau_kept=tau_kept, burn=burn, thin=thin,
                      draws=np.transpose(chain[burn::thin], (1, 0, 2)), lp_draws=log_prob[burn::thin].T)

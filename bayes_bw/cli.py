@@ -321,29 +321,29 @@ def _add_fit(sub):
 
 
 def _posterior_run(args, data, start) -> int:
+    from ._staging import check_output_dir, check_output_file
     from .sampler import sample
 
-    out = Path(args.output)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
+    out = check_output_dir(args.output)  # before sampling: a run never ends in an unwritable place
+    if args.backend:
+        backend = Path(args.backend)
+        check_output_file(backend.resolve() if backend.is_symlink() else backend, "--backend")
     priors = _parse_priors(args.prior)
-    try:
-        res = sample(data, args.model, priors=priors or None, constraints=None if args.no_constraints else "physical",
-                     eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
-                     backend=args.backend, progress=False if args.no_progress else None,
-                     posterior_predictive=args.predictive)
-    except KeyboardInterrupt:
-        if args.backend:
-            print(f"bayes-bw {args.command}: interrupted; every completed step is in {args.backend}; "
-                  "run the same command again to resume", file=sys.stderr)
-        raise
-    paths = res.save(out, plots=not args.no_plots, estimate=args.command == "fit")
+    res = sample(data, args.model, priors=priors or None, constraints=None if args.no_constraints else "physical",
+                 eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
+                 backend=args.backend, progress=False if args.no_progress else None,
+                 posterior_predictive=args.predictive)
+    report_rc = []
+    finish = (lambda staging: _fit_report(args, data, staging, out, report_rc)) if args.command == "fit" else None
+    paths = res.save(out, plots=not args.no_plots, estimate=args.command == "fit", finish=finish)
     summary = res.summary_dict()
     if args.json:
         print(json.dumps(summary))
-        return 0
+        return max(report_rc, default=0)
     print(f"bayes_bw {__version__} -- posterior of the {res.model.name} model, {data.n_samples} samples "
           f"({data.name or 'data'})")
+    if res.resumed:
+        print(f"  resumed the chain in {args.backend} at step {res.resumed_from} (seed {res.seed} of its first run)")
     print(f"  {res.message}")
     print(f"  {res.n_walkers} walkers x {res.n_steps} steps in {res.wall_s:.1f} s; burn-in {res.burn}, thin "
           f"{res.thin}, {summary['n_draws']} draws; acceptance {summary['acceptance']:.2f}")
@@ -354,7 +354,7 @@ def _posterior_run(args, data, start) -> int:
     print(f"  wrote {', '.join(sorted(p.name for p in paths.values()))} in {out}")
     if res.removed_stale:
         print(f"  removed {', '.join(res.removed_stale)} of an earlier run in {out}")
-    return 0
+    return max(report_rc, default=0)
 
 
 def _run_sample(args) -> int:
@@ -376,8 +376,7 @@ def _run_fit(args) -> int:
         state = "converged" if est.converged else f"did not converge ({est.message})"
         print(f"two-stage estimate {state}: " + ", ".join(f"{k}={v:.4g}" for k, v in est.params.items())
               + (f"; E_z = {100 * est.E_z:.2f} %" if np.isfinite(est.E_z) else ""))
-    rc = _posterior_run(args, data, start=est)
-    return _fit_report(args, data) or rc
+    return _posterior_run(args, data, start=est)
 
 
 def _add_report(sub):
@@ -406,8 +405,12 @@ def _run_report(args) -> int:
     data = _load_data(args.data) if args.data else None
     run = load_run(args.run_dir, data=data)
     out = Path(args.output) if args.output else None
-    if out is not None and out.is_dir():
+    if out is not None and out.is_dir() and not out.is_symlink():
         raise UsageError(f"-o/--output {str(out)!r} is a directory; give a file name such as report.html")
+    if out is not None:
+        from ._staging import check_output_file
+
+        check_output_file(out)
     path = write_report(run, out)
     checks = diagnose(run)
     stats = run.predictive_stats()
@@ -431,19 +434,20 @@ def _run_report(args) -> int:
     return 0
 
 
-def _fit_report(args, data) -> int:
-    """Write RUN_DIR/report.html after ``fit``; 1 (with a one-line warning) if that fails."""
-    from .report import write_report
+def _fit_report(args, data, staging: Path, target: Path, rc: list) -> dict:
+    """Write report.html into the staging directory of ``fit``; on failure a one-line warning and exit status 1."""
+    from .report import REPORT_FILE, load_run, write_report
 
     try:
-        path = write_report(args.output, data=data)
+        path = write_report(load_run(staging, data=data, shown_as=target), staging / REPORT_FILE)
     except Exception as exc:  # the posterior is saved: say so instead of a traceback
         print(f"bayes-bw fit: warning: report.html not written ({type(exc).__name__}: {_one_line(exc)}); "
               f"the run directory is complete, retry with `bayes-bw report {args.output}`", file=sys.stderr)
-        return 1
+        rc.append(1)
+        return {}
     if not args.json:
-        print(f"  report: {path}")
-    return 0
+        print(f"  report: {target / path.name}")
+    return {"report": path}
 
 
 # --------------------------------------------------------------------------
@@ -846,8 +850,15 @@ def main(argv=None) -> int:
         except (OSError, ValueError):
             pass
         return EXIT_BROKEN_PIPE
+    except OSError as exc:  # a full disk, a read-only place: one line, nothing half-written
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"{_prog(args)}: error: {where}{_one_line(exc.strerror or exc)}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"{_prog(args)}: interrupted", file=sys.stderr)
+        backend = getattr(args, "backend", None)
+        hint = (f"; every completed step is in {backend}; run the same command again to resume"
+                if backend and getattr(args, "command", None) in ("sample", "fit") else "")
+        print(f"{_prog(args)}: interrupted{hint}", file=sys.stderr)
         return 130
 
 

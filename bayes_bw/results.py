@@ -17,6 +17,7 @@ import numpy as np
 
 from . import _arviz
 from ._io import write_text_atomic
+from ._staging import ensure_room, staged_directory
 from ._validation import as_float
 from .data import Dataset
 from .likelihood import LogPosterior
@@ -107,7 +108,11 @@ class PosteriorResult(PosteriorDraws):
         Every step, burn-in included.
     log_prob : ndarray, shape (n_steps, n_walkers)
     tau : ndarray, shape (ndim,)
-        Integrated autocorrelation time (steps) of the kept part of the chain.
+        Integrated autocorrelation time (steps) of the whole chain: the run's
+        tau, the one its message, summary, ``posterior.nc`` and report quote
+        and the last check of the stopping rule computed (the thinning uses
+        tau re-estimated on the kept part, attribute ``tau_kept`` of the
+        posterior group).
     burn, thin : int
         Steps dropped at the start; thinning of the rest.
     n_steps, n_walkers : int
@@ -132,6 +137,8 @@ class PosteriorResult(PosteriorDraws):
     data : Dataset or None
     resumed : bool
         The run continued a chain found in the HDF5 backend.
+    resumed_from : int or None
+        The stored chain's length (steps) when this run resumed it.
     removed_stale : list of str
         Files of an earlier run removed by the last :meth:`save`.
     likelihood : str
@@ -160,6 +167,7 @@ class PosteriorResult(PosteriorDraws):
     seed: int | None = None
     data: Dataset | None = None
     resumed: bool = False
+    resumed_from: int | None = None
     removed_stale: list = field(default_factory=list)
     likelihood: str = "conditional"
 
@@ -202,6 +210,7 @@ class PosteriorResult(PosteriorDraws):
             "eps_fixed": self.log_posterior.prior.eps_fixed,
             "start": self.start_source,
             "seed": self.seed,
+            "resumed_from": self.resumed_from,
             "input_model": dict(self.log_posterior.excitation.info),
             "likelihood": self.likelihood,
         }
@@ -235,32 +244,58 @@ class PosteriorResult(PosteriorDraws):
         """
         if self.log_posterior is not None and hasattr(self.log_posterior, "describe"):
             self.idata.posterior.attrs["likelihood"] = json.dumps(self.log_posterior.describe())
+        # HDF5 cannot recover from a failed write: make sure the file fits first (arrays + 50 % + 1 MB)
+        ensure_room(path, 1.5 * sum(self.idata[g].nbytes for g in self.idata.groups()) + 1e6, str(Path(path).name))
         return _arviz.to_netcdf(self.idata, path)
 
     def save(self, directory, *, plots: bool = True, estimate: bool = True,
-             hdi_prob: float = HDI_PROB) -> dict[str, Path]:
+             hdi_prob: float = HDI_PROB, finish=None) -> dict[str, Path]:
         """Write a run directory: ``posterior.nc``, ``summary.json``, ``summary.csv`` and the plots.
 
-        Every file is written to a temporary name in ``directory`` and renamed
-        into place, so an interrupted write never leaves a truncated file.
+        The directory is replaced all at once (:func:`bayes_bw._staging.staged_directory`):
+        every file is written into a hidden staging directory beside it, and the
+        two are swapped at the end, so an error or Ctrl-C at any point leaves
+        either the earlier run complete or the new one complete, never a mix.
         With ``estimate=True``, ``estimate.json`` is added when the result
         holds a two-stage estimate with a ``to_dict`` method.
 
         A run directory holds one run. Files of an earlier run that this one
         does not write (any of :data:`RUN_FILES`: ``estimate.json``, the
-        plots, ``report.html``) are removed once the new files are in place,
-        so that ``bayes-bw report`` never shows one run's estimate beside
-        another's posterior; their names are in :attr:`removed_stale`.
+        plots, ``report.html``) are gone after the swap, so that ``bayes-bw
+        report`` never shows one run's estimate beside another's posterior;
+        their names are in :attr:`removed_stale`. Other files of the directory
+        (an HDF5 backend, notes) are kept.
+
+        Parameters
+        ----------
+        directory : str or Path
+        plots, estimate : bool
+        hdi_prob : float
+        finish : callable, optional
+            Called with the staging directory after the run files are written
+            and before the swap (``bayes-bw fit`` writes ``report.html`` so);
+            it may return ``name -> path`` of files it added.
 
         Returns
         -------
         dict
-            ``name -> path`` of every file written.
+            ``name -> path`` of every file written (inside ``directory``).
         """
         directory = Path(directory)
         if directory.exists() and not directory.is_dir():
             raise ValueError(f"output directory {str(directory)!r} exists and is not a directory")
-        directory.mkdir(parents=True, exist_ok=True)
+        with staged_directory(directory, RUN_FILES) as staged:
+            try:
+                out = self._write_files(staged.path, plots=plots, estimate=estimate, hdi_prob=hdi_prob)
+                if finish is not None:
+                    out.update(finish(staged.path) or {})
+            except OSError as exc:  # name the file of the run directory, not of the staging directory
+                name = Path(exc.filename).name if exc.filename else ""
+                raise OSError(exc.errno, exc.strerror, str(staged.target / name) if name else None) from exc
+        self.removed_stale = list(staged.stale)
+        return {k: staged.target / Path(p).name for k, p in out.items()}
+
+    def _write_files(self, directory: Path, *, plots: bool, estimate: bool, hdi_prob: float) -> dict[str, Path]:
         out = {"posterior": self.to_netcdf(directory / "posterior.nc")}
         summ = self.summary_dict(hdi_prob)
         out["summary_json"] = _write_text(directory / "summary.json", json.dumps(summ, indent=2) + "\n")
@@ -274,16 +309,7 @@ class PosteriorResult(PosteriorDraws):
             from .plots import save_plots
 
             out.update(save_plots(self, directory))
-        self._remove_stale(directory, {p.name for p in out.values()})
         return out
-
-    def _remove_stale(self, directory: Path, written: set) -> None:
-        self.removed_stale = []
-        for name in RUN_FILES:
-            path = directory / name
-            if name not in written and path.is_file():
-                path.unlink()
-                self.removed_stale.append(name)
 
     def __repr__(self) -> str:
         return (f"PosteriorResult(model={self.model.name!r}, n_walkers={self.n_walkers}, n_steps={self.n_steps}, "

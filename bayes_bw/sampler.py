@@ -69,6 +69,7 @@ from ._backend import (  # noqa: F401 -- the private names are re-exported for o
     HDF5_GROUP,
     BufferedHDFBackend,
     open_backend,
+    read_seed,
     read_start,
     record_start,
     stored_problem,
@@ -344,6 +345,31 @@ def _validate_options(n_walkers, hdi_prob, seed, **rule) -> tuple[int, StoppingR
     return n_walkers, rule, hdi_prob, seed
 
 
+def _check_truth(data: Dataset, model: HysteresisModel) -> None:
+    """The truth recorded with the data must be usable (the plots and the report read it after sampling)."""
+    truth = data.truth
+    if not truth:
+        return
+    expected = "expected {'model': NAME, 'params': {NAME: number, ...}, 'eps': number >= 0}"
+    try:
+        if not isinstance(truth, Mapping):
+            raise TypeError(f"not an object but {type(truth).__name__}")
+        if not isinstance(truth.get("model"), str) or not isinstance(truth.get("params"), Mapping):
+            raise TypeError("'model' must be a model name and 'params' an object")
+        get_model(truth["model"])
+        p = data.true_params(model)
+        if p is not None and not np.all(np.isfinite(p.to_array())):
+            raise ValueError(f"params {p.to_dict()} are not all finite")
+        e = truth.get("eps")
+        if e is not None and not (isinstance(e, (int, float)) and not isinstance(e, bool) and math.isfinite(e)
+                                  and e >= 0):
+            raise ValueError(f"eps is {e!r}")
+    except (KeyError, TypeError, ValueError) as err:
+        where = f" of {data.name!r}" if data.name else ""
+        raise ValueError(f"the truth recorded with the data{where} (sidecar field 'truth') is not usable: "
+                         f"{err}; {expected}") from None
+
+
 def _build_log_posterior(data: Dataset, model: HysteresisModel, n_walkers: int, *, excitation, **kw) -> LogPosterior:
     """The target with the estimator's input model (default), enough walkers for its coordinates."""
     if excitation is None:
@@ -367,6 +393,8 @@ class _Start:
     source: str
     estimate: Any = None
     resumed: bool = False
+    resumed_from: int | None = None  # the stored chain's length when this run resumed it
+    seed: Any = "given"  # the chain's seed: "given" (this call's) or the stored one of a resumed chain
 
 
 def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_floor: bool) -> _Start:
@@ -374,11 +402,13 @@ def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_flo
     if default_floor:
         lp = lp.with_sigma0(float(stored.get("sigma0", lp.sigma0)))
     be, _ = open_backend(backend, lp, n_walkers)
-    return _Start(lp=lp, backend=be, positions=None, source="backend", resumed=True)
+    seed = read_seed(be)
+    return _Start(lp=lp, backend=be, positions=None, source="backend", resumed=True,
+                  resumed_from=int(be.iteration), seed="given" if seed == "unknown" else seed)
 
 
 def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_floor: bool, backend,
-           n_walkers: int, seed_seq) -> _Start:
+           n_walkers: int, seed_seq, seed=None) -> _Start:
     """A new chain: the two-stage estimate (default start), the default floor, the start ball, the backend."""
     from .estimate import estimate
 
@@ -406,7 +436,7 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
     be = open_backend(backend, lp, n_walkers)[0] if backend is not None else None
     p0, source = initial_positions(lp, start, n_walkers, np.random.default_rng(seed_seq))
     if be is not None:
-        record_start(be, p0, source)
+        record_start(be, p0, source, seed)
     return _Start(lp=lp, backend=be, positions=p0, source=source, estimate=est)
 
 
@@ -420,8 +450,16 @@ def _initial_state(sampler, start: _Start):
     return emcee.State(start.positions), start.positions, start.source
 
 
+def _earlier_checks(chain: np.ndarray, rule: StoppingRule, upto: int) -> list:
+    """``(iteration, tau)`` of the checks a resumed chain passed before this run (recomputed from its steps)."""
+    from .diagnostics import integrated_time
+
+    return [(k, integrated_time(chain[:k])) for k in range(rule.check_every, upto + 1, rule.check_every)]
+
+
 def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, converged: bool, message: str,
-               log: RunLog, setup_s: float, source: str, seed, moves, hdi_prob: float) -> dict:
+               log: RunLog, setup_s: float, source: str, seed, moves, hdi_prob: float,
+               resumed_from: int | None = None) -> dict:
     """The posterior group's attributes: what was run, how, and how it ended."""
     from ._version import __version__
 
@@ -430,6 +468,10 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "model": lp.model.name,
         "names": list(lp.names),
         "tau": kept.tau,
+        "tau_kept": kept.tau_kept,
+        "tau_history_step": [int(it) for it, _ in log.history],
+        "tau_history": [[float(v) if np.isfinite(v) else None for v in t] for _, t in log.history],
+        "resumed_from": resumed_from,
         "burn": kept.burn,
         "thin": kept.thin,
         "n_steps": kept.n_steps,
@@ -474,7 +516,7 @@ def _build_result(lp: LogPosterior, data: Dataset, start: _Start, sampler, kept:
         n_walkers=n_walkers, acceptance=np.asarray(sampler.acceptance_fraction, dtype=float),
         converged=log.done, message=message, wall_s=log.wall_s, start=np.asarray(start_pos),
         start_source=source, estimate=start.estimate, tau_history=log.history, seed=seed, data=data,
-        resumed=start.resumed, likelihood=lp.name,
+        resumed=start.resumed, resumed_from=start.resumed_from, likelihood=lp.name,
     )
 
 
@@ -597,6 +639,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     n_walkers, rule, hdi_prob, seed = _validate_options(
         n_walkers, hdi_prob, seed, max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
         max_rhat=max_rhat, min_ess=min_ess)
+    _check_truth(data, model)
     lp = _build_log_posterior(data, model, n_walkers, priors=priors, constraints=constraints, eps=eps,
                               sigma0=sigma0, excitation=excitation, z0=z0)
     moves = default_moves() if moves is None else moves
@@ -607,8 +650,15 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         begun = _resume(lp, backend, stored, n_walkers, default_floor)
     else:
         begun = _begin(lp, data, start, estimate_options=estimate_options, default_floor=default_floor,
-                       backend=backend, n_walkers=n_walkers, seed_seq=ss_start)
+                       backend=backend, n_walkers=n_walkers, seed_seq=ss_start, seed=seed)
     lp = begun.lp
+    if begun.resumed and begun.seed != "given" and begun.seed != seed:
+        # the chain (and its random state) is the first run's: so are its seed and its predictive draws
+        warnings.warn(f"the chain in {str(backend)!r} was started with seed={begun.seed}; it continues with its "
+                      f"own random state, and the run records seed={begun.seed} (seed={seed} is not used)",
+                      UserWarning, stacklevel=2)
+        seed = begun.seed
+        ss_pred = np.random.SeedSequence(seed).spawn(3)[2]
     sampler = seeded_ensemble(n_walkers, lp, moves, ss_emcee, backend=begun.backend)
     state, start_pos, source = _initial_state(sampler, begun)
     done, tau_prev = rule.state_at(sampler.get_chain(), sampler.get_log_prob()) if begun.resumed else (False, None)
@@ -616,11 +666,13 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     log = run_until_rule(sampler, state, rule, done=done, tau_prev=tau_prev, progress=progress,
                          backend=begun.backend)
     kept = kept_draws(sampler)
-    message = rule.message(log.done, kept.n_steps, kept.tau_all, late_walkers(kept.log_prob))
+    message = rule.message(log.done, kept.n_steps, kept.tau, late_walkers(kept.log_prob))
+    if begun.resumed:
+        log.history = _earlier_checks(kept.chain, rule, begun.resumed_from) + log.history
     if not log.done:
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
     attrs = _run_attrs(lp, data, kept, sampler, converged=log.done, message=message, log=log, setup_s=setup_s,
-                       source=source, seed=seed, moves=moves, hdi_prob=hdi_prob)
+                       source=source, seed=seed, moves=moves, hdi_prob=hdi_prob, resumed_from=begun.resumed_from)
     return _build_result(lp, data, begun, sampler, kept, log, start_pos=start_pos, source=source, message=message,
                          seed=seed, pred_seq=ss_pred, log_likelihood=log_likelihood,
                          posterior_predictive=posterior_predictive, attrs=attrs)

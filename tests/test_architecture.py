@@ -31,6 +31,7 @@ LAYERS: dict[str, int] = {
     "bayes_bw.exceptions": 0,
     "bayes_bw._validation": 0,
     "bayes_bw._io": 0,
+    "bayes_bw._staging": 0,
     "bayes_bw._version": 0,
     "bayes_bw._format": 0,
     # 1: compiled kernels and array-level helpers

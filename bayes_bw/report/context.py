@@ -351,7 +351,7 @@ def _run(run: RunRecord) -> list[dict]:
         _kv("sampled with", f"bayes_bw {a.get('bayes_bw_version', '?')}, arviz {a.get('arviz_version', '?')}"
                             f" on {a.get('created_at', '?')}"),
         _kv("report made with", _versions()),
-        _kv("run directory", run.directory.resolve(), code=True),
+        _kv("run directory", (run.shown_as or run.directory).resolve(), code=True),
         _kv("files", ", ".join(f"{k} ({size(v)})" for k, v in run.files.items() if k != _REPORT_FILE)),
     ]
 

@@ -10,6 +10,7 @@ import jinja2
 from markupsafe import Markup, escape
 
 from .._io import write_text_atomic
+from .._staging import check_output_file
 from ..diagnostics import diagnose as _diagnose
 from .context import build_context
 from .run import RunRecord, load_run
@@ -64,7 +65,10 @@ def write_report(run_dir, path=None, *, data=None) -> Path:
         already read with :func:`load_run`.
     path : str or Path, optional
         Output file; default ``run_dir/report.html``. Written atomically (a
-        temporary file in the same folder, then ``os.replace``).
+        temporary file in the same folder, then ``os.replace``). Only a
+        regular file is replaced: a symbolic link, a FIFO, a device node or a
+        directory at ``path`` is refused (``ValueError``), and so is a folder
+        that cannot be written (``PermissionError``), before anything is drawn.
     data : Dataset or path, optional
         The record the run was sampled on, for its truth and units (see
         :func:`load_run`).
@@ -80,7 +84,7 @@ def write_report(run_dir, path=None, *, data=None) -> Path:
         If ``run_dir`` or its ``posterior.nc`` does not exist.
     ValueError
         For an unreadable run, ``data`` that are not the run's record, or a
-        ``path`` that is a directory.
+        ``path`` that is not a regular file.
 
     Notes
     -----
@@ -98,8 +102,8 @@ def write_report(run_dir, path=None, *, data=None) -> Path:
     >>> write_report("run")                        # doctest: +SKIP
     PosixPath('run/report.html')
     """
+    if path is not None:
+        check_output_file(path, "report path")
     run = run_dir if isinstance(run_dir, RunRecord) else load_run(run_dir, data=data)
-    out = Path(path) if path is not None else run.directory / REPORT_FILE
-    if out.is_dir():
-        raise ValueError(f"report path {str(out)!r} is a directory; give a file name such as report.html")
+    out = check_output_file(Path(path) if path is not None else run.directory / REPORT_FILE, "report path")
     return write_text_atomic(out, render_report(run))

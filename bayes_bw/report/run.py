@@ -65,6 +65,9 @@ class RunRecord:
     note : str
     files : dict
         ``name -> size in bytes`` of the regular files of the directory.
+    shown_as : Path or None
+        The directory named in the report (default ``directory``; ``bayes-bw
+        fit`` reads the run from its staging directory before moving it here).
     """
 
     directory: Path
@@ -80,6 +83,7 @@ class RunRecord:
     result: Any = None
     note: str = ""
     files: dict = field(default_factory=dict)
+    shown_as: Path | None = None
     _predictive: Any = field(default=None, repr=False)
 
     def predictive_stats(self) -> dict | None:
@@ -323,7 +327,7 @@ def _read_posterior(directory: Path):
     return idata, attrs, tuple(names), [np.asarray(r, float) for r in record]
 
 
-def load_run(run_dir, data=None) -> RunRecord:
+def load_run(run_dir, data=None, *, shown_as=None) -> RunRecord:
     """Read a run directory written by ``bayes-bw sample`` / ``bayes-bw fit``.
 
     Parameters
@@ -336,6 +340,8 @@ def load_run(run_dir, data=None) -> RunRecord:
         hold the same t, x and z as the run. Default: the bundled dataset of
         the run's data name when it holds the same values, else the bare record
         stored in the run.
+    shown_as : str or Path, optional
+        The directory the report names (default ``run_dir``).
 
     Returns
     -------
@@ -374,7 +380,8 @@ def load_run(run_dir, data=None) -> RunRecord:
     files = {p.name: p.lstat().st_size for p in sorted(directory.iterdir())
              if p.is_file() and not p.is_symlink() and not p.name.startswith(".")}
     run = RunRecord(directory=directory, idata=idata, attrs=attrs, names=names, model=model, summary=summary,
-                    estimate=estimate, data=dataset, data_source=source, draws=draws, files=files)
+                    estimate=estimate, data=dataset, data_source=source, draws=draws, files=files,
+                    shown_as=Path(shown_as) if shown_as is not None else None)
     run.result, run.note = _rebuild_result(run, _arviz.constant(idata, "x_model"))
     return run
 

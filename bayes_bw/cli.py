@@ -267,9 +267,11 @@ def _parse_priors(items) -> dict[str, tuple[float, float]]:
 
 
 def _add_posterior_options(p):
-    p.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="directory for the results")
+    p.add_argument("-o", "--output", required=True, metavar="RUN_DIR",
+                   help="directory for the results, replaced all at once at the end (other files in it are kept)")
     p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start ball, the sampler and the predictive")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the start ball, the sampler and the predictive (a resumed chain keeps its own)")
     p.add_argument("--eps", type=float, default=None, metavar="FIXED",
                    help="fix the Eq. 15 noise level (default: sample it, log-uniform prior)")
     p.add_argument("--max-steps", type=int, default=20000, help="cap on the chain length (steps)")
@@ -391,7 +393,9 @@ def _add_report(sub):
         epilog=REPORT_EPILOG, formatter_class=_Formatter,
     )
     p.add_argument("run_dir", metavar="RUN_DIR", help="directory with posterior.nc (from `sample` or `fit`)")
-    p.add_argument("-o", "--output", metavar="FILE", help="report file (default: RUN_DIR/report.html)")
+    p.add_argument("-o", "--output", metavar="FILE",
+                   help="report file (default: RUN_DIR/report.html); a regular file or a new name: a symbolic "
+                   "link, FIFO or device is refused, not written through")
     p.add_argument("--data", metavar="DATA",
                    help="the record the run was sampled on (CSV or bundled dataset name), for its truth and "
                    "units; must hold the same t, x, z (default: the bundled dataset of the run's data name)")

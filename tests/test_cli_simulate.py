@@ -6,6 +6,7 @@ import json
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,9 @@ SCRIPT = Path(sys.executable).with_name("bayes-bw")
 
 
 def test_json_summary_of_the_canonical_case(capsys):
+    t0 = time.perf_counter()
     assert main(["simulate", "--json"]) == 0
+    wall = time.perf_counter() - t0
     out, err = capsys.readouterr()
     assert err == ""
     s = json.loads(out)
@@ -28,7 +31,9 @@ def test_json_summary_of_the_canonical_case(capsys):
     assert s["z_max"] == float(sim.z.max()) and s["z_min"] == float(sim.z.min())
     assert s["z_bw_peak"] == pytest.approx(np.max(np.abs(sim.z_bw)), rel=1e-15)
     assert s["z_bw_peak"] <= 1.0  # (alpha / (beta + gamma))^(1/n) = 1
-    assert s["us_per_simulation"] > 0
+    # the timed part is 5 batches of 64 simulations inside this call: it cannot have taken longer than the call,
+    # and each simulation is at least one pass over the 667 x 2 RK4 steps (> 1 ns each on any machine)
+    assert 667 * 2 * 1e-3 < s["us_per_simulation"] <= wall * 1e6 / (5 * 64)
 
 
 def test_human_summary(capsys):

@@ -71,7 +71,10 @@ def test_comparison_numbers_are_consistent(swept_comparison):
         mx = ll.max(axis=0)
         lppd = float(np.sum(mx + np.log(np.mean(np.exp(ll - mx), axis=0))))
         assert math.isclose(lppd - fit.elpd_loo, fit.p_loo, rel_tol=1e-6, abs_tol=1e-6)
-        assert -1 < fit.residual_acf1 < 1
+        # lag-1 sample autocorrelation of the residuals at the posterior mean, from its definition
+        r = data.z - z_hat
+        r = r - r.mean()
+        assert math.isclose(fit.residual_acf1, float(np.sum(r[:-1] * r[1:]) / np.sum(r * r)), rel_tol=1e-9)
     d = res.to_dict()
     assert d["rank_Ez"] == res.rank_Ez and d["note"] == LOO_NOTE
     json.dumps(d)

@@ -201,15 +201,30 @@ def test_inference_data_groups_and_shapes(short, data):
     ll = idata.log_likelihood["z"].values.reshape(-1, data.n_samples).sum(axis=1)
     np.testing.assert_allclose(ll + lp.prior(flat), idata.sample_stats["lp"].values.ravel(), rtol=1e-10)
     acc = idata.sample_stats["acceptance_rate"].values
-    assert np.all((acc >= 0) & (acc <= 1))
-    # the per-draw acceptance agrees with emcee's count over the kept part
-    assert acc.mean() == pytest.approx(short.acceptance.mean(), abs=0.1)
+    # a walker moved <=> its proposal was accepted (a proposal equal to the position has probability 0):
+    # emcee's acceptance count is the number of moves, exactly
+    prev = np.concatenate([short.start[None], short.chain[:-1]])
+    moved = np.any(short.chain != prev, axis=2)  # (n_steps, n_walkers)
+    np.testing.assert_allclose(moved.mean(axis=0), short.acceptance, rtol=0, atol=1e-12)
+    # the per-draw acceptance is the fraction of moves since the previous kept draw
+    idx = np.arange(short.burn, short.n_steps, short.thin)
+    expected = np.array([moved[max(i - short.thin + 1, 0) : i + 1].mean(axis=0) for i in idx]).T
+    np.testing.assert_allclose(acc, expected, rtol=0, atol=1e-12)
 
 
 def test_default_floor_follows_the_noise_level(short, data):
-    """sigma0 = 0.06 eps_ref rms(z), eps_ref the moment estimate at the start (here the truth, eps = 5 %)."""
+    """sigma0 = 0.06 eps_ref rms(z), eps_ref = sqrt(sum (z - z_hat)^2 / sum z_hat^2) at the default two-stage
+    estimate (z_hat its simulation on the run's input model), whatever the start: recomputed here."""
+    from bayes_bw.estimate import estimate
+
+    lp = short.log_posterior
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est = estimate(data, model=lp.model, excitation=lp.excitation, z0=lp.z0)
+    z_hat = lp.model.simulate_batch(est.params.to_array()[None, :], lp.excitation)[0]
+    eps_ref = np.sqrt(np.sum((data.z - z_hat) ** 2) / np.sum(z_hat**2))
     rms = np.sqrt(np.mean(data.z**2))
-    assert 0.9 < short.log_posterior.sigma0 / (0.06 * 0.05 * rms) < 1.1
+    assert lp.sigma0 == pytest.approx(0.06 * eps_ref * rms, rel=1e-9)
 
 
 def test_summary_table_and_dict(short):
@@ -222,12 +237,13 @@ def test_summary_table_and_dict(short):
     # a 90 % HDI holds 90 % of the draws
     inside = np.mean((flat >= df["hdi_low"].to_numpy()) & (flat <= df["hdi_high"].to_numpy()), axis=0)
     assert np.all(np.abs(inside - 0.9) < 0.01)
-    d = short.summary_dict()
-    json.dumps(d)
+    d = json.loads(json.dumps(short.summary_dict()))
     assert set(d["params"]) == set(NAMES)
-    assert {"mean", "sd", "hdi_low", "hdi_high", "ess_bulk", "ess_tail", "r_hat"} <= set(d["params"]["c"])
+    for name in NAMES:  # every value is the table's
+        for key in ("mean", "sd", "hdi_low", "hdi_high", "ess_bulk", "ess_tail", "r_hat", "mcse_mean", "tau"):
+            assert d["params"][name][key] == float(df.loc[name, key]), (name, key)
     assert d["hdi_prob"] == 0.9 and d["n_steps"] == 200 and d["tau"] == pytest.approx(short.tau.max())
-    assert "wall_s" in d
+    assert d["wall_s"] == short.wall_s and d["n_draws"] == flat.shape[0] and d["burn"] == short.burn
 
 
 def test_pointwise_log_likelihood_supports_loo(short, data):

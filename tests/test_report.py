@@ -30,7 +30,8 @@ from bayes_bw.report import REPORT_FILE, diagnose, load_run, write_report
 from bayes_bw.sampler import sample
 
 CHROMIUM = Path("/usr/bin/chromium")
-SECTIONS = ("data", "estimate", "posterior", "diagnostics", "corner", "traces", "loop", "truth", "run")
+SECTIONS = ("data", "estimate", "posterior", "diagnostics", "corner", "traces", "chain", "correlations", "versus",
+            "prior", "loop", "residuals", "truth", "run")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 

@@ -216,3 +216,30 @@ def test_stage1_damping_regressor_is_the_closed_form(model, form):
         expected = (m * np.abs(v) ** (m - 1) * (-A * w**2 * np.sin(w * exc.t)))[ee.rows]
     scale = np.max(np.abs(expected))
     np.testing.assert_allclose(col, expected, rtol=0, atol=1e-9 * scale)
+
+
+# -- the start of eps and the variance floor ---------------------------------------------------------------------
+def test_noise_start_is_the_moment_estimate():
+    """eps starts at sqrt(sum((z - z_hat)^2 - sigma0^2) / sum z_hat^2) at the centre, sd eps / sqrt(2 N):
+    the mean of 32 walkers is within 4 sd / sqrt(32) of it."""
+    from bayes_bw.likelihood import LogPosterior
+    from bayes_bw.sampler import initial_positions
+
+    data = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=8)
+    lp = LogPosterior.from_data(data, "present", excitation=harmonic(1.0, 3.0))
+    theta = np.array([CANONICAL_TRUTH[k] for k in lp.model.param_names])
+    zs = lp.model.simulate_batch(theta[None, :], lp.excitation)[0]
+    e_hat = math.sqrt(np.sum((data.z - zs) ** 2 - lp.sigma0**2) / np.sum(zs**2))
+    assert 0.04 < e_hat < 0.06
+    pos, source = initial_positions(lp, CANONICAL_TRUTH, 32, np.random.default_rng(0))
+    e_sd = e_hat / math.sqrt(2 * data.n_samples)
+    assert source == "point" and abs(pos[:, -1].mean() - e_hat) < 4 * e_sd / math.sqrt(32)
+
+
+def test_default_floor_scales_with_the_noise_level():
+    from bayes_bw.likelihood import default_sigma0
+
+    z = np.sin(np.linspace(0, 20, 500))
+    rms = math.sqrt(np.mean(z**2))
+    for eps in (0.01, 0.05, 0.1):
+        assert default_sigma0(z, eps) == pytest.approx(0.06 * eps * rms, rel=1e-12)

@@ -19,6 +19,7 @@ import numpy as np
 from .. import _arviz
 from .._format import NA, count, label, num, pc, pct, plain, short, size, val
 from ..diagnostics import MAX_RHAT, MIN_ESS
+from .details import build_details
 from .figures import data_figure, data_uri, draws_trace_figure, fit_figure, png_bytes
 from .run import N_PREDICTIVE, RunRecord
 
@@ -400,5 +401,6 @@ def build_context(run: RunRecord, diags) -> dict:
         "traces": _traces(run),
         "loop": _loop(run, stats),
         "truth": _truth(run),
+        "details": build_details(run, stats),
         "run": _run(run),
     }

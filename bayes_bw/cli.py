@@ -133,6 +133,11 @@ def _run_simulate(args) -> int:
 
     model = get_model(args.model)
     params = model.params(_parse_params(args.params, model))
+    if args.output:  # before simulating: a FIFO, device or symlink is never replaced
+        from ._staging import check_output_file
+
+        check_output_file(args.output)
+        check_output_file(Path(args.output).with_suffix(".json"), "-o/--output (its JSON sidecar)")
     exc = _make_excitation(args)
     sim = model.simulate(params, exc)
     if not sim.finite:
@@ -698,6 +703,9 @@ def _run_sensitivity(args) -> int:
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o/--output: {str(out)!r} exists and is not a directory")
+    from ._staging import check_output_dir
+
+    check_output_dir(out)
     data = _load_data(args.data)
     t0 = time.perf_counter()
     res = initial_m_sensitivity(data, args.model, grid, m0_extra=() if args.no_extra else (0.9, 1.0),
@@ -778,6 +786,9 @@ def _run_compare(args) -> int:
         raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
     if len(set(args.models)) < 2:
         raise UsageError(f"--models: need at least two distinct models, got {' '.join(args.models)}")
+    from ._staging import check_output_dir
+
+    check_output_dir(out)
     data = _load_data(args.data)
     res = compare_models(data, models=tuple(dict.fromkeys(args.models)), seed=args.seed,
                          sample_kwargs={"max_steps": args.max_steps})

@@ -279,3 +279,19 @@ def test_real_hdf5_write_beyond_the_file_size_limit_is_one_line_not_a_segfault(d
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-3000:]
     assert "file size limit" in lines[0] and "Traceback" not in proc.stderr
     assert not (tmp_path / "run").exists() and path.is_file()
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs FIFOs")
+def test_simulate_refuses_a_fifo_or_a_symlinked_sidecar(tmp_path, capsys):
+    fifo = tmp_path / "d.csv"
+    os.mkfifo(fifo)
+    rc = main(["simulate", "-o", str(fifo)])
+    err = capsys.readouterr().err.splitlines()
+    assert rc == 2 and len(err) == 1 and "is a FIFO" in err[0] and fifo.is_fifo(), err
+    target = tmp_path / "precious.txt"
+    target.write_text("keep\n")
+    (tmp_path / "e.json").symlink_to(target)
+    rc = main(["simulate", "-o", str(tmp_path / "e.csv")])
+    err = capsys.readouterr().err.splitlines()
+    assert rc == 2 and len(err) == 1 and "its JSON sidecar" in err[0] and "symbolic link" in err[0], err
+    assert target.read_text() == "keep\n" and not (tmp_path / "e.csv").exists()

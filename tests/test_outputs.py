@@ -9,7 +9,6 @@ from __future__ import annotations
 import errno
 import json
 import os
-import resource
 import shutil
 import signal
 import subprocess
@@ -261,6 +260,8 @@ def test_real_hdf5_write_beyond_the_file_size_limit_is_one_line_not_a_segfault(d
     """A real write failure: the process's file size limit (``ulimit -f``) with SIGXFSZ ignored makes
     writes past it fail with EFBIG, which HDF5 treats like a full disk (before the fix: h5py tracebacks,
     then a segmentation fault on closing the file, exit 139)."""
+    import resource
+
     path = data.to_csv(tmp_path / "d.csv")
     limit = 150_000  # the data files are ~40 kB; the chain (100 steps ~ 230 kB) and posterior.nc are larger
 

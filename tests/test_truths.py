@@ -243,3 +243,17 @@ def test_default_floor_scales_with_the_noise_level():
     rms = math.sqrt(np.mean(z**2))
     for eps in (0.01, 0.05, 0.1):
         assert default_sigma0(z, eps) == pytest.approx(0.06 * eps * rms, rel=1e-12)
+
+
+def test_checks_fall_on_every_multiple_of_check_every():
+    """A check at every multiple of check_every (so a resumed run checks where an uninterrupted one does),
+    and at max_steps."""
+    from bayes_bw.diagnostics import StoppingRule
+
+    rule = StoppingRule(max_steps=450, check_every=100)
+    it, seen = 0, []
+    while it < rule.max_steps:
+        it = rule.next_check(it)
+        seen.append(it)
+    assert seen == [100, 200, 300, 400, 450]
+    assert [rule.next_check(i) for i in (0, 99, 100, 101, 399, 400)] == [100, 100, 200, 200, 400, 450]

@@ -98,6 +98,10 @@ def test_cli_says_it_resumed_and_prints_interrupted_once(data, tmp_path, capsys,
         capsys.readouterr()
         assert main(args + ["--max-steps", "200", "--seed", "0"]) == 0
     assert f"resumed the chain in {b} at step 100 (seed 0 of its first run)" in capsys.readouterr().out
+    from bayes_bw.report.context import _run as run_section
+
+    rows = {r["key"]: r["value"] for r in run_section(load_run(tmp_path / "run"))}
+    assert rows["resumed"].startswith("from step 100 ") and rows["seed"] == "0"
 
     import bayes_bw.sampler
 

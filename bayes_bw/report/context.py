@@ -343,6 +343,8 @@ def _run(run: RunRecord) -> list[dict]:
     return [
         _kv("model", f"{type(run.model).__name__} ({run.model.name}): {run.model.equations}"),
         _kv("seed", a.get("seed")),
+        _kv("resumed", f"from step {a['resumed_from']} of the chain in its HDF5 backend (the seed is its first run's)"
+            if isinstance(a.get("resumed_from"), int) else "no" if "resumed_from" in a else "not recorded"),
         _kv("start", a.get("start", "?")),
         _kv("moves", ", ".join(str(m) for m in moves) or "not recorded"),
         _kv("wall time", f"{num(a.get('wall_s'), 3)} s sampling" + (f" + {num(setup, 2)} s set-up"

@@ -743,7 +743,8 @@ examples:
   bayes-bw COMMAND --help                        # options and examples of one command
 
 exit status: 0 success, 1 a fit did not converge (estimate) or the report could not be written (fit),
-2 bad input (one line on stderr: "bayes-bw COMMAND: error: ..."), 130 interrupted,
+2 bad input or an output that cannot be written, e.g. a full disk (one line on stderr:
+"bayes-bw COMMAND: error: ..."; earlier files intact), 130 interrupted,
 141 the reader of the output went away (e.g. `| head`).
 """
 

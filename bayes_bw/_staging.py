@@ -60,6 +60,10 @@ def _check_folder(folder: Path, option: str, what: str) -> None:
         raise ValueError(f"{option}: cannot create {what} under {str(base)!r}: it is not a directory")
     if not os.access(base, os.W_OK | os.X_OK):
         raise PermissionError(f"{option}: cannot write {what}: {str(base)!r} is not writable")
+    try:  # the permission bits do not tell for root, ACLs, read-only mounts or /proc: try it
+        os.rmdir(tempfile.mkdtemp(prefix=".bayes_bw-probe-", dir=base))
+    except OSError as exc:
+        raise PermissionError(f"{option}: cannot write {what}: {str(base)!r}: {exc.strerror}") from None
 
 
 def check_output_file(path, option: str = "-o/--output") -> Path:

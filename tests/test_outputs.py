@@ -212,6 +212,16 @@ def test_unwritable_output_fails_before_sampling(data, tmp_path, capsys, monkeyp
     rc = main(["sample", str(path), "-o", str(locked / "run"), "--no-progress"])
     err = capsys.readouterr().err.splitlines()
     assert rc == 2 and len(err) == 1 and f"{str(locked)!r} is not writable" in err[0], err
+    # permission bits that say yes on a read-only file system: the probe directory cannot be made
+    monkeypatch.setattr(_staging.os, "access", real_access)
+
+    def read_only(*a, **k):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(_staging.tempfile, "mkdtemp", read_only)
+    rc = main(["sample", str(path), "-o", str(tmp_path / "ro" / "run"), "--no-progress"])
+    err = capsys.readouterr().err.splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].endswith(f"{str(tmp_path)!r}: Read-only file system"), err
 
 
 def test_full_disk_while_writing_the_run_is_one_line_and_keeps_the_old_run(data, old_run, tmp_path, capsys,

@@ -39,7 +39,8 @@ examples:
   bayes-bw COMMAND --help                        # options and examples of one command
 
 exit status: 0 success, 1 a fit did not converge (estimate), the report could not be written (fit) or a
-record failed (batch), 2 bad input (one line on stderr: "bayes-bw COMMAND: error: ..."), 130 interrupted,
+record failed (batch), 2 bad input or an output that cannot be written, e.g. a full disk (one line on stderr:
+"bayes-bw COMMAND: error: ..."; earlier files intact), 130 interrupted,
 141 the reader of the output went away (e.g. `| head`).
 """
 
@@ -155,8 +156,15 @@ def main(argv=None) -> int:
         except (OSError, ValueError):
             pass
         return EXIT_BROKEN_PIPE
+    except OSError as exc:  # a full disk, a read-only place: one line, nothing half-written
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"{_prog(args)}: error: {where}{_one_line(exc.strerror or exc)}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"{_prog(args)}: interrupted", file=sys.stderr)
+        backend = getattr(args, "backend", None)
+        hint = (f"; every completed step is in {backend}; run the same command again to resume"
+                if backend and getattr(args, "command", None) in ("sample", "fit") else "")
+        print(f"{_prog(args)}: interrupted{hint}", file=sys.stderr)
         return 130
 
 

@@ -67,10 +67,12 @@ def _parse_priors(items) -> dict[str, tuple[float, float]]:
 
 
 def _add_posterior_options(p):
-    p.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="directory for the results")
+    p.add_argument("-o", "--output", required=True, metavar="RUN_DIR",
+                   help="directory for the results, replaced all at once at the end (other files in it are kept)")
     p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
     p.add_argument("--seed", type=_SEED, default=0,
-                   help="seed of the start ball, the sampler and the predictive" + _SEED_HELP)
+                   help="seed of the start ball, the sampler and the predictive (a resumed chain keeps its own)"
+                   + _SEED_HELP)
     p.add_argument("--eps", type=_float_type(0.0, MAX_EPS, lo_open=True), default=None, metavar="FIXED",
                    help=f"fix the Eq. 15 noise level, in (0, {MAX_EPS:g}] (default: sample it, log-uniform prior)")
     p.add_argument("--max-steps", type=_int_type(1, MAX_STEPS), default=20000,
@@ -132,30 +134,30 @@ def _check_chain_size(args) -> None:
 
 
 def _posterior_run(args, data, start) -> int:
+    from .._staging import check_output_dir, check_output_file
     from ..sampler import sample
 
-    out = Path(args.output)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
+    out = check_output_dir(args.output)  # before sampling: a run never ends in an unwritable place
+    if args.backend:
+        backend = Path(args.backend)
+        check_output_file(backend.resolve() if backend.is_symlink() else backend, "--backend")
     priors = _parse_priors(args.prior)
     _check_chain_size(args)
-    try:
-        res = sample(data, args.model, priors=priors or None, constraints=None if args.no_constraints else "physical",
-                     eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
-                     backend=args.backend, progress=False if args.no_progress else None,
-                     posterior_predictive=args.predictive)
-    except KeyboardInterrupt:
-        if args.backend:
-            print(f"bayes-bw {args.command}: interrupted; every completed step is in {args.backend}; "
-                  "run the same command again to resume", file=sys.stderr)
-        raise
-    paths = res.save(out, plots=not args.no_plots, estimate=args.command == "fit")
+    res = sample(data, args.model, priors=priors or None, constraints=None if args.no_constraints else "physical",
+                 eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
+                 backend=args.backend, progress=False if args.no_progress else None,
+                 posterior_predictive=args.predictive)
+    report_rc = []
+    finish = (lambda staging: _fit_report(args, data, staging, out, report_rc)) if args.command == "fit" else None
+    paths = res.save(out, plots=not args.no_plots, estimate=args.command == "fit", finish=finish)
     summary = res.summary_dict()
     if args.json:
         print(dumps_json(summary))
-        return 0
+        return max(report_rc, default=0)
     print(f"bayes_bw {__version__} -- posterior of the {res.model.name} model, {data.n_samples} samples "
           f"({data.name or 'data'})")
+    if res.resumed:
+        print(f"  resumed the chain in {args.backend} at step {res.resumed_from} (seed {res.seed} of its first run)")
     print(f"  {res.message}")
     print(f"  {res.n_walkers} walkers x {res.n_steps} steps in {res.wall_s:.1f} s; burn-in {res.burn}, thin "
           f"{res.thin}, {summary['n_draws']} draws; acceptance {summary['acceptance']:.2f}")
@@ -166,7 +168,7 @@ def _posterior_run(args, data, start) -> int:
     print(f"  wrote {', '.join(sorted(p.name for p in paths.values()))} in {out}")
     if res.removed_stale:
         print(f"  removed {', '.join(res.removed_stale)} of an earlier run in {out}")
-    return 0
+    return max(report_rc, default=0)
 
 
 def _run_sample(args) -> int:
@@ -191,8 +193,7 @@ def _run_fit(args) -> int:
         state = "converged" if est.converged else f"did not converge ({est.message})"
         print(f"two-stage estimate {state}: " + ", ".join(f"{k}={v:.4g}" for k, v in est.params.items())
               + (f"; E_z = {100 * est.E_z:.2f} %" if np.isfinite(est.E_z) else ""))
-    rc = _posterior_run(args, data, start=est)
-    return _fit_report(args, data) or rc
+    return _posterior_run(args, data, start=est)
 
 
 def _add_report(sub):
@@ -207,7 +208,9 @@ def _add_report(sub):
         epilog=REPORT_EPILOG, formatter_class=_Formatter,
     )
     p.add_argument("run_dir", metavar="RUN_DIR", help="directory with posterior.nc (from `sample` or `fit`)")
-    p.add_argument("-o", "--output", metavar="FILE", help="report file (default: RUN_DIR/report.html)")
+    p.add_argument("-o", "--output", metavar="FILE",
+                   help="report file (default: RUN_DIR/report.html); a regular file or a new name: a symbolic "
+                   "link, FIFO or device is refused, not written through")
     p.add_argument("--data", metavar="DATA",
                    help="the record the run was sampled on (CSV or bundled dataset name), for its truth and "
                    "units; must hold the same t, x, z (default: the bundled dataset of the run's data name)")
@@ -221,8 +224,12 @@ def _run_report(args) -> int:
     data = _load_data(args.data) if args.data else None
     run = load_run(args.run_dir, data=data)
     out = Path(args.output) if args.output else None
-    if out is not None and out.is_dir():
+    if out is not None and out.is_dir() and not out.is_symlink():
         raise UsageError(f"-o/--output {str(out)!r} is a directory; give a file name such as report.html")
+    if out is not None:
+        from .._staging import check_output_file
+
+        check_output_file(out)
     path = write_report(run, out)
     checks = diagnose(run)
     stats = run.predictive_stats()
@@ -246,16 +253,17 @@ def _run_report(args) -> int:
     return 0
 
 
-def _fit_report(args, data) -> int:
-    """Write RUN_DIR/report.html after ``fit``; 1 (with a one-line warning) if that fails."""
-    from ..report import write_report
+def _fit_report(args, data, staging: Path, target: Path, rc: list) -> dict:
+    """Write report.html into the staging directory of ``fit``; on failure a one-line warning and exit status 1."""
+    from ..report import REPORT_FILE, load_run, write_report
 
     try:
-        path = write_report(args.output, data=data)
+        path = write_report(load_run(staging, data=data, shown_as=target), staging / REPORT_FILE)
     except Exception as exc:  # the posterior is saved: say so instead of a traceback
         print(f"bayes-bw fit: warning: report.html not written ({type(exc).__name__}: {_one_line(exc)}); "
               f"the run directory is complete, retry with `bayes-bw report {args.output}`", file=sys.stderr)
-        return 1
+        rc.append(1)
+        return {}
     if not args.json:
-        print(f"  report: {path}")
-    return 0
+        print(f"  report: {target / path.name}")
+    return {"report": path}

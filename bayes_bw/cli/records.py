@@ -104,6 +104,11 @@ def _run_simulate(args) -> int:
 
     model = get_model(args.model)
     params = model.params(_parse_params(args.params, model))
+    if args.output:  # before simulating: a FIFO, device or symlink is never replaced
+        from .._staging import check_output_file
+
+        check_output_file(args.output)
+        check_output_file(Path(args.output).with_suffix(".json"), "-o/--output (its JSON sidecar)")
     exc = _make_excitation(args)
     sim = model.simulate(params, exc)
     if not sim.finite:

@@ -259,6 +259,9 @@ def _run_sensitivity(args) -> int:
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o/--output: {str(out)!r} exists and is not a directory")
+    from .._staging import check_output_dir
+
+    check_output_dir(out)
     data = _load_data(args.data)
     t0 = time.perf_counter()
     res = initial_m_sensitivity(data, args.model, grid, m0_extra=() if args.no_extra else (0.9, 1.0),
@@ -323,6 +326,9 @@ def _run_compare(args) -> int:
         raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
     if len(set(args.models)) < 2:
         raise UsageError(f"--models: need at least two distinct models, got {' '.join(args.models)}")
+    from .._staging import check_output_dir
+
+    check_output_dir(out)
     data = _load_data(args.data)
     tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
     models = tuple(dict.fromkeys(args.models))

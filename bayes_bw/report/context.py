@@ -19,6 +19,7 @@ import numpy as np
 from .. import _arviz
 from .._format import NA, count, label, num, pc, pct, plain, short, size, val
 from ..diagnostics import MAX_RHAT, MIN_ESS
+from .details import build_details
 from .figures import data_figure, data_uri, draws_trace_figure, fit_figure, png_bytes
 from .run import N_PREDICTIVE, RunRecord
 
@@ -343,6 +344,8 @@ def _run(run: RunRecord) -> list[dict]:
     return [
         _kv("model", f"{type(run.model).__name__} ({run.model.name}): {run.model.equations}"),
         _kv("seed", a.get("seed")),
+        _kv("resumed", f"from step {a['resumed_from']} of the chain in its HDF5 backend (the seed is its first run's)"
+            if isinstance(a.get("resumed_from"), int) else "no" if "resumed_from" in a else "not recorded"),
         _kv("start", a.get("start", "?")),
         _kv("moves", ", ".join(str(m) for m in moves) or "not recorded"),
         _kv("wall time", f"{num(a.get('wall_s'), 3)} s sampling" + (f" + {num(setup, 2)} s set-up"
@@ -352,7 +355,7 @@ def _run(run: RunRecord) -> list[dict]:
         _kv("sampled with", f"bayes_bw {a.get('bayes_bw_version', '?')}, arviz {a.get('arviz_version', '?')}"
                             f" on {a.get('created_at', '?')}"),
         _kv("report made with", _versions()),
-        _kv("run directory", run.directory.resolve(), code=True),
+        _kv("run directory", (run.shown_as or run.directory).resolve(), code=True),
         _kv("files", ", ".join(f"{k} ({size(v)})" for k, v in run.files.items() if k != _REPORT_FILE)),
     ]
 
@@ -401,5 +404,6 @@ def build_context(run: RunRecord, diags) -> dict:
         "traces": _traces(run),
         "loop": _loop(run, stats),
         "truth": _truth(run),
+        "details": build_details(run, stats),
         "run": _run(run),
     }

@@ -9,7 +9,10 @@
   deferred to a step boundary (:class:`DeferredInterrupt`) and a backend is
   flushed on the way out.
 * :func:`kept_draws`: burn-in and thinning of the finished chain
-  (:func:`bayes_bw.diagnostics.kept_part`) and the draws in arviz's layout.
+  (:func:`bayes_bw.diagnostics.kept_part`) and the draws in arviz's layout;
+  :func:`in_parameters` maps them from the sampling coordinates the walkers
+  moved in to the paper's parameters (tau, burn-in and thinning stay those
+  of the sampling coordinates).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import numpy as np
 from .diagnostics import StoppingRule, arrival, integrated_time, kept_part, step_acceptance
 
 __all__ = ["default_moves", "moves_with_weights", "seeded_ensemble", "DeferredInterrupt", "progress_bar",
-           "RunLog", "run_until_rule", "KeptDraws", "kept_draws"]
+           "RunLog", "run_until_rule", "KeptDraws", "kept_draws", "in_parameters"]
 
 
 def default_moves():
@@ -187,3 +190,19 @@ def kept_draws(sampler: emcee.EnsembleSampler) -> KeptDraws:
     burn, tau, thin = kept_part(chain, tau_all, arrival(log_prob))
     return KeptDraws(chain=chain, log_prob=log_prob, tau_all=tau_all, tau=tau, burn=burn, thin=thin,
                      draws=np.transpose(chain[burn::thin], (1, 0, 2)), lp_draws=log_prob[burn::thin].T)
+
+
+def in_parameters(kept: KeptDraws, target) -> KeptDraws:
+    """``kept`` (in the sampling coordinates of ``target``, a ``SampledTarget``) in the paper's parameters.
+
+    The chain and the draws are mapped by ``target.from_sampling`` and the
+    log-probabilities become those of the paper's parameters (the
+    log-Jacobian subtracted); repeated rows stay equal, so acceptance counts
+    are unchanged.
+    """
+    def conv(a):
+        return target.from_sampling(a.reshape(-1, a.shape[-1])).reshape(a.shape)
+
+    return KeptDraws(chain=conv(kept.chain), log_prob=target.log_theta_density(kept.chain, kept.log_prob),
+                     tau_all=kept.tau_all, tau=kept.tau, burn=kept.burn, thin=kept.thin, draws=conv(kept.draws),
+                     lp_draws=target.log_theta_density(kept.draws, kept.lp_draws))

@@ -276,8 +276,12 @@ def _add_posterior_options(p):
     p.add_argument("--walkers", type=int, default=32, help="ensemble size (>= 2 x number of sampled coordinates)")
     p.add_argument("--prior", action="append", metavar="NAME=LOW:HIGH",
                    help="uniform prior bounds of one parameter (repeatable); default: the model's bounds")
-    p.add_argument("--no-constraints", action="store_true",
-                   help="drop the physical constraints alpha > 0, beta + gamma > 0")
+    p.add_argument("--constraint", default="bounded", choices=["bounded", "bouc-wen-stable", "none"],
+                   help="admissible parameter sets: 'bounded' (alpha > 0 and a finite simulated response over "
+                   "the record), 'bouc-wen-stable' (also beta + gamma > 0), 'none'")
+    p.add_argument("--no-constraints", action="store_true", help="the same as --constraint none")
+    p.add_argument("--coordinates", default="scale-free", choices=["scale-free", "log", "paper"],
+                   help="where the walkers move (results are always in the paper's parameters)")
     p.add_argument("--backend", metavar="FILE.h5",
                    help="save every step to this HDF5 file; rerunning the same command resumes the chain")
     p.add_argument("--predictive", action="store_true", help="store posterior-predictive draws in posterior.nc")
@@ -328,7 +332,8 @@ def _posterior_run(args, data, start) -> int:
         raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
     priors = _parse_priors(args.prior)
     try:
-        res = sample(data, args.model, priors=priors or None, constraints=None if args.no_constraints else "physical",
+        constraints = "none" if args.no_constraints else args.constraint
+        res = sample(data, args.model, priors=priors or None, constraints=constraints, coordinates=args.coordinates,
                      eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
                      backend=args.backend, progress=False if args.no_progress else None,
                      posterior_predictive=args.predictive)

@@ -476,6 +476,21 @@ def _stopping_check(run) -> Diagnostic:
                       f"The sampler stopped before its convergence rule was met: {msg}.")
 
 
+def _outside_why(run) -> str:
+    """Why the estimate was not a start: the violated constraint (named) or prior bound, and the remedy."""
+    note = str(run.attrs.get("start_note", "") or "")
+    if "constraint " in note:
+        active = run.attrs.get("constraints", "")
+        other = " (e.g. --constraint bounded)" if active == "bouc-wen-stable" else ""
+        return (f"{note[0].lower() + note[1:]}; choose another constraint set{other} if such values are "
+                "physically possible")
+    if note:
+        return f"{note[0].lower() + note[1:]}; widen that prior (--prior NAME=LOW:HIGH) if the estimate is " \
+               "physically plausible"
+    return ("the estimate lies outside the prior support (see the prior column of the summary); widen the "
+            "prior if the estimate is physically plausible")
+
+
 def _estimate_check(run) -> Diagnostic | None:
     est = run.estimate
     start = str(run.attrs.get("start", ""))
@@ -489,9 +504,8 @@ def _estimate_check(run) -> Diagnostic | None:
         return Diagnostic(
             "two-stage estimate", False, "converged; walkers started from the prior", "walkers start at it",
             f"The two-stage estimate converged ({est.get('message', '')}) but the walkers started from prior "
-            "draws: the estimate lies outside the prior support (see the prior column of the summary), so the "
-            "burn-in may be long and the posterior may sit against a bound. Check the traces, and widen the "
-            "prior if the estimate is physically plausible.")
+            f"draws: {_outside_why(run)}, so the burn-in may be long and the posterior may sit against a bound. "
+            "Check the traces.")
     if est.get("converged"):
         where = {"estimate": "in a ball around it", "point": "around a given point",
                  "walkers": "from given positions", "backend": "from a stored chain"}.get(start, start)

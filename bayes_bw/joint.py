@@ -33,12 +33,21 @@ import emcee
 import numpy as np
 
 from . import _arviz
-from ._run import KeptDraws, RunLog, default_moves, kept_draws, run_until_rule, seeded_ensemble
+from ._run import KeptDraws, RunLog, default_moves, in_parameters, kept_draws, run_until_rule, seeded_ensemble
 from ._validation import as_int
 from .data import relative_error_Ez
 from .diagnostics import StoppingRule, late_walkers
 from .exceptions import ConvergenceWarning
-from .likelihood import LogDensity, LogPosterior, as_dataset, default_sigma0
+from .likelihood import (
+    DEFAULT_CONSTRAINTS,
+    Coordinates,
+    LogDensity,
+    LogPosterior,
+    SampledTarget,
+    as_dataset,
+    default_coordinates,
+    default_sigma0,
+)
 from .models import get_model
 from .results import PosteriorDraws
 
@@ -229,11 +238,12 @@ def _label(data, i: int) -> str:
 
 
 def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] | None = None,
-                 priors: Mapping | None = None, constraints="physical", estimate_options: Mapping | None = None,
+                 priors: Mapping | None = None, constraints=DEFAULT_CONSTRAINTS,
+                 estimate_options: Mapping | None = None,
                  n_walkers: int | None = None, moves=None, seed: int | None = 0, max_steps: int = 20000,
                  check_every: int = 100, n_tau: float = 50.0, tau_rtol: float = 0.05,
                  max_rhat: float | None = 1.01, min_ess: float | None = 1000.0,
-                 log_likelihood: bool = True) -> JointPosteriorResult:
+                 log_likelihood: bool = True, coordinates="scale-free") -> JointPosteriorResult:
     """Sample the joint posterior of several records (shared theta, one eps each).
 
     Parameters
@@ -253,6 +263,9 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
         As in :func:`bayes_bw.sampler.sample` (same stopping rule).
     log_likelihood : bool
         Store the pointwise log-likelihood (records concatenated) for LOO.
+    coordinates : {"scale-free", "log", "paper"} or Coordinates
+        Where the walkers move, as in :func:`bayes_bw.sampler.sample` (the
+        scales are those of the first record; every ``eps_d`` in log).
 
     Returns
     -------
@@ -294,16 +307,27 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
                                           estimate_options=estimate_options)
     n_walkers = _check_n_walkers(n_walkers, jl.ndim)
     ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
+    target = SampledTarget(jl, _joint_coordinates(jl, coordinates))
     pos = _start_ball(jl, _start_centre(jl, ests), n_walkers, np.random.default_rng(ss_start))
-    sampler = seeded_ensemble(n_walkers, jl, default_moves() if moves is None else moves, ss_emcee)
+    sampler = seeded_ensemble(n_walkers, target, default_moves() if moves is None else moves, ss_emcee)
     setup_s = time.perf_counter() - t_start
-    log = run_until_rule(sampler, emcee.State(pos), rule)
+    log = run_until_rule(sampler, emcee.State(target.to_sampling(pos)), rule)
     kept = kept_draws(sampler)
     message = rule.message(log.done, kept.n_steps, kept.tau_all, late_walkers(kept.log_prob))
+    kept = in_parameters(kept, target)
     if not log.done:
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
     return _joint_result(jl, data, ests, kept, log, message=message, seed=seed, setup_s=setup_s,
-                         log_likelihood=log_likelihood)
+                         log_likelihood=log_likelihood, coordinates=target.coordinates)
+
+
+def _joint_coordinates(jl: JointLogPosterior, coordinates) -> Coordinates:
+    """The sampling coordinates of the joint posterior (the first record's scales)."""
+    if isinstance(coordinates, Coordinates):
+        return coordinates
+    if not isinstance(coordinates, str):
+        raise TypeError(f"coordinates must be a name or a Coordinates, got {type(coordinates).__name__}")
+    return default_coordinates(jl.prior, jl.components[0].data_scale, kind=coordinates, names=jl.names)
 
 
 def _records(datasets, labels) -> tuple[list, list]:
@@ -384,7 +408,7 @@ def _start_ball(jl: JointLogPosterior, centre: np.ndarray, n_walkers: int, rng: 
 
 
 def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws, log: RunLog, *, message: str,
-                  seed, setup_s: float, log_likelihood: bool) -> JointPosteriorResult:
+                  seed, setup_s: float, log_likelihood: bool, coordinates: Coordinates) -> JointPosteriorResult:
     """The InferenceData (records concatenated) and the result."""
     n_walkers = kept.chain.shape[1]
     edges = np.r_[0, np.cumsum([c.n_samples for c in jl.components])]
@@ -395,7 +419,8 @@ def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws
     attrs = {"model": jl.model.name, "names": list(jl.names), "records": list(jl.labels), "burn": kept.burn,
              "thin": kept.thin, "n_steps": kept.n_steps, "n_walkers": n_walkers, "converged": log.done,
              "message": message, "seed": seed, "wall_s": log.wall_s, "setup_s": setup_s,
-             "likelihood": jl.components[0].name}
+             "likelihood": jl.components[0].name, "coordinates": coordinates.to_dict(),
+             "sampling_names": list(coordinates.names)}
     idata = _arviz.build_inference_data(
         names=jl.names, draws=kept.draws, log_prob=kept.lp_draws, acceptance=np.full(kept.lp_draws.shape, np.nan),
         z_obs=np.concatenate([c.z for c in jl.components]), t=np.concatenate([d.t for d in data]),

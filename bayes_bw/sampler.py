@@ -78,7 +78,16 @@ from ._backend import open_backend as _open_backend  # noqa: F401
 from ._backend import problem_fingerprint as _problem_fingerprint  # noqa: F401
 from ._backend import stored_problem as _stored_problem  # noqa: F401
 from ._run import DeferredInterrupt as _DeferredInterrupt  # noqa: F401
-from ._run import KeptDraws, RunLog, default_moves, kept_draws, moves_with_weights, run_until_rule, seeded_ensemble
+from ._run import (
+    KeptDraws,
+    RunLog,
+    default_moves,
+    in_parameters,
+    kept_draws,
+    moves_with_weights,
+    run_until_rule,
+    seeded_ensemble,
+)
 from ._run import moves_with_weights as _moves_with_weights  # noqa: F401
 from ._run import progress_bar as _progress_bar  # noqa: F401
 from ._validation import as_float, as_int
@@ -93,7 +102,15 @@ from .diagnostics import late_walkers as _late_walkers  # noqa: F401
 from .diagnostics import step_acceptance as _step_acceptance  # noqa: F401
 from .exceptions import ConvergenceWarning
 from .excitation import Excitation
-from .likelihood import LogPosterior, as_dataset, default_sigma0
+from .likelihood import (
+    DEFAULT_CONSTRAINTS,
+    Coordinates,
+    LogPosterior,
+    SampledTarget,
+    as_dataset,
+    default_coordinates,
+    default_sigma0,
+)
 from .models import HysteresisModel, Parameters, get_model
 from .results import HDI_PROB, RUN_FILES, PosteriorResult, _json_default, _write_text  # noqa: F401
 
@@ -210,9 +227,10 @@ def _start_centre(lp: LogPosterior, start) -> tuple[_Centre | None, str]:
     if centre.size == ndim and sample_eps:
         eps0 = float(centre[k])
         centre = centre[:k]
-    if not lp.prior.in_support(np.r_[centre, [eps0 if eps0 is not None else 0.5 * (lo[-1] + hi[-1])]
-                                     if sample_eps else []])[0]:
-        return None, "the starting point lies outside the prior support"
+    point = np.r_[centre, [eps0 if eps0 is not None else 0.5 * (lo[-1] + hi[-1])] if sample_eps else []]
+    if not lp.prior.in_support(point)[0]:
+        why = "; ".join(lp.prior.violations(point)) or "outside the prior support"
+        return None, f"the starting point ({source}) violates {why}"
     return _Centre(centre, eps0, cov, source), ""
 
 
@@ -363,22 +381,23 @@ class _Start:
 
     lp: LogPosterior
     backend: Any
-    positions: np.ndarray | None  # None: continue the backend's chain
+    positions: np.ndarray | None  # None: continue the backend's chain (in the paper's parameters)
     source: str
     estimate: Any = None
     resumed: bool = False
+    note: str = ""  # why the walkers started from the prior (the violated bound or constraint), if they did
 
 
-def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_floor: bool) -> _Start:
+def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_floor: bool, coordinates) -> _Start:
     """Continue the chain stored in ``backend`` (with the floor it was run with, unless one is given)."""
     if default_floor:
         lp = lp.with_sigma0(float(stored.get("sigma0", lp.sigma0)))
-    be, _ = open_backend(backend, lp, n_walkers)
+    be, _ = open_backend(backend, SampledTarget(lp, _coordinates_of(lp, coordinates)), n_walkers)
     return _Start(lp=lp, backend=be, positions=None, source="backend", resumed=True)
 
 
 def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_floor: bool, backend,
-           n_walkers: int, seed_seq) -> _Start:
+           n_walkers: int, seed_seq, coordinates) -> _Start:
     """A new chain: the two-stage estimate (default start), the default floor, the start ball, the backend."""
     from .estimate import estimate
 
@@ -403,25 +422,40 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
             eps_ref = _eps_reference(lp, start)
         if eps_ref is not None:
             lp = lp.with_sigma0(default_sigma0(lp.z, eps_ref))
-    be = open_backend(backend, lp, n_walkers)[0] if backend is not None else None
+    target = SampledTarget(lp, _coordinates_of(lp, coordinates))
+    be = open_backend(backend, target, n_walkers)[0] if backend is not None else None
     p0, source = initial_positions(lp, start, n_walkers, np.random.default_rng(seed_seq))
     if be is not None:
-        record_start(be, p0, source)
-    return _Start(lp=lp, backend=be, positions=p0, source=source, estimate=est)
+        record_start(be, target.to_sampling(p0), source)
+    note = _start_centre(lp, start)[1] if source == "prior" and not isinstance(start, (str, np.ndarray)) else ""
+    return _Start(lp=lp, backend=be, positions=p0, source=source, estimate=est, note=note)
 
 
-def _initial_state(sampler, start: _Start):
-    """``(emcee state, start positions, source)``; a resumed chain's come from the backend."""
+def _coordinates_of(lp: LogPosterior, coordinates) -> Coordinates:
+    """The sampling coordinates of ``lp``: a name of :data:`~bayes_bw.likelihood.COORDINATE_CHOICES` or given."""
+    if isinstance(coordinates, Coordinates):
+        if tuple(coordinates.params) != tuple(lp.names):
+            raise ValueError(f"coordinates are for {coordinates.params}, the sampled coordinates are {lp.names}")
+        return coordinates
+    if not isinstance(coordinates, str):
+        raise TypeError(f"coordinates must be a name or a Coordinates, got {type(coordinates).__name__}")
+    return default_coordinates(lp.prior, lp.data_scale, kind=coordinates)
+
+
+def _initial_state(sampler, start: _Start, target: SampledTarget):
+    """``(emcee state, start positions in sampling coordinates, source)``; a resumed chain's come from the backend."""
     import emcee
 
     if start.resumed:
         positions, source = read_start(start.backend)
         return sampler.get_last_sample(), positions, source
-    return emcee.State(start.positions), start.positions, start.source
+    u0 = target.to_sampling(start.positions)
+    return emcee.State(u0), u0, start.source
 
 
 def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, converged: bool, message: str,
-               log: RunLog, setup_s: float, source: str, seed, moves, hdi_prob: float) -> dict:
+               log: RunLog, setup_s: float, source: str, seed, moves, hdi_prob: float,
+               coordinates: Coordinates, note: str = "") -> dict:
     """The posterior group's attributes: what was run, how, and how it ended."""
     from ._version import __version__
 
@@ -429,6 +463,8 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "bayes_bw_version": __version__,
         "model": lp.model.name,
         "names": list(lp.names),
+        "sampling_names": list(coordinates.names),
+        "coordinates": coordinates.to_dict(),
         "tau": kept.tau,
         "burn": kept.burn,
         "thin": kept.thin,
@@ -446,6 +482,8 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "input_model": lp.excitation.info,
         "likelihood": lp.describe(),
         "start": source,
+        "start_note": note,
+        "constraints": lp.prior.constraint_label,
         "seed": seed,
         "moves": [f"{type(m).__name__}:{w:g}" for m, w in moves_with_weights(moves)],
         "hdi_prob": hdi_prob,
@@ -481,14 +519,14 @@ def _build_result(lp: LogPosterior, data: Dataset, start: _Start, sampler, kept:
 # --------------------------------------------------------------------------
 # sample
 # --------------------------------------------------------------------------
-def sample(data, model="present", *, priors: Mapping | None = None, constraints="physical",
+def sample(data, model="present", *, priors: Mapping | None = None, constraints=DEFAULT_CONSTRAINTS,
            eps: float | None = None, sigma0: float | None = None, excitation: Excitation | None = None,
            z0: float = 0.0, start=None, estimate_options: Mapping | None = None, n_walkers: int = 32,
            moves=None, seed: int | None = 0, max_steps: int = 20000, check_every: int = 100,
            n_tau: float = 50.0, tau_rtol: float = 0.05, max_rhat: float | None = 1.01,
            min_ess: float | None = 1000.0, backend=None, progress: bool | None = None,
            log_likelihood: bool = True, posterior_predictive: bool = False,
-           hdi_prob: float = HDI_PROB) -> PosteriorResult:
+           hdi_prob: float = HDI_PROB, coordinates="scale-free", prior_scale="data") -> PosteriorResult:
     """Sample the posterior of the model parameters and the noise level.
 
     Parameters
@@ -499,8 +537,11 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     priors : mapping, optional
         ``name -> (low, high)`` overrides of the uniform priors on
         ``model.default_bounds`` (see :class:`~bayes_bw.likelihood.Prior`).
-    constraints : "physical", sequence or None
-        Physical constraints (default ``alpha > 0``, ``beta + gamma > 0``).
+    constraints : str, sequence or None
+        Physical constraints (:data:`~bayes_bw.likelihood.CONSTRAINT_SETS`):
+        ``"bounded"`` (default: ``alpha > 0``, and any parameter set whose
+        simulated response stays finite), ``"bouc-wen-stable"`` (also
+        ``beta + gamma > 0``), ``"none"``, or names and callables.
     eps : float, optional
         Fix the Eq. 15 noise level instead of sampling it (> 0).
     sigma0 : float, optional
@@ -556,6 +597,17 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         Store posterior-predictive draws of z (one per kept draw).
     hdi_prob : float
         Credible mass of the summary intervals stored in the attributes.
+    coordinates : {"scale-free", "log", "paper"} or Coordinates
+        Where the walkers move (:mod:`bayes_bw.likelihood.coordinates`;
+        default ``"scale-free"``: log of the damping force at the rms
+        velocity, log alpha and beta, gamma made dimensionless, log eps). The
+        prior stays that of the paper's parameters (the exact log-Jacobian is
+        added) and every result is in the paper's parameters; the HDF5
+        backend stores the sampling coordinates, and a chain is resumed only
+        in the same coordinates.
+    prior_scale : "data", DataScale or None
+        Scales the default priors follow (:class:`~bayes_bw.likelihood.Prior`):
+        the record's (default), or None for the default box as it is.
 
     Returns
     -------
@@ -598,29 +650,33 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         n_walkers, hdi_prob, seed, max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
         max_rhat=max_rhat, min_ess=min_ess)
     lp = _build_log_posterior(data, model, n_walkers, priors=priors, constraints=constraints, eps=eps,
-                              sigma0=sigma0, excitation=excitation, z0=z0)
+                              sigma0=sigma0, excitation=excitation, z0=z0, prior_scale=prior_scale)
+    _coordinates_of(lp, coordinates)  # a bad choice fails before the estimate
     moves = default_moves() if moves is None else moves
     ss_start, ss_emcee, ss_pred = np.random.SeedSequence(seed).spawn(3)
     default_floor = sigma0 is None and eps is None
     stored = stored_problem(backend) if backend is not None else None
     if stored is not None:
-        begun = _resume(lp, backend, stored, n_walkers, default_floor)
+        begun = _resume(lp, backend, stored, n_walkers, default_floor, coordinates)
     else:
         begun = _begin(lp, data, start, estimate_options=estimate_options, default_floor=default_floor,
-                       backend=backend, n_walkers=n_walkers, seed_seq=ss_start)
+                       backend=backend, n_walkers=n_walkers, seed_seq=ss_start, coordinates=coordinates)
     lp = begun.lp
-    sampler = seeded_ensemble(n_walkers, lp, moves, ss_emcee, backend=begun.backend)
-    state, start_pos, source = _initial_state(sampler, begun)
+    target = SampledTarget(lp, _coordinates_of(lp, coordinates))
+    sampler = seeded_ensemble(n_walkers, target, moves, ss_emcee, backend=begun.backend)
+    state, start_u, source = _initial_state(sampler, begun, target)
     done, tau_prev = rule.state_at(sampler.get_chain(), sampler.get_log_prob()) if begun.resumed else (False, None)
     setup_s = time.perf_counter() - t_setup
     log = run_until_rule(sampler, state, rule, done=done, tau_prev=tau_prev, progress=progress,
                          backend=begun.backend)
     kept = kept_draws(sampler)
     message = rule.message(log.done, kept.n_steps, kept.tau_all, late_walkers(kept.log_prob))
+    kept, start_pos = in_parameters(kept, target), target.from_sampling(start_u)
     if not log.done:
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
     attrs = _run_attrs(lp, data, kept, sampler, converged=log.done, message=message, log=log, setup_s=setup_s,
-                       source=source, seed=seed, moves=moves, hdi_prob=hdi_prob)
+                       source=source, seed=seed, moves=moves, hdi_prob=hdi_prob, coordinates=target.coordinates,
+                       note=begun.note)
     return _build_result(lp, data, begun, sampler, kept, log, start_pos=start_pos, source=source, message=message,
                          seed=seed, pred_seq=ss_pred, log_likelihood=log_likelihood,
                          posterior_predictive=posterior_predictive, attrs=attrs)

@@ -39,7 +39,7 @@ def test_bounded_prior_is_a_normalised_density(kind):
 
 
 def test_prior_names_overrides_and_support():
-    prior = Prior("present", priors={"n": (1, 6)})
+    prior = Prior("present", priors={"n": (1, 6)}, constraints="bouc-wen-stable")
     assert prior.names == ("c", "m", "alpha", "beta", "gamma", "n", "eps")
     assert prior.bounds["n"].low == 1.0 and prior.bounds["n"].high == 6.0
     assert prior.bounds["eps"].kind == "loguniform"
@@ -50,8 +50,9 @@ def test_prior_names_overrides_and_support():
     bad_constraint[3], bad_constraint[4] = 0.1, -0.3  # beta + gamma < 0
     lp = prior(np.array([inside, outside_n, bad_constraint]))
     assert np.isfinite(lp[0]) and lp[1] == -np.inf and lp[2] == -np.inf
-    # with no constraints the last point is allowed
+    # with no constraints, or the default "bounded" set (alpha > 0 only), the last point is allowed
     assert np.isfinite(Prior("present", constraints=None)(bad_constraint[None])[0])
+    assert np.isfinite(Prior("present", priors={"n": (1, 6)})(bad_constraint[None])[0])
     # a fixed eps removes the coordinate
     assert Prior("present", eps=0.05).names == ("c", "m", "alpha", "beta", "gamma", "n")
 
@@ -64,7 +65,7 @@ def test_prior_density_value():
 
 
 def test_prior_draws_respect_constraints():
-    prior = Prior("present")
+    prior = Prior("present", constraints="bouc-wen-stable")
     draws = prior.sample(np.random.default_rng(1), 500)
     assert draws.shape == (500, 7)
     assert np.all(draws[:, 3] + draws[:, 4] > 0)
@@ -93,8 +94,11 @@ def test_physical_constraints_exist_for_every_model():
     from bayes_bw.likelihood import CONSTRAINTS
 
     assert "beta+gamma>0" in CONSTRAINTS
-    # every model has alpha, beta and gamma: "physical" never refers to a missing one
-    assert Prior("bw").constraints == ("alpha>0", "beta+gamma>0")
+    # every model has alpha, beta and gamma: the named sets never refer to a missing one
+    assert Prior("bw", constraints="bouc-wen-stable").constraints == ("alpha>0", "beta+gamma>0")
+    assert Prior("bw", constraints="physical").constraints == ("alpha>0", "beta+gamma>0")  # the older name
+    assert Prior("bw").constraints == ("alpha>0",)  # default "bounded"
+    assert Prior("bw", constraints="none").constraints == ()
 
 
 # -- log-posterior ------------------------------------------------------------
@@ -103,13 +107,18 @@ def _naive_log_posterior(lp, row):
     model = GeneralizedBoucWen()
     theta = dict(zip(model.param_names, row[:6]))
     eps = row[6]
+    # the default box of the model in the record's units: alpha in z/x, c in z/x^m, beta and gamma in 1/(x z^(n-1))
+    xs, zs = np.sqrt(np.mean(lp.excitation.x**2)), np.sqrt(np.mean(lp.z**2))
+    unit = {"alpha": zs / xs, "c": zs / xs ** theta["m"], "beta": 1 / (xs * zs ** (theta["n"] - 1)),
+            "gamma": 1 / (xs * zs ** (theta["n"] - 1))}
     prior = 0.0
     for name, val in zip(lp.names, row):
         b = lp.prior.bounds[name]
-        if not b.low <= val <= b.high:
+        lo, hi = b.low * unit.get(name, 1.0), b.high * unit.get(name, 1.0)
+        if not lo <= val <= hi:
             return -np.inf
-        prior += -np.log(val) - np.log(np.log(b.high / b.low)) if b.kind == "loguniform" else -np.log(b.high - b.low)
-    if theta["alpha"] <= 0 or theta["beta"] + theta["gamma"] <= 0:
+        prior += -np.log(val) - np.log(np.log(hi / lo)) if b.kind == "loguniform" else -np.log(hi - lo)
+    if theta["alpha"] <= 0:  # the default constraints, "bounded"
         return -np.inf
     z = model.simulate(theta, lp.excitation).z
     total = prior

@@ -14,7 +14,7 @@ from scipy import stats
 from bayes_bw import CANONICAL_TRUTH, GeneralizedBoucWen, _arviz, harmonic, read_csv, synthetic
 from bayes_bw.cli import main
 from bayes_bw.exceptions import ConvergenceWarning
-from bayes_bw.likelihood import LogPosterior
+from bayes_bw.likelihood import LogPosterior, default_coordinates
 from bayes_bw.sampler import initial_positions, sample
 
 NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
@@ -160,7 +160,10 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(data, tmp_path, monkey
     stored = emcee.backends.HDFBackend(str(h5), name="bayes_bw", read_only=True)
     # interrupted between the checks at steps 100 and 200, the completed steps kept
     assert 100 < stored.iteration < 200
-    np.testing.assert_array_equal(stored.get_chain(), ref.chain[: stored.iteration])
+    # the backend stores the sampling coordinates; in the paper's parameters they are the reference chain
+    co = default_coordinates(ref.log_posterior.prior, ref.log_posterior.data_scale)
+    u = stored.get_chain()
+    np.testing.assert_array_equal(co.from_sampling(u.reshape(-1, 7)).reshape(u.shape), ref.chain[: stored.iteration])
     res = short_run(data, backend=h5, **kw)
     assert res.resumed and res.chain.shape == ref.chain.shape
     np.testing.assert_array_equal(res.chain, ref.chain)  # nothing lost, nothing repeated

@@ -7,12 +7,26 @@
   :class:`BoundedPrior`, :data:`CONSTRAINTS`);
 * :mod:`~bayes_bw.likelihood.noise`: the noise models (Eq. 15 with a variance
   floor, :class:`Eq15Noise`) and the default floor :func:`default_sigma0`;
+* :mod:`~bayes_bw.likelihood.coordinates`: the sampling coordinates
+  (:class:`Coordinates`, :func:`default_coordinates`) and the log-posterior in
+  them with the exact log-Jacobian (:class:`SampledTarget`);
 * :mod:`~bayes_bw.likelihood.conditional`: the likelihood conditioned on the
   input model built from the measured x (:class:`LogPosterior`).
 """
 
-from .base import CONSTRAINTS, BoundedPrior, Likelihood, LogDensity, Prior, as_dataset
+from .base import (
+    CONSTRAINT_SETS,
+    CONSTRAINTS,
+    DEFAULT_CONSTRAINTS,
+    PRIOR_UNITS,
+    BoundedPrior,
+    Likelihood,
+    LogDensity,
+    Prior,
+    as_dataset,
+)
 from .conditional import LogPosterior
+from .coordinates import COORDINATE_CHOICES, Coordinates, DataScale, SampledTarget, Transform, default_coordinates
 from .noise import DEFAULT_EPS_BOUNDS, SIGMA0_NOISE_REL, SIGMA0_REL, Eq15Noise, default_sigma0
 
 __all__ = [
@@ -23,6 +37,15 @@ __all__ = [
     "LogDensity",
     "Eq15Noise",
     "CONSTRAINTS",
+    "CONSTRAINT_SETS",
+    "DEFAULT_CONSTRAINTS",
+    "PRIOR_UNITS",
+    "COORDINATE_CHOICES",
+    "Coordinates",
+    "DataScale",
+    "SampledTarget",
+    "Transform",
+    "default_coordinates",
     "DEFAULT_EPS_BOUNDS",
     "SIGMA0_REL",
     "SIGMA0_NOISE_REL",

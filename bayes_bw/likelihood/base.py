@@ -40,7 +40,8 @@ from ..data import Dataset, read_csv
 from ..models import get_model
 from .noise import DEFAULT_EPS_BOUNDS
 
-__all__ = ["BoundedPrior", "Prior", "CONSTRAINTS", "LogDensity", "Likelihood", "as_dataset"]
+__all__ = ["BoundedPrior", "Prior", "CONSTRAINTS", "CONSTRAINT_SETS", "DEFAULT_CONSTRAINTS", "PRIOR_UNITS",
+           "LogDensity", "Likelihood", "as_dataset"]
 
 
 # --------------------------------------------------------------------------
@@ -115,6 +116,35 @@ CONSTRAINTS: dict[str, tuple[Callable, tuple[str, ...]]] = {
     "beta+gamma>0": (_beta_plus_gamma_positive, ("beta", "gamma")),
 }
 
+#: Named sets of constraints (``constraints=`` of :class:`Prior`, ``--constraint`` on the command line):
+#:
+#: * ``"bounded"`` (default): ``alpha > 0`` only; every parameter set whose simulated
+#:   response stays finite over the record is admitted (a blow-up gives the
+#:   likelihood ``-inf``), e.g. the softening Noel--Schoukens set with
+#:   beta + gamma < 0, n = 1;
+#: * ``"bouc-wen-stable"``: also ``beta + gamma > 0`` (the loop is bounded on
+#:   loading for any displacement); ``"physical"`` is an older name of it;
+#: * ``"none"``: no constraint.
+CONSTRAINT_SETS: dict[str, tuple[str, ...]] = {
+    "bounded": ("alpha>0",),
+    "bouc-wen-stable": ("alpha>0", "beta+gamma>0"),
+    "physical": ("alpha>0", "beta+gamma>0"),
+    "none": (),
+}
+DEFAULT_CONSTRAINTS = "bounded"
+
+#: Units of the default prior of each parameter, for records in other units:
+#: ``log f = a * log z_rms + b * log x_rms``, with ``b`` growing by ``slope`` per
+#: unit of ``partner`` (time stays in seconds). The default box applies to
+#: ``theta / f``: alpha in z/x, c in z s^m / x^m, beta and gamma in 1/(x z^(n-1)).
+PRIOR_UNITS: dict[str, tuple[float, float, str | None, float, float]] = {
+    # name: (a, b, partner, a per partner unit, b per partner unit)
+    "alpha": (1.0, -1.0, None, 0.0, 0.0),
+    "c": (1.0, 0.0, "m", 0.0, -1.0),
+    "beta": (1.0, -1.0, "n", -1.0, 0.0),
+    "gamma": (1.0, -1.0, "n", -1.0, 0.0),
+}
+
 
 def _as_prior(name: str, spec) -> BoundedPrior:
     if isinstance(spec, BoundedPrior):
@@ -135,16 +165,24 @@ class Prior:
     model : HysteresisModel or str
     priors : mapping, optional
         ``name -> (low, high)`` (uniform), ``(low, high, "loguniform")`` or a
-        :class:`BoundedPrior`, overriding the uniform prior on
-        ``model.default_bounds`` for those parameters; ``"eps"`` overrides the
+        :class:`BoundedPrior`, overriding the default prior of those
+        parameters (in the record's units, as given); ``"eps"`` overrides the
         log-uniform prior of the noise level.
-    constraints : "physical", sequence or None
-        ``"physical"`` (default): ``alpha > 0`` and ``beta + gamma > 0``; a
+    constraints : str, sequence or None
+        A name of :data:`CONSTRAINT_SETS` (default ``"bounded"``: ``alpha > 0``;
+        ``"bouc-wen-stable"``: also ``beta + gamma > 0``; ``"none"``), or a
         sequence of names from :data:`CONSTRAINTS` and/or picklable callables
         taking a dict ``name -> array`` and returning a boolean array; None or
         ``()`` for none.
     eps : float, optional
         Fixed noise level of Eq. 15 (> 0). Default: eps is sampled.
+    scale : DataScale, optional
+        The record's scales. With it, the default prior of alpha, c, beta and
+        gamma follows the record's units (:data:`PRIOR_UNITS`): the box
+        ``model.default_bounds`` applies to ``theta / f``, e.g. alpha to
+        ``alpha x_rms / z_rms`` -- uniform in ``theta`` given the exponents, with
+        bounds that depend on m (for c) and n (for beta, gamma). Without it
+        (or with all scales 1) the box applies to theta itself.
 
     Attributes
     ----------
@@ -152,7 +190,10 @@ class Prior:
         The sampled coordinates: the model's parameters, then ``"eps"`` if sampled.
     param_names : tuple of str
     bounds : dict
-        ``name -> BoundedPrior`` for every sampled coordinate.
+        ``name -> BoundedPrior`` for every sampled coordinate (of ``theta / f``
+        for the parameters in :attr:`scaled`).
+    scaled : dict
+        ``name -> (const, slope, partner)``: ``log f = const + slope * partner``.
 
     Examples
     --------
@@ -161,8 +202,8 @@ class Prior:
     ('c', 'm', 'alpha', 'beta', 'gamma', 'n', 'eps')
     """
 
-    def __init__(self, model="present", priors: Mapping | None = None, constraints="physical",
-                 eps: float | None = None):
+    def __init__(self, model="present", priors: Mapping | None = None, constraints=DEFAULT_CONSTRAINTS,
+                 eps: float | None = None, scale=None):
         self.model = get_model(model)
         self.param_names = tuple(self.model.param_names)
         if priors is None:
@@ -195,23 +236,70 @@ class Prior:
                                  f"{bounds['eps'].high!r})")
         self.bounds = bounds
         self.names = tuple(bounds)
+        self.scale = scale
+        self.scaled = self._scaled(scale, set(priors))
         self.constraints = self._check_constraints(constraints)
+        self._idx = {n: i for i, n in enumerate(self.names)}
         self._lo = np.array([b.low for b in bounds.values()])
         self._hi = np.array([b.high for b in bounds.values()])
+        self._outer()
+
+    def _scaled(self, scale, given: set) -> dict:
+        """``name -> (const, slope, partner)`` of the default priors that follow the record's units."""
+        if scale is None:
+            return {}
+        lx, lz = math.log(scale.x), math.log(scale.z)
+        out = {}
+        for name, (a, b, partner, da, db) in PRIOR_UNITS.items():
+            if name not in self.param_names or name in given:
+                continue
+            part = partner if partner in self.param_names else None
+            const, slope = a * lz + b * lx, (da * lz + db * lx) if part else 0.0
+            if const != 0.0 or slope != 0.0:
+                out[name] = (const, slope, part)
+        return out
+
+    def _outer(self):
+        """The outer box of the support (bounds of theta over the partners' ranges): :attr:`low`, :attr:`high`."""
+        self._olo, self._ohi = self._lo.copy(), self._hi.copy()
+        for name, (const, slope, partner) in self.scaled.items():
+            i = self._idx[name]
+            pb = self.bounds[partner] if partner else None
+            fs = [math.exp(const + slope * v) for v in ((pb.low, pb.high) if pb else (0.0,))]
+            cands = [self._lo[i] * f for f in fs] + [self._hi[i] * f for f in fs]
+            self._olo[i], self._ohi[i] = min(cands), max(cands)
+
+    def _log_f(self, coords: np.ndarray) -> np.ndarray:
+        """``log f`` of every column (0 for the unscaled ones), shape (W, ndim)."""
+        out = np.zeros(coords.shape)
+        for name, (const, slope, partner) in self.scaled.items():
+            out[:, self._idx[name]] = const + (slope * coords[:, self._idx[partner]] if partner else 0.0)
+        return out
+
+    def reduced(self, coords) -> np.ndarray:
+        """``theta / f``: the values the boxes of :attr:`bounds` apply to, shape (W, ndim)."""
+        coords = np.atleast_2d(np.asarray(coords, dtype=float))
+        if not self.scaled:
+            return coords
+        with np.errstate(over="ignore", invalid="ignore"):
+            return coords * np.exp(-self._log_f(coords))
 
     def _check_constraints(self, constraints) -> tuple:
         if constraints is None:
             return ()
         if isinstance(constraints, str):
-            if constraints == "physical":
-                return tuple(k for k, (_, need) in CONSTRAINTS.items() if set(need) <= set(self.param_names))
+            if constraints in CONSTRAINT_SETS:
+                return tuple(k for k in CONSTRAINT_SETS[constraints] if set(CONSTRAINTS[k][1]) <= set(self.param_names))
+            if constraints not in CONSTRAINTS:
+                raise ValueError(f"unknown constraint {constraints!r}; expected one of {', '.join(CONSTRAINT_SETS)}, "
+                                 f"{', '.join(CONSTRAINTS)}, or a sequence of these and callables")
             constraints = (constraints,)
         out = []
         for c in constraints:
             if isinstance(c, str):
                 if c not in CONSTRAINTS:
-                    raise ValueError(f"unknown constraint {c!r}; expected 'physical', one of "
-                                     f"{', '.join(CONSTRAINTS)}, or a callable")
+                    raise ValueError(f"unknown constraint {c!r}; expected one of {', '.join(CONSTRAINTS)} "
+                                     f"(or a set: {', '.join(CONSTRAINT_SETS)}), or a callable")
                 need = CONSTRAINTS[c][1]
                 if not set(need) <= set(self.param_names):
                     raise ValueError(f"constraint {c!r} needs parameters {need} that model "
@@ -227,37 +315,79 @@ class Prior:
 
     @property
     def low(self) -> np.ndarray:
-        return self._lo.copy()
+        """Lower bounds of the support's outer box (of theta; the same as the bounds unless :attr:`scaled`)."""
+        return self._olo.copy()
 
     @property
     def high(self) -> np.ndarray:
-        return self._hi.copy()
+        """Upper bounds of the support's outer box."""
+        return self._ohi.copy()
+
+    def _constraint_columns(self, coords) -> dict:
+        return {name: coords[:, i] for i, name in enumerate(self.names)}
 
     def satisfies_constraints(self, coords) -> np.ndarray:
         """Boolean array, shape (W,): every constraint holds."""
         coords = np.atleast_2d(coords)
-        cols = {name: coords[:, i] for i, name in enumerate(self.names)}
+        cols = self._constraint_columns(coords)
         ok = np.ones(coords.shape[0], dtype=bool)
         for c in self.constraints:
             fn = CONSTRAINTS[c][0] if isinstance(c, str) else c
             ok &= np.asarray(fn(cols), dtype=bool)
         return ok
 
+    def violations(self, point) -> list[str]:
+        """What a single point violates: ``"c outside [0, 0.3]"``, ``"constraint beta+gamma>0"``, ..."""
+        row = np.atleast_2d(np.asarray(point, dtype=float))[:1]
+        out = []
+        red = self.reduced(row)[0]
+        for i, (name, bp) in enumerate(self.bounds.items()):
+            if not (np.isfinite(red[i]) and bp.low <= red[i] <= bp.high):
+                if name in self.scaled:
+                    f = float(row[0, i] / red[i]) if red[i] not in (0.0,) and np.isfinite(red[i]) else float("nan")
+                    out.append(f"{name} = {row[0, i]:.4g} outside its prior [{bp.low * f:.4g}, {bp.high * f:.4g}] "
+                               "(the default prior in the record's units)")
+                else:
+                    out.append(f"{name} = {row[0, i]:.4g} outside its prior [{bp.low:.4g}, {bp.high:.4g}]")
+        cols = self._constraint_columns(row)
+        for c in self.constraints:
+            fn = CONSTRAINTS[c][0] if isinstance(c, str) else c
+            if not bool(np.asarray(fn(cols), dtype=bool)[0]):
+                label = c if isinstance(c, str) else getattr(c, "__name__", repr(c))
+                out.append(f"constraint {label} (constraints={self.constraint_label!r})")
+        return out
+
+    @property
+    def constraint_label(self) -> str:
+        """The name of the active constraint set (or the constraints joined by commas)."""
+        named = [c if isinstance(c, str) else getattr(c, "__name__", repr(c)) for c in self.constraints]
+        for key, val in CONSTRAINT_SETS.items():
+            if tuple(named) == tuple(k for k in val if set(CONSTRAINTS[k][1]) <= set(self.param_names)) \
+                    and key != "physical":
+                return key
+        return ",".join(named)
+
     def in_support(self, coords) -> np.ndarray:
         """Boolean array, shape (W,): inside the bounds and the constraints."""
         coords = np.atleast_2d(np.asarray(coords, dtype=float))
         ok = np.all(np.isfinite(coords), axis=1)
-        ok &= np.all((coords >= self._lo) & (coords <= self._hi), axis=1)
+        red = self.reduced(coords)
+        with np.errstate(invalid="ignore"):
+            ok &= np.all((red >= self._lo) & (red <= self._hi), axis=1)
         if self.constraints and np.any(ok):
             ok[ok] = self.satisfies_constraints(coords[ok])
         return ok
 
     def __call__(self, coords) -> np.ndarray:
-        """Log prior density, shape (W,) (up to the constant of the constraint truncation)."""
+        """Log prior density of theta, shape (W,) (up to the constant of the constraint truncation)."""
         coords = np.atleast_2d(np.asarray(coords, dtype=float))
+        red = self.reduced(coords)
         lp = np.zeros(coords.shape[0])
         for i, bp in enumerate(self.bounds.values()):
-            lp += bp.logpdf(coords[:, i])
+            lp += bp.logpdf(red[:, i])
+        if self.scaled:
+            with np.errstate(invalid="ignore"):
+                lp -= np.sum(self._log_f(coords), axis=1)  # d(theta / f) / d theta = 1 / f
         lp[~self.in_support(coords)] = -np.inf
         return lp
 
@@ -266,6 +396,8 @@ class Prior:
         out = np.empty((0, self.ndim))
         for _ in range(max_tries):
             draw = np.column_stack([bp.sample(rng, size) for bp in self.bounds.values()])
+            if self.scaled:  # the partners (m, n) are unscaled: f from their drawn values
+                draw = draw * np.exp(self._log_f(draw))
             out = np.vstack([out, draw[self.in_support(draw)]])
             if out.shape[0] >= size:
                 return out[:size]
@@ -273,14 +405,20 @@ class Prior:
 
     def to_dict(self) -> dict:
         """JSON-serialisable description."""
-        return {
+        out = {
             "bounds": {k: v.to_dict() for k, v in self.bounds.items()},
             "constraints": [c if isinstance(c, str) else getattr(c, "__name__", repr(c)) for c in self.constraints],
             "eps_fixed": self.eps_fixed,
         }
+        if self.scaled:
+            out["scaled"] = {k: {"log_f": float(c), "slope": float(s), "partner": p}
+                             for k, (c, s, p) in self.scaled.items()}
+            out["scale"] = self.scale.to_dict()
+        return out
 
     def __repr__(self) -> str:
-        parts = [f"{k}~{'U' if v.kind == 'uniform' else 'logU'}({v.low:g}, {v.high:g})" for k, v in self.bounds.items()]
+        parts = [f"{k}{'/f' if k in self.scaled else ''}~{'U' if v.kind == 'uniform' else 'logU'}"
+                 f"({v.low:g}, {v.high:g})" for k, v in self.bounds.items()]
         if self.eps_fixed is not None:
             parts.append(f"eps={self.eps_fixed:g} fixed")
         return f"Prior({', '.join(parts)}; constraints={list(self.to_dict()['constraints'])})"

@@ -28,8 +28,9 @@ The sampled vector is the model's parameters in the paper's order followed by
 prior (:class:`~bayes_bw.likelihood.base.BoundedPrior`: uniform by default,
 log-uniform on request); ``eps`` has a log-uniform (scale-invariant, Jeffreys)
 prior on ``DEFAULT_EPS_BOUNDS``. Optional physical constraints cut the support
-(by default ``alpha > 0`` and ``beta + gamma > 0``, which keep the Bouc--Wen
-loop bounded on loading). Outside the support, or where the simulation blows
+(:data:`~bayes_bw.likelihood.base.CONSTRAINT_SETS`: by default ``"bounded"``,
+``alpha > 0`` only; ``"bouc-wen-stable"`` adds ``beta + gamma > 0``, which keeps
+the Bouc--Wen loop bounded on loading for any displacement). Outside the support, or where the simulation blows
 up, the log-posterior is ``-inf`` -- never NaN, which emcee rejects.
 """
 
@@ -44,7 +45,8 @@ from .._validation import as_float
 from ..excitation import Excitation
 from ..input_model import input_model
 from ..models import get_model
-from .base import Likelihood, Prior, as_dataset
+from .base import DEFAULT_CONSTRAINTS, Likelihood, Prior, as_dataset
+from .coordinates import DataScale
 from .noise import Eq15Noise, default_sigma0
 
 __all__ = ["LogPosterior"]
@@ -124,9 +126,10 @@ class LogPosterior(Likelihood):
         self._k = len(prior.param_names)
 
     @classmethod
-    def from_data(cls, data, model="present", *, priors: Mapping | None = None, constraints="physical",
+    def from_data(cls, data, model="present", *, priors: Mapping | None = None, constraints=DEFAULT_CONSTRAINTS,
                   eps: float | None = None, sigma0: float | None = None, excitation: Excitation | None = None,
-                  z0: float = 0.0, substeps: int | None = None, eps_ref: float | None = None) -> LogPosterior:
+                  z0: float = 0.0, substeps: int | None = None, eps_ref: float | None = None,
+                  prior_scale="data") -> LogPosterior:
         """Build the log-posterior of a dataset with the default input model.
 
         Parameters
@@ -143,13 +146,23 @@ class LogPosterior(Likelihood):
             See :class:`LogPosterior`.
         eps_ref : float, optional
             A rough noise level setting the default ``sigma0``.
+        prior_scale : "data", DataScale or None
+            Scales the default priors follow (:class:`~bayes_bw.likelihood.Prior`):
+            ``"data"`` (default) the record's (rms of x, of the input velocity
+            and of z); None: the default box as it is, in any units.
         """
         data = as_dataset(data)
-        prior = Prior(model, priors=priors, constraints=constraints, eps=eps)
         if excitation is None:
             excitation = input_model(data)
         elif not isinstance(excitation, Excitation):
             raise TypeError(f"excitation must be an Excitation, got {type(excitation).__name__}")
+        if isinstance(prior_scale, str):
+            if prior_scale != "data":
+                raise ValueError(f"prior_scale must be 'data', a DataScale or None, got {prior_scale!r}")
+            prior_scale = DataScale.of(excitation.x, excitation.xdot, data.z)
+        elif prior_scale is not None and not isinstance(prior_scale, DataScale):
+            raise TypeError(f"prior_scale must be 'data', a DataScale or None, got {type(prior_scale).__name__}")
+        prior = Prior(model, priors=priors, constraints=constraints, eps=eps, scale=prior_scale)
         if excitation.n_samples != data.n_samples:
             raise ValueError(f"excitation has {excitation.n_samples} samples, data has {data.n_samples}")
         if sigma0 is None:
@@ -160,6 +173,11 @@ class LogPosterior(Likelihood):
         """The same log-posterior with another variance floor."""
         return LogPosterior(self.model, self.excitation, self.z, self.prior, sigma0=sigma0, z0=self.z0,
                             substeps=self.substeps)
+
+    @property
+    def data_scale(self) -> DataScale:
+        """The record's scales (rms of the input model's x and xdot, and of the measured z)."""
+        return DataScale.of(self.excitation.x, self.excitation.xdot, self.z)
 
     @property
     def sigma0(self) -> float:

@@ -15,6 +15,12 @@ in steps, largest over the seven coordinates):
   ``benchmarks/bench_posterior.py --compare-moves`` (numbers in the README):
   its tau is about a third of that of emcee's default ``StretchMove``;
   ``KDEMove`` has a slightly lower tau at several times the cost per step.
+* **Coordinates**: the walkers move in the sampling coordinates of
+  :mod:`bayes_bw.likelihood.coordinates` (default ``"scale-free"``: log of the
+  damping force at the rms velocity, log alpha, dimensionless beta and gamma,
+  log eps), the prior of the paper's parameters with its exact log-Jacobian;
+  results are mapped back. Tau, burn-in and thinning are those of the
+  sampling coordinates. On the Table 6 set at 3 Hz tau fell from 370 to 26.
 * **Walkers**: 32 (at least ``2 ndim``). Each red--blue half-step simulates
   16 parameter sets in one compiled call: one block of 8 (the kernel's lanes)
   per core on 2 cores. Fewer walkers leave a core idle, more cost more per

@@ -41,8 +41,13 @@ def test_joint_is_sum_of_components(joint_lp):
     rows = np.column_stack([theta * (1 + 0.02 * rng.standard_normal((5, theta.size))),
                             rng.uniform(0.005, 0.1, (5, 2))])
     got = jl(rows)
-    prior_theta = sum(jl.prior.bounds[n].logpdf(rows[:, i]) for i, n in enumerate(jl.param_names))
-    want = sum(c(jl.component_coords(rows, d)) for d, c in enumerate(jl.components)) - prior_theta
+    # theta's prior of record d (each record's default prior follows its own units; the joint takes the first's)
+    def prior_theta(d):
+        c = jl.components[d]
+        return c.prior(jl.component_coords(rows, d)) - c.prior.bounds["eps"].logpdf(rows[:, len(jl.param_names) + d])
+
+    want = sum(c(jl.component_coords(rows, d)) for d, c in enumerate(jl.components)) \
+        - sum(prior_theta(d) for d in range(1, jl.n_records))
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
     assert jl.names == (*jl.param_names, "eps_a", "eps_b") and jl.ndim == 8
     assert math.isclose(jl(rows[0]), got[0])

@@ -484,7 +484,7 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "sigma0": lp.sigma0,
         "z0": lp.z0,
         "eps_fixed": lp.prior.eps_fixed,
-        "prior": lp.prior.to_dict(),
+        "prior": lp.prior.to_dict(at=np.median(kept.flat, axis=0)),
         "input_model": lp.excitation.info,
         "likelihood": lp.describe(),
         "start": source,

@@ -261,3 +261,15 @@ def test_a_chain_is_not_resumed_in_other_coordinates(tmp_path):
         sample(data, backend=h5, coordinates="paper", **kw)
         with pytest.raises(ValueError, match="differs in: .*coordinates"):
             sample(data, backend=h5, **kw)
+
+
+def test_bounds_at_a_point_are_those_of_theta():
+    prior = Prior("present", scale=SCALE)
+    b = prior.bounds_at(TRUTH)
+    m, n = TRUTH[1], TRUTH[5]
+    assert (b["alpha"].low, b["alpha"].high) == pytest.approx((0.01 * SCALE.z / SCALE.x, 10 * SCALE.z / SCALE.x))
+    assert b["c"].high == pytest.approx(1.0 * SCALE.z / SCALE.x**m)
+    assert b["beta"].high == pytest.approx(10 / (SCALE.x * SCALE.z ** (n - 1)))
+    assert b["n"] == prior.bounds["n"] and b["eps"] == prior.bounds["eps"]
+    # the stored description names the point's bounds
+    assert prior.to_dict(at=TRUTH)["bounds"]["alpha"]["high"] == pytest.approx(b["alpha"].high)

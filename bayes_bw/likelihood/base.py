@@ -242,6 +242,9 @@ class Prior:
         self._idx = {n: i for i, n in enumerate(self.names)}
         self._lo = np.array([b.low for b in bounds.values()])
         self._hi = np.array([b.high for b in bounds.values()])
+        self._is_log = np.array([b.kind == "loguniform" for b in bounds.values()])
+        self._log_const = -sum(math.log(math.log(b.high / b.low)) if b.kind == "loguniform"
+                               else math.log(b.high - b.low) for b in bounds.values())
         self._outer()
 
     def _scaled(self, scale, given: set) -> dict:
@@ -381,15 +384,17 @@ class Prior:
     def __call__(self, coords) -> np.ndarray:
         """Log prior density of theta, shape (W,) (up to the constant of the constraint truncation)."""
         coords = np.atleast_2d(np.asarray(coords, dtype=float))
-        red = self.reduced(coords)
-        lp = np.zeros(coords.shape[0])
-        for i, bp in enumerate(self.bounds.values()):
-            lp += bp.logpdf(red[:, i])
-        if self.scaled:
-            with np.errstate(invalid="ignore"):
-                lp -= np.sum(self._log_f(coords), axis=1)  # d(theta / f) / d theta = 1 / f
-        lp[~self.in_support(coords)] = -np.inf
-        return lp
+        log_f = self._log_f(coords) if self.scaled else None
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            red = coords * np.exp(-log_f) if self.scaled else coords
+            ok = np.all((red >= self._lo) & (red <= self._hi), axis=1)  # False for NaN
+            if self.constraints and np.any(ok):
+                ok[ok] = self.satisfies_constraints(coords[ok])
+            # uniform: -log(width); log-uniform: -log(x) - log(log(high / low)); 1 / f from d(theta / f) / d theta
+            lp = self._log_const + np.sum(np.where(self._is_log, -np.log(np.abs(red)), 0.0), axis=1)
+            if self.scaled:
+                lp -= np.sum(log_f, axis=1)
+        return np.where(ok & np.isfinite(lp), lp, -np.inf)
 
     def sample(self, rng: np.random.Generator, size: int, max_tries: int = 1000) -> np.ndarray:
         """``size`` draws from the prior (rejection for the constraints), shape (size, ndim)."""
@@ -403,10 +408,24 @@ class Prior:
                 return out[:size]
         raise ValueError("the constraints exclude (almost) all of the prior box; check priors and constraints")
 
-    def to_dict(self) -> dict:
-        """JSON-serialisable description."""
+    def bounds_at(self, point) -> dict:
+        """``name -> BoundedPrior`` of theta itself, the scaled defaults evaluated at ``point``'s exponents."""
+        row = np.atleast_2d(np.asarray(point, dtype=float))[:1]
+        f = np.exp(self._log_f(row))[0]
+        return {k: (BoundedPrior(v.low * f[i], v.high * f[i], v.kind) if k in self.scaled else v)
+                for i, (k, v) in enumerate(self.bounds.items())}
+
+    def to_dict(self, at=None) -> dict:
+        """JSON-serialisable description.
+
+        ``bounds`` are those of :attr:`bounds` (of ``theta / f`` for the
+        :attr:`scaled` parameters, described under ``scaled``); with a point
+        ``at``, those of theta at that point's exponents (``bounds_at``), e.g.
+        the posterior median (what a report compares the draws with).
+        """
+        bounds = self.bounds if at is None else self.bounds_at(at)
         out = {
-            "bounds": {k: v.to_dict() for k, v in self.bounds.items()},
+            "bounds": {k: v.to_dict() for k, v in bounds.items()},
             "constraints": [c if isinstance(c, str) else getattr(c, "__name__", repr(c)) for c in self.constraints],
             "eps_fixed": self.eps_fixed,
         }
@@ -414,6 +433,8 @@ class Prior:
             out["scaled"] = {k: {"log_f": float(c), "slope": float(s), "partner": p}
                              for k, (c, s, p) in self.scaled.items()}
             out["scale"] = self.scale.to_dict()
+            if at is not None:
+                out["bounds_of"] = "theta at the posterior median of the exponents"
         return out
 
     def __repr__(self) -> str:

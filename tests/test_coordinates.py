@@ -273,3 +273,32 @@ def test_bounds_at_a_point_are_those_of_theta():
     assert b["n"] == prior.bounds["n"] and b["eps"] == prior.bounds["eps"]
     # the stored description names the point's bounds
     assert prior.to_dict(at=TRUTH)["bounds"]["alpha"]["high"] == pytest.approx(b["alpha"].high)
+
+
+# -- the command line ------------------------------------------------------------------------
+@pytest.mark.parametrize("argv, want", [
+    ([], ("bounded", "scale-free")),
+    (["--constraint", "bouc-wen-stable"], ("bouc-wen-stable", "scale-free")),
+    (["--no-constraints", "--coordinates", "paper"], ("none", "paper")),
+])
+def test_cli_passes_the_constraint_set_and_coordinates(tmp_path, monkeypatch, capsys, argv, want):
+    import bayes_bw.sampler
+    from bayes_bw.cli import main
+
+    seen = {}
+
+    def fake_sample(data, model, **kw):
+        seen.update(kw)
+        raise ValueError("stopped before sampling")
+
+    monkeypatch.setattr(bayes_bw.sampler, "sample", fake_sample)
+    assert main(["sample", "harmonic_3hz_5pct", "-o", str(tmp_path / "run"), *argv]) == 2
+    assert (seen["constraints"], seen["coordinates"]) == want
+
+
+def test_cli_unknown_constraint_set_is_one_line_exit_2(tmp_path, capsys):
+    from bayes_bw.cli import main
+
+    assert main(["sample", "harmonic_3hz_5pct", "-o", str(tmp_path / "run"), "--constraint", "stable"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--constraint" in err[0] and "bouc-wen-stable" in err[0]

@@ -347,15 +347,17 @@ def _build_joint_log_posterior(data: list, model, labels, *, priors, constraints
     """Per record: the estimator's input model, the two-stage estimate and the floor at its noise level."""
     from .estimate import estimate
     from .input_model import input_model
+    from .sampler import estimate_bounds
 
     comps, ests = [], []
     for d in data:
         exc = input_model(d)
-        est = estimate(d, model=model, excitation=exc, **dict(estimate_options or {}))
+        lp = LogPosterior.from_data(d, model, priors=priors, constraints=constraints, excitation=exc)
+        fit = {"bounds": estimate_bounds(lp.prior)} if lp.prior.scaled else {}
+        est = estimate(d, model=model, excitation=exc, **{**fit, **dict(estimate_options or {})})
         ests.append(est)
         eps_ref = est.sigma if est.converged and est.sigma is not None and np.isfinite(est.sigma) else None
-        comps.append(LogPosterior.from_data(d, model, priors=priors, constraints=constraints, excitation=exc,
-                                            sigma0=default_sigma0(d.z, eps_ref)))
+        comps.append(lp.with_sigma0(default_sigma0(d.z, eps_ref)))
     return JointLogPosterior(comps, labels=labels), ests
 
 

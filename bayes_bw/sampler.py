@@ -409,8 +409,10 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
 
     est = default_est = None
     fit = dict(model=lp.model, excitation=lp.excitation, z0=lp.z0)
+    if lp.prior.scaled:  # the estimator's box follows the record's units like the prior's (its outer box)
+        fit["bounds"] = estimate_bounds(lp.prior)
     if start is None:
-        est = start = estimate(data, **fit, **dict(estimate_options or {}))
+        est = start = estimate(data, **{**fit, **dict(estimate_options or {})})
         if not estimate_options:
             default_est = est
     elif hasattr(start, "params") and hasattr(start, "converged"):
@@ -435,6 +437,12 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
         record_start(be, target.to_sampling(p0), source)
     note = _start_centre(lp, start)[1] if source == "prior" and not isinstance(start, (str, np.ndarray)) else ""
     return _Start(lp=lp, backend=be, positions=p0, source=source, estimate=est, note=note)
+
+
+def estimate_bounds(prior) -> dict:
+    """The two-stage estimator's box for a prior: the outer box of its support (``prior.low``, ``prior.high``)."""
+    lo, hi = prior.low, prior.high
+    return {name: (float(lo[i]), float(hi[i])) for i, name in enumerate(prior.param_names)}
 
 
 def _coordinates_of(lp: LogPosterior, coordinates) -> Coordinates:

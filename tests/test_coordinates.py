@@ -228,6 +228,23 @@ def test_default_constraints_admit_the_noel_schoukens_set():
     assert strict.prior.violations(point) == ["constraint beta+gamma>0 (constraints='bouc-wen-stable')"]
 
 
+def test_the_estimator_box_follows_the_units_and_finds_the_noel_schoukens_set():
+    """The sampler's default start: the two-stage estimate within the prior's outer box (record's units)."""
+    from bayes_bw.estimate import estimate
+    from bayes_bw.sampler import estimate_bounds
+
+    theta, data = _noel_schoukens()
+    lp = LogPosterior.from_data(data, "bw")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        unscaled = estimate(data, model="bw")  # the box of model.default_bounds: alpha <= 10
+        est = estimate(data, model="bw", bounds=estimate_bounds(lp.prior))
+    assert not unscaled.converged and "bound" in unscaled.message
+    assert est.converged
+    # 2 % noise on 1000 samples: the estimate is within a few percent of the truth
+    np.testing.assert_allclose(est.params.to_array(), list(theta.values()), rtol=0.05)
+
+
 def test_a_start_outside_an_active_constraint_is_named():
     theta, data = _noel_schoukens()
     strict = LogPosterior.from_data(data, "bw", constraints="bouc-wen-stable")

@@ -1,0 +1,71 @@
+"""Joint posterior (one theta over several records): does it converge, in which sampling coordinates?
+
+Two sets of bundled records, sampled with :func:`bayes_bw.joint.sample_joint`
+(seed 0, the default stopping rule with ``min_ess=400``, at most
+``--max-steps`` steps):
+
+``canonical``
+    ``harmonic_{3,5,7}hz_5pct``: one parameter set (Section 3.4) at three
+    frequencies -- a joint model that holds;
+``table5``
+    ``table5_{3,5,7}hz``: the paper's Table 5 sets, a different theta at each
+    frequency -- a shared theta is a misfit.
+
+One JSON line per set and coordinates is appended to ``--out``, with the
+walkers' median m over the kept steps (a spread across walkers shows separate modes).
+
+Usage::
+
+    python benchmarks/bench_joint.py --records canonical --coordinates scale-free paper
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from bayes_bw import load_dataset
+from bayes_bw.joint import sample_joint
+
+RECORDS = {"canonical": [f"harmonic_{f}hz_5pct" for f in (3, 5, 7)], "table5": [f"table5_{f}hz" for f in (3, 5, 7)]}
+RESULTS = Path(__file__).resolve().parent / "results" / "joint.jsonl"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--records", nargs="+", default=list(RECORDS), choices=list(RECORDS))
+    ap.add_argument("--coordinates", nargs="+", default=["scale-free"], choices=["scale-free", "log", "paper"])
+    ap.add_argument("--max-steps", type=int, default=6000)
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    for which in args.records:
+        recs = [load_dataset(n) for n in RECORDS[which]]
+        for coords in args.coordinates:
+            t0 = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = sample_joint(recs, seed=0, max_steps=args.max_steps, min_ess=400, coordinates=coords,
+                                 log_likelihood=False)
+            s = r.summary()
+            rec = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "records": RECORDS[which],
+                   "coordinates": coords, "n_steps": int(r.n_steps), "converged": bool(r.converged),
+                   "tau": dict(zip(r.names, map(float, r.tau))), "rhat_max": float(s["r_hat"].max()),
+                   "ess_min": float(s["ess_bulk"].min()), "wall_s": time.perf_counter() - t0,
+                   "mean": dict(zip(r.names, map(float, s["mean"]))), "sd": dict(zip(r.names, map(float, s["sd"]))),
+                   "walker_median_m": [float(v) for v in np.median(r.chain[r.burn:, :, 1], axis=0)],
+                   "message": r.message}
+            print(json.dumps(rec), flush=True)
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            with open(args.out, "a") as fh:
+                fh.write(json.dumps(rec) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

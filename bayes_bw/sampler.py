@@ -139,7 +139,7 @@ def _noise_start(lp: LogPosterior, theta: np.ndarray) -> tuple[float, float]:
 
 
 def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Generator,
-                      scale: float = 1.0) -> tuple[np.ndarray, str]:
+                      scale: float = 1.0, coordinates: Coordinates | None = None) -> tuple[np.ndarray, str]:
     """Initial walker positions for :func:`sample`.
 
     Parameters
@@ -159,6 +159,11 @@ def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Ge
     rng : numpy.random.Generator
     scale : float
         Multiplies the ball's standard deviations.
+    coordinates : Coordinates, optional
+        Draw the ball in these sampling coordinates: a Gaussian in ``u`` with
+        the covariance mapped by the Jacobian at the centre (so a log-sampled
+        c is log-normal around the estimate and no walker starts next to c = 0,
+        where m is not identified). Default: a Gaussian in the parameters.
 
     Returns
     -------
@@ -175,7 +180,7 @@ def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Ge
         return _given_walkers(lp, start, n_walkers), "walkers"
     centre, why = _start_centre(lp, start)
     if centre is not None:
-        pos = _fill_ball(lp, centre, n_walkers, rng, scale)
+        pos = _fill_ball(lp, centre, n_walkers, rng, scale, coordinates)
         if pos is not None:
             return pos, centre.source
         why = "no finite log-posterior near the starting point"
@@ -262,18 +267,26 @@ def _ball_root(lp: LogPosterior, centre: np.ndarray, cov) -> np.ndarray:
 
 
 def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random.Generator,
-               scale: float) -> np.ndarray | None:
+               scale: float, coordinates: Coordinates | None = None) -> np.ndarray | None:
     """Draws of the start ball with a finite log-posterior (None when fewer than 2 in 100 tries)."""
     k = centre.theta.size
     sample_eps = lp.prior.eps_fixed is None
     root = _ball_root(lp, centre.theta, centre.cov)
+    full, full_root = centre.theta, root
     if sample_eps:
         e_hat, e_sd = _noise_start(lp, centre.theta)
         if centre.eps is not None:
             e_hat = centre.eps
         e_hat = float(np.clip(e_hat, lp.prior.low[k] * 1.01, lp.prior.high[k] * 0.99))
+        full = np.r_[centre.theta, e_hat]
+        full_root = np.zeros((k + 1, k + 1))
+        full_root[:k, :k], full_root[k, k] = root, e_sd
+    u_root = _root_in(coordinates, full, full_root) if coordinates is not None else None
 
     def draw(need):
+        if u_root is not None:
+            u = coordinates.to_sampling(full[None])[0] + scale * rng.standard_normal((need, full.size)) @ u_root.T
+            return coordinates.from_sampling(u)
         th = centre.theta + scale * rng.standard_normal((need, k)) @ root.T
         if sample_eps:
             return np.column_stack([th, e_hat + scale * e_sd * rng.standard_normal(need)])
@@ -292,6 +305,25 @@ def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random
         cand = base[rng.integers(0, base.shape[0], n_walkers - filled)]
         filled = _take_finite(lp, pos, filled, cand * (1 + 1e-4 * rng.standard_normal(cand.shape)))
     return pos
+
+
+def _root_in(coordinates: Coordinates, centre: np.ndarray, root: np.ndarray) -> np.ndarray | None:
+    """The ball's root in sampling coordinates: ``J^-1 root`` with ``J = d theta / d u`` at the centre."""
+    u0 = coordinates.to_sampling(centre[None])[0]
+    if not np.all(np.isfinite(u0)):
+        return None
+    h = 1e-6 * np.maximum(1.0, np.abs(u0))
+    jac = np.empty((u0.size, u0.size))
+    for j in range(u0.size):
+        du = np.zeros(u0.size)
+        du[j] = h[j]
+        jac[:, j] = (coordinates.from_sampling((u0 + du)[None])[0] - coordinates.from_sampling((u0 - du)[None])[0]) \
+            / (2 * h[j])
+    try:
+        out = np.linalg.solve(jac, root)
+    except np.linalg.LinAlgError:
+        return None
+    return out if np.all(np.isfinite(out)) else None
 
 
 def _take_finite(lp: LogPosterior, pos: np.ndarray, filled: int, cand: np.ndarray) -> int:
@@ -432,7 +464,8 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
             lp = lp.with_sigma0(default_sigma0(lp.z, eps_ref))
     target = SampledTarget(lp, _coordinates_of(lp, coordinates))
     be = open_backend(backend, target, n_walkers)[0] if backend is not None else None
-    p0, source = initial_positions(lp, start, n_walkers, np.random.default_rng(seed_seq))
+    p0, source = initial_positions(lp, start, n_walkers, np.random.default_rng(seed_seq),
+                                   coordinates=target.coordinates)
     if be is not None:
         record_start(be, target.to_sampling(p0), source)
     note = _start_centre(lp, start)[1] if source == "prior" and not isinstance(start, (str, np.ndarray)) else ""

@@ -319,3 +319,27 @@ def test_cli_unknown_constraint_set_is_one_line_exit_2(tmp_path, capsys):
     assert main(["sample", "harmonic_3hz_5pct", "-o", str(tmp_path / "run"), "--constraint", "stable"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--constraint" in err[0] and "bouc-wen-stable" in err[0]
+
+
+def test_the_start_ball_in_sampling_coordinates_keeps_c_away_from_zero():
+    """A ball with c's sd at 40 % of c: in c, a few walkers start next to 0 (m unidentified there);
+    drawn in the sampling coordinates, c is log-normal with the same linearised spread."""
+    from types import SimpleNamespace
+
+    from bayes_bw.sampler import initial_positions
+
+    data = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=1)
+    lp = LogPosterior.from_data(data, excitation=data.excitation())
+    theta = TRUTH[:6]
+    cov = np.diag((0.01 * theta) ** 2)
+    cov[0, 0] = (0.4 * theta[0]) ** 2
+    est = SimpleNamespace(params=lp.model.params(theta), cov=cov, converged=True)
+    co = default_coordinates(lp.prior, lp.data_scale)
+    pos_u, _ = initial_positions(lp, est, 400, np.random.default_rng(0), coordinates=co)
+    pos_t, _ = initial_positions(lp, est, 400, np.random.default_rng(0))
+    # the Gaussian in c puts walkers at 0 < c < 0.1 c (2.25 to 2.5 sd below: 0.6 % of the draws; seed fixed)
+    assert pos_t[:, 0].min() < 0.1 * theta[0]
+    logc = np.log(pos_u[:, 0])
+    # log-normal: sd of log c is the linearised 0.4 (to sampling error, 4 se of an sd from 400 draws)
+    assert abs(np.std(logc) - 0.4) < 4 * 0.4 / np.sqrt(2 * 400)
+    assert pos_u[:, 0].min() > 0.1 * theta[0]

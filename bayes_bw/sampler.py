@@ -281,7 +281,8 @@ def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random
         full = np.r_[centre.theta, e_hat]
         full_root = np.zeros((k + 1, k + 1))
         full_root[:k, :k], full_root[k, k] = root, e_sd
-    u_root = _root_in(coordinates, full, full_root) if coordinates is not None else None
+    u_root = _root_in(coordinates, full, full_root) if coordinates is not None and not coordinates.is_identity \
+        else None
 
     def draw(need):
         if u_root is not None:

@@ -15,6 +15,12 @@ in steps, largest over the seven coordinates):
   ``benchmarks/bench_posterior.py --compare-moves`` (numbers in the README):
   its tau is about a third of that of emcee's default ``StretchMove``;
   ``KDEMove`` has a slightly lower tau at several times the cost per step.
+* **Coordinates**: the walkers move in the sampling coordinates of
+  :mod:`bayes_bw.likelihood.coordinates` (default ``"scale-free"``: log of the
+  damping force at the rms velocity, log alpha, dimensionless beta and gamma,
+  log eps), the prior of the paper's parameters with its exact log-Jacobian;
+  results are mapped back. Tau, burn-in and thinning are those of the
+  sampling coordinates. On the Table 6 set at 3 Hz tau fell from 370 to 26.
 * **Walkers**: 32 (at least ``2 ndim``). Each red--blue half-step simulates
   16 parameter sets in one compiled call: one block of 8 (the kernel's lanes)
   per core on 2 cores. Fewer walkers leave a core idle, more cost more per
@@ -79,7 +85,16 @@ from ._backend import open_backend as _open_backend  # noqa: F401
 from ._backend import problem_fingerprint as _problem_fingerprint  # noqa: F401
 from ._backend import stored_problem as _stored_problem  # noqa: F401
 from ._run import DeferredInterrupt as _DeferredInterrupt  # noqa: F401
-from ._run import KeptDraws, RunLog, default_moves, kept_draws, moves_with_weights, run_until_rule, seeded_ensemble
+from ._run import (
+    KeptDraws,
+    RunLog,
+    default_moves,
+    in_parameters,
+    kept_draws,
+    moves_with_weights,
+    run_until_rule,
+    seeded_ensemble,
+)
 from ._run import moves_with_weights as _moves_with_weights  # noqa: F401
 from ._run import progress_bar as _progress_bar  # noqa: F401
 from ._validation import MAX_SEED, as_float, as_int
@@ -94,7 +109,15 @@ from .diagnostics import late_walkers as _late_walkers  # noqa: F401
 from .diagnostics import step_acceptance as _step_acceptance  # noqa: F401
 from .exceptions import ConvergenceWarning
 from .excitation import Excitation
-from .likelihood import LogPosterior, as_dataset, default_sigma0
+from .likelihood import (
+    DEFAULT_CONSTRAINTS,
+    Coordinates,
+    LogPosterior,
+    SampledTarget,
+    as_dataset,
+    default_coordinates,
+    default_sigma0,
+)
 from .models import HysteresisModel, Parameters, get_model
 from .results import HDI_PROB, RUN_FILES, PosteriorResult, _json_default, _write_text  # noqa: F401
 
@@ -117,7 +140,7 @@ def _noise_start(lp: LogPosterior, theta: np.ndarray) -> tuple[float, float]:
 
 
 def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Generator,
-                      scale: float = 1.0) -> tuple[np.ndarray, str]:
+                      scale: float = 1.0, coordinates: Coordinates | None = None) -> tuple[np.ndarray, str]:
     """Initial walker positions for :func:`sample`.
 
     Parameters
@@ -137,6 +160,11 @@ def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Ge
     rng : numpy.random.Generator
     scale : float
         Multiplies the ball's standard deviations.
+    coordinates : Coordinates, optional
+        Draw the ball in these sampling coordinates: a Gaussian in ``u`` with
+        the covariance mapped by the Jacobian at the centre (so a log-sampled
+        c is log-normal around the estimate and no walker starts next to c = 0,
+        where m is not identified). Default: a Gaussian in the parameters.
 
     Returns
     -------
@@ -153,7 +181,7 @@ def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Ge
         return _given_walkers(lp, start, n_walkers), "walkers"
     centre, why = _start_centre(lp, start)
     if centre is not None:
-        pos = _fill_ball(lp, centre, n_walkers, rng, scale)
+        pos = _fill_ball(lp, centre, n_walkers, rng, scale, coordinates)
         if pos is not None:
             return pos, centre.source
         why = "no finite log-posterior near the starting point"
@@ -211,9 +239,10 @@ def _start_centre(lp: LogPosterior, start) -> tuple[_Centre | None, str]:
     if centre.size == ndim and sample_eps:
         eps0 = float(centre[k])
         centre = centre[:k]
-    if not lp.prior.in_support(np.r_[centre, [eps0 if eps0 is not None else 0.5 * (lo[-1] + hi[-1])]
-                                     if sample_eps else []])[0]:
-        return None, "the starting point lies outside the prior support"
+    point = np.r_[centre, [eps0 if eps0 is not None else 0.5 * (lo[-1] + hi[-1])] if sample_eps else []]
+    if not lp.prior.in_support(point)[0]:
+        why = "; ".join(lp.prior.violations(point)) or "outside the prior support"
+        return None, f"the starting point ({source}) violates {why}"
     return _Centre(centre, eps0, cov, source), ""
 
 
@@ -239,18 +268,27 @@ def _ball_root(lp: LogPosterior, centre: np.ndarray, cov) -> np.ndarray:
 
 
 def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random.Generator,
-               scale: float) -> np.ndarray | None:
+               scale: float, coordinates: Coordinates | None = None) -> np.ndarray | None:
     """Draws of the start ball with a finite log-posterior (None when fewer than 2 in 100 tries)."""
     k = centre.theta.size
     sample_eps = lp.prior.eps_fixed is None
     root = _ball_root(lp, centre.theta, centre.cov)
+    full, full_root = centre.theta, root
     if sample_eps:
         e_hat, e_sd = _noise_start(lp, centre.theta)
         if centre.eps is not None:
             e_hat = centre.eps
         e_hat = float(np.clip(e_hat, lp.prior.low[k] * 1.01, lp.prior.high[k] * 0.99))
+        full = np.r_[centre.theta, e_hat]
+        full_root = np.zeros((k + 1, k + 1))
+        full_root[:k, :k], full_root[k, k] = root, e_sd
+    u_root = _root_in(coordinates, full, full_root) if coordinates is not None and not coordinates.is_identity \
+        else None
 
     def draw(need):
+        if u_root is not None:
+            u = coordinates.to_sampling(full[None])[0] + scale * rng.standard_normal((need, full.size)) @ u_root.T
+            return coordinates.from_sampling(u)
         th = centre.theta + scale * rng.standard_normal((need, k)) @ root.T
         if sample_eps:
             return np.column_stack([th, e_hat + scale * e_sd * rng.standard_normal(need)])
@@ -269,6 +307,25 @@ def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random
         cand = base[rng.integers(0, base.shape[0], n_walkers - filled)]
         filled = _take_finite(lp, pos, filled, cand * (1 + 1e-4 * rng.standard_normal(cand.shape)))
     return pos
+
+
+def _root_in(coordinates: Coordinates, centre: np.ndarray, root: np.ndarray) -> np.ndarray | None:
+    """The ball's root in sampling coordinates: ``J^-1 root`` with ``J = d theta / d u`` at the centre."""
+    u0 = coordinates.to_sampling(centre[None])[0]
+    if not np.all(np.isfinite(u0)):
+        return None
+    h = 1e-6 * np.maximum(1.0, np.abs(u0))
+    jac = np.empty((u0.size, u0.size))
+    for j in range(u0.size):
+        du = np.zeros(u0.size)
+        du[j] = h[j]
+        jac[:, j] = (coordinates.from_sampling((u0 + du)[None])[0] - coordinates.from_sampling((u0 - du)[None])[0]) \
+            / (2 * h[j])
+    try:
+        out = np.linalg.solve(jac, root)
+    except np.linalg.LinAlgError:
+        return None
+    return out if np.all(np.isfinite(out)) else None
 
 
 def _take_finite(lp: LogPosterior, pos: np.ndarray, filled: int, cand: np.ndarray) -> int:
@@ -389,33 +446,36 @@ class _Start:
 
     lp: LogPosterior
     backend: Any
-    positions: np.ndarray | None  # None: continue the backend's chain
+    positions: np.ndarray | None  # None: continue the backend's chain (in the paper's parameters)
     source: str
     estimate: Any = None
     resumed: bool = False
     resumed_from: int | None = None  # the stored chain's length when this run resumed it
     seed: Any = "given"  # the chain's seed: "given" (this call's) or the stored one of a resumed chain
+    note: str = ""  # why the walkers started from the prior (the violated bound or constraint), if they did
 
 
-def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_floor: bool) -> _Start:
+def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_floor: bool, coordinates) -> _Start:
     """Continue the chain stored in ``backend`` (with the floor it was run with, unless one is given)."""
     if default_floor:
         lp = lp.with_sigma0(float(stored.get("sigma0", lp.sigma0)))
-    be, _ = open_backend(backend, lp, n_walkers)
+    be, _ = open_backend(backend, SampledTarget(lp, _coordinates_of(lp, coordinates)), n_walkers)
     seed = read_seed(be)
     return _Start(lp=lp, backend=be, positions=None, source="backend", resumed=True,
                   resumed_from=int(be.iteration), seed="given" if seed == "unknown" else seed)
 
 
 def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_floor: bool, backend,
-           n_walkers: int, seed_seq, seed=None) -> _Start:
+           n_walkers: int, seed_seq, coordinates, seed=None) -> _Start:
     """A new chain: the two-stage estimate (default start), the default floor, the start ball, the backend."""
     from .estimate import estimate
 
     est = default_est = None
     fit = dict(model=lp.model, excitation=lp.excitation, z0=lp.z0)
+    if lp.prior.scaled:  # the estimator's box follows the record's units like the prior's (its outer box)
+        fit["bounds"] = estimate_bounds(lp.prior)
     if start is None:
-        est = start = estimate(data, **fit, **dict(estimate_options or {}))
+        est = start = estimate(data, **{**fit, **dict(estimate_options or {})})
         if not estimate_options:
             default_est = est
     elif hasattr(start, "params") and hasattr(start, "converged"):
@@ -433,21 +493,42 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
             eps_ref = _eps_reference(lp, start)
         if eps_ref is not None:
             lp = lp.with_sigma0(default_sigma0(lp.z, eps_ref))
-    be = open_backend(backend, lp, n_walkers)[0] if backend is not None else None
-    p0, source = initial_positions(lp, start, n_walkers, np.random.default_rng(seed_seq))
+    target = SampledTarget(lp, _coordinates_of(lp, coordinates))
+    be = open_backend(backend, target, n_walkers)[0] if backend is not None else None
+    p0, source = initial_positions(lp, start, n_walkers, np.random.default_rng(seed_seq),
+                                   coordinates=target.coordinates)
     if be is not None:
-        record_start(be, p0, source, seed)
-    return _Start(lp=lp, backend=be, positions=p0, source=source, estimate=est)
+        record_start(be, target.to_sampling(p0), source, seed)
+    note = _start_centre(lp, start)[1] if source == "prior" and not isinstance(start, (str, np.ndarray)) else ""
+    return _Start(lp=lp, backend=be, positions=p0, source=source, estimate=est, note=note)
 
 
-def _initial_state(sampler, start: _Start):
-    """``(emcee state, start positions, source)``; a resumed chain's come from the backend."""
+def estimate_bounds(prior) -> dict:
+    """The two-stage estimator's box for a prior: the outer box of its support (``prior.low``, ``prior.high``)."""
+    lo, hi = prior.low, prior.high
+    return {name: (float(lo[i]), float(hi[i])) for i, name in enumerate(prior.param_names)}
+
+
+def _coordinates_of(lp: LogPosterior, coordinates) -> Coordinates:
+    """The sampling coordinates of ``lp``: a name of :data:`~bayes_bw.likelihood.COORDINATE_CHOICES` or given."""
+    if isinstance(coordinates, Coordinates):
+        if tuple(coordinates.params) != tuple(lp.names):
+            raise ValueError(f"coordinates are for {coordinates.params}, the sampled coordinates are {lp.names}")
+        return coordinates
+    if not isinstance(coordinates, str):
+        raise TypeError(f"coordinates must be a name or a Coordinates, got {type(coordinates).__name__}")
+    return default_coordinates(lp.prior, lp.data_scale, kind=coordinates)
+
+
+def _initial_state(sampler, start: _Start, target: SampledTarget):
+    """``(emcee state, start positions in sampling coordinates, source)``; a resumed chain's come from the backend."""
     import emcee
 
     if start.resumed:
         positions, source = read_start(start.backend)
         return sampler.get_last_sample(), positions, source
-    return emcee.State(start.positions), start.positions, start.source
+    u0 = target.to_sampling(start.positions)
+    return emcee.State(u0), u0, start.source
 
 
 def _earlier_checks(chain: np.ndarray, rule: StoppingRule, upto: int) -> list:
@@ -459,7 +540,7 @@ def _earlier_checks(chain: np.ndarray, rule: StoppingRule, upto: int) -> list:
 
 def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, converged: bool, message: str,
                log: RunLog, setup_s: float, source: str, seed, moves, hdi_prob: float,
-               resumed_from: int | None = None) -> dict:
+               coordinates: Coordinates, note: str = "", resumed_from: int | None = None) -> dict:
     """The posterior group's attributes: what was run, how, and how it ended."""
     from ._version import __version__
 
@@ -467,6 +548,8 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "bayes_bw_version": __version__,
         "model": lp.model.name,
         "names": list(lp.names),
+        "sampling_names": list(coordinates.names),
+        "coordinates": coordinates.to_dict(),
         "tau": kept.tau,
         "tau_kept": kept.tau_kept,
         "tau_history_step": [int(it) for it, _ in log.history],
@@ -484,10 +567,12 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "sigma0": lp.sigma0,
         "z0": lp.z0,
         "eps_fixed": lp.prior.eps_fixed,
-        "prior": lp.prior.to_dict(),
+        "prior": lp.prior.to_dict(at=np.median(kept.flat, axis=0)),
         "input_model": lp.excitation.info,
         "likelihood": lp.describe(),
         "start": source,
+        "start_note": note,
+        "constraints": lp.prior.constraint_label,
         "seed": seed,
         "moves": [f"{type(m).__name__}:{w:g}" for m, w in moves_with_weights(moves)],
         "hdi_prob": hdi_prob,
@@ -523,14 +608,14 @@ def _build_result(lp: LogPosterior, data: Dataset, start: _Start, sampler, kept:
 # --------------------------------------------------------------------------
 # sample
 # --------------------------------------------------------------------------
-def sample(data, model="present", *, priors: Mapping | None = None, constraints="physical",
+def sample(data, model="present", *, priors: Mapping | None = None, constraints=DEFAULT_CONSTRAINTS,
            eps: float | None = None, sigma0: float | None = None, excitation: Excitation | None = None,
            z0: float = 0.0, start=None, estimate_options: Mapping | None = None, n_walkers: int = 32,
            moves=None, seed: int | None = 0, max_steps: int = 20000, check_every: int = 100,
            n_tau: float = 50.0, tau_rtol: float = 0.05, max_rhat: float | None = 1.01,
            min_ess: float | None = 1000.0, backend=None, progress: bool | None = None,
            log_likelihood: bool = True, posterior_predictive: bool = False,
-           hdi_prob: float = HDI_PROB) -> PosteriorResult:
+           hdi_prob: float = HDI_PROB, coordinates="scale-free", prior_scale="data") -> PosteriorResult:
     """Sample the posterior of the model parameters and the noise level.
 
     Parameters
@@ -541,8 +626,11 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     priors : mapping, optional
         ``name -> (low, high)`` overrides of the uniform priors on
         ``model.default_bounds`` (see :class:`~bayes_bw.likelihood.Prior`).
-    constraints : "physical", sequence or None
-        Physical constraints (default ``alpha > 0``, ``beta + gamma > 0``).
+    constraints : str, sequence or None
+        Physical constraints (:data:`~bayes_bw.likelihood.CONSTRAINT_SETS`):
+        ``"bounded"`` (default: ``alpha > 0``, and any parameter set whose
+        simulated response stays finite), ``"bouc-wen-stable"`` (also
+        ``beta + gamma > 0``), ``"none"``, or names and callables.
     eps : float, optional
         Fix the Eq. 15 noise level instead of sampling it (> 0).
     sigma0 : float, optional
@@ -598,6 +686,17 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         Store posterior-predictive draws of z (one per kept draw).
     hdi_prob : float
         Credible mass of the summary intervals stored in the attributes.
+    coordinates : {"scale-free", "log", "paper"} or Coordinates
+        Where the walkers move (:mod:`bayes_bw.likelihood.coordinates`;
+        default ``"scale-free"``: log of the damping force at the rms
+        velocity, log alpha and beta, gamma made dimensionless, log eps). The
+        prior stays that of the paper's parameters (the exact log-Jacobian is
+        added) and every result is in the paper's parameters; the HDF5
+        backend stores the sampling coordinates, and a chain is resumed only
+        in the same coordinates.
+    prior_scale : "data", DataScale or None
+        Scales the default priors follow (:class:`~bayes_bw.likelihood.Prior`):
+        the record's (default), or None for the default box as it is.
 
     Returns
     -------
@@ -641,16 +740,17 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         max_rhat=max_rhat, min_ess=min_ess)
     _check_truth(data, model)
     lp = _build_log_posterior(data, model, n_walkers, priors=priors, constraints=constraints, eps=eps,
-                              sigma0=sigma0, excitation=excitation, z0=z0)
+                              sigma0=sigma0, excitation=excitation, z0=z0, prior_scale=prior_scale)
+    _coordinates_of(lp, coordinates)  # a bad choice fails before the estimate
     moves = default_moves() if moves is None else moves
     ss_start, ss_emcee, ss_pred = np.random.SeedSequence(seed).spawn(3)
     default_floor = sigma0 is None and eps is None
     stored = stored_problem(backend) if backend is not None else None
     if stored is not None:
-        begun = _resume(lp, backend, stored, n_walkers, default_floor)
+        begun = _resume(lp, backend, stored, n_walkers, default_floor, coordinates)
     else:
         begun = _begin(lp, data, start, estimate_options=estimate_options, default_floor=default_floor,
-                       backend=backend, n_walkers=n_walkers, seed_seq=ss_start, seed=seed)
+                       backend=backend, n_walkers=n_walkers, seed_seq=ss_start, coordinates=coordinates, seed=seed)
     lp = begun.lp
     if begun.resumed and begun.seed != "given" and begun.seed != seed:
         # the chain (and its random state) is the first run's: so are its seed and its predictive draws
@@ -659,8 +759,9 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
                       UserWarning, stacklevel=2)
         seed = begun.seed
         ss_pred = np.random.SeedSequence(seed).spawn(3)[2]
-    sampler = seeded_ensemble(n_walkers, lp, moves, ss_emcee, backend=begun.backend)
-    state, start_pos, source = _initial_state(sampler, begun)
+    target = SampledTarget(lp, _coordinates_of(lp, coordinates))
+    sampler = seeded_ensemble(n_walkers, target, moves, ss_emcee, backend=begun.backend)
+    state, start_u, source = _initial_state(sampler, begun, target)
     done, tau_prev = rule.state_at(sampler.get_chain(), sampler.get_log_prob()) if begun.resumed else (False, None)
     setup_s = time.perf_counter() - t_setup
     log = run_until_rule(sampler, state, rule, done=done, tau_prev=tau_prev, progress=progress,
@@ -669,10 +770,12 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     message = rule.message(log.done, kept.n_steps, kept.tau, late_walkers(kept.log_prob))
     if begun.resumed:
         log.history = _earlier_checks(kept.chain, rule, begun.resumed_from) + log.history
+    kept, start_pos = in_parameters(kept, target), target.from_sampling(start_u)
     if not log.done:
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
     attrs = _run_attrs(lp, data, kept, sampler, converged=log.done, message=message, log=log, setup_s=setup_s,
-                       source=source, seed=seed, moves=moves, hdi_prob=hdi_prob, resumed_from=begun.resumed_from)
+                       source=source, seed=seed, moves=moves, hdi_prob=hdi_prob, coordinates=target.coordinates,
+                       note=begun.note, resumed_from=begun.resumed_from)
     return _build_result(lp, data, begun, sampler, kept, log, start_pos=start_pos, source=source, message=message,
                          seed=seed, pred_seq=ss_pred, log_likelihood=log_likelihood,
                          posterior_predictive=posterior_predictive, attrs=attrs)

@@ -48,6 +48,7 @@ import json
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import emcee
 import numpy as np
@@ -141,7 +142,7 @@ def kept_part(chain: np.ndarray, tau_all: np.ndarray, arrival: int = 0) -> tuple
 
 
 def check_convergence(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float, max_rhat, min_ess,
-                      log_prob: np.ndarray | None = None):
+                      log_prob: np.ndarray | None = None, reported: np.ndarray | None = None):
     """Convergence check at the end of ``chain``; returns ``(done, tau_all, diagnostics)``.
 
     Done when the chain is longer than ``n_tau`` autocorrelation times, every
@@ -149,7 +150,11 @@ def check_convergence(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float
     check; None: not done), with ``log_prob`` every walker reached the bulk
     of the posterior (:func:`arrival`) in the first half of the chain, and --
     on the kept draws (:func:`kept_part`) -- R-hat ``<= max_rhat`` and bulk ESS
-    ``>= min_ess`` (None: no condition).
+    ``>= min_ess`` (None: no condition). ``reported``, the same chain in the
+    parameters the results are reported in (when the walkers move in other
+    coordinates), must meet the R-hat and ESS conditions too: R-hat and ESS
+    are not invariant under a change of coordinates, and the summary and the
+    report judge the reported parameters.
     """
     n = chain.shape[0]
     tau_all = integrated_time(chain)
@@ -167,6 +172,9 @@ def check_convergence(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float
         return True, tau_all, diag
     burn, _, thin = kept_part(chain, tau_all, arr)
     ess, rh = ess_rhat(np.transpose(chain[burn::thin], (1, 0, 2)))
+    if reported is not None:
+        ess_r, rh_r = ess_rhat(np.transpose(reported[burn::thin], (1, 0, 2)))
+        ess, rh = np.minimum(ess, ess_r), np.maximum(rh, rh_r)
     diag.update(ess_bulk=float(np.min(ess)), r_hat=float(np.max(rh)))
     ok = (max_rhat is None or np.max(rh) <= max_rhat) and (min_ess is None or np.min(ess) >= min_ess)
     return bool(ok), tau_all, diag
@@ -230,6 +238,9 @@ class StoppingRule:
     tau_rtol: float = 0.05
     max_rhat: float | None = 1.01
     min_ess: float | None = 1000.0
+    #: Maps a chain (steps, walkers, ndim) in the sampling coordinates to the reported parameters; when
+    #: set, R-hat and ESS must meet the rule in both (the report judges the reported parameters).
+    view: Any = field(default=None, compare=False, repr=False)
 
     @classmethod
     def validated(cls, *, max_steps, check_every, n_tau, tau_rtol, max_rhat, min_ess) -> StoppingRule:
@@ -254,7 +265,7 @@ class StoppingRule:
     def check(self, chain: np.ndarray, tau_prev, log_prob: np.ndarray | None = None):
         """:func:`check_convergence` with this rule: ``(done, tau_all, diagnostics)``."""
         return check_convergence(chain, tau_prev, self.n_tau, self.tau_rtol, self.max_rhat, self.min_ess,
-                                 log_prob=log_prob)
+                                 log_prob=log_prob, reported=None if self.view is None else self.view(chain))
 
     def state_at(self, chain: np.ndarray, log_prob: np.ndarray) -> tuple[bool, np.ndarray | None]:
         """``(done, tau_prev)`` of the last check of a stored chain, recomputed from its steps.

@@ -22,6 +22,7 @@ burn-in and thinning as :func:`bayes_bw.sampler.sample`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -308,6 +309,7 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     n_walkers = _check_n_walkers(n_walkers, jl.ndim)
     ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
     target = SampledTarget(jl, _joint_coordinates(jl, coordinates))
+    rule = dataclasses.replace(rule, view=lambda c: target.from_sampling(c.reshape(-1, c.shape[-1])).reshape(c.shape))
     pos = _start_ball(jl, _start_centre(jl, ests), n_walkers, np.random.default_rng(ss_start))
     sampler = seeded_ensemble(n_walkers, target, default_moves() if moves is None else moves, ss_emcee)
     setup_s = time.perf_counter() - t_start

@@ -61,6 +61,7 @@ and the result (:mod:`bayes_bw.results`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -760,6 +761,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         seed = begun.seed
         ss_pred = np.random.SeedSequence(seed).spawn(3)[2]
     target = SampledTarget(lp, _coordinates_of(lp, coordinates))
+    rule = dataclasses.replace(rule, view=lambda c: target.from_sampling(c.reshape(-1, c.shape[-1])).reshape(c.shape))
     sampler = seeded_ensemble(n_walkers, target, moves, ss_emcee, backend=begun.backend)
     state, start_u, source = _initial_state(sampler, begun, target)
     done, tau_prev = rule.state_at(sampler.get_chain(), sampler.get_log_prob()) if begun.resumed else (False, None)

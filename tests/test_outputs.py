@@ -151,7 +151,10 @@ def test_bad_truth_in_the_sidecar_fails_before_sampling_and_keeps_the_old_run(da
     rc = main(["sample", str(path), "-o", str(old_run), "--no-progress"])
     err = capsys.readouterr().err.splitlines()
     assert rc == 2 and len(err) == 1, err
-    assert err[0].startswith("bayes-bw sample: error: the truth recorded with the data") and "'truth'" in err[0]
+    # the sidecar is checked when the record is read, before anything else (the check of sample() itself,
+    # for truths set in Python, is the next test)
+    assert err[0].startswith("bayes-bw sample: error: sidecar ")
+    assert "'truth.params.c' must be a finite number" in err[0]
     assert _snapshot(old_run) == before
 
 

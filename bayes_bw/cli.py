@@ -20,6 +20,9 @@ from .excitation import harmonic, rail_unevenness, swept_sine
 from .models import MODELS, get_model
 
 EXIT_USAGE = 2
+#: Exit status when a sampler stopped at --max-steps without meeting its stopping rule (the files
+#: are written; the run directory and the report say so).
+EXIT_NOT_CONVERGED = 3
 #: Exit status when stdout is closed by its reader (128 + SIGPIPE, as the shell reports it).
 EXIT_BROKEN_PIPE = 141
 
@@ -233,6 +236,9 @@ examples:
   bayes-bw sample data.csv -o run                  # posterior.nc, summary.json/.csv, corner/trace/loop.png
   bayes-bw sample data.csv -o run --eps 0.05       # noise level known: fix it
   bayes-bw sample data.csv -o run --prior n=1:6 --backend run/chain.h5   # resumable after Ctrl-C
+
+exit status: 0 converged, 3 the chain stopped at --max-steps without meeting the stopping rule (files written,
+the summary and the report say so), 2 bad input.
 """
 
 FIT_EPILOG = """\
@@ -240,6 +246,9 @@ examples:
   bayes-bw fit -o run                              # the bundled default dataset: estimate, posterior, report
   bayes-bw fit data.csv -o run --m0 0.6 --n0 2     # two-stage start from another initial guess
   bayes-bw fit table5_3hz -o run --json            # a bundled dataset; summary.json on stdout
+
+exit status: 0 converged, 3 the chain stopped at --max-steps without meeting the stopping rule (files written,
+the summary and the report say so), 2 bad input.
 """
 
 REPORT_EPILOG = """\
@@ -339,9 +348,10 @@ def _posterior_run(args, data, start) -> int:
         raise
     paths = res.save(out, plots=not args.no_plots, estimate=args.command == "fit")
     summary = res.summary_dict()
+    rc = 0 if res.converged else EXIT_NOT_CONVERGED
     if args.json:
         print(json.dumps(summary))
-        return 0
+        return rc
     print(f"bayes_bw {__version__} -- posterior of the {res.model.name} model, {data.n_samples} samples "
           f"({data.name or 'data'})")
     print(f"  {res.message}")
@@ -354,7 +364,11 @@ def _posterior_run(args, data, start) -> int:
     print(f"  wrote {', '.join(sorted(p.name for p in paths.values()))} in {out}")
     if res.removed_stale:
         print(f"  removed {', '.join(res.removed_stale)} of an earlier run in {out}")
-    return 0
+    if not res.converged:
+        print(f"bayes-bw {args.command}: warning: the chain stopped without meeting the stopping rule; "
+              f"the files are written, but do not use the posterior (exit status {EXIT_NOT_CONVERGED})",
+              file=sys.stderr)
+    return rc
 
 
 def _run_sample(args) -> int:
@@ -377,7 +391,8 @@ def _run_fit(args) -> int:
         print(f"two-stage estimate {state}: " + ", ".join(f"{k}={v:.4g}" for k, v in est.params.items())
               + (f"; E_z = {100 * est.E_z:.2f} %" if np.isfinite(est.E_z) else ""))
     rc = _posterior_run(args, data, start=est)
-    return _fit_report(args, data) or rc
+    report_rc = _fit_report(args, data)
+    return rc if rc else report_rc
 
 
 def _add_report(sub):
@@ -625,6 +640,9 @@ examples:
   bayes-bw sensitivity -o sens                         # harmonic_3hz_1pct, the Table 4 grid + m0 = 0.9, 1.0
   bayes-bw sensitivity data.csv -o sens --json         # your record; print the result as one JSON object
   bayes-bw sensitivity -o sens --starts 0.6:1,0.8:3 --max-steps 2000   # a quick look
+
+exit status: 0 every posterior converged, 3 at least one stopped at --max-steps without meeting the stopping
+rule (files written), 2 bad input.
 """
 
 
@@ -704,13 +722,21 @@ def _run_sensitivity(args) -> int:
     _write_text(out / "sensitivity.json", text)
     fig = sensitivity_plot(res, out / "sensitivity.png")
     plt.close(fig)
+    unconverged = [(mode, g) for mode in res.posterior_modes for g, p in zip(res.grid, res.posteriors[mode])
+                   if not p.converged]
+    rc = EXIT_NOT_CONVERGED if unconverged else 0
     if args.json:
         print(json.dumps(d))
-        return 0
+        return rc
     print(res.format())
     print(f"wrote {out / 'sensitivity.csv'}, {out / 'sensitivity.json'}, {out / 'sensitivity.png'} "
           f"({d['seconds']:.1f} s)")
-    return 0
+    if unconverged:
+        starts = ", ".join(f"{mode} m0={g[0]:g} n0={g[1]:g}" for mode, g in unconverged)
+        print(f"bayes-bw sensitivity: warning: {len(unconverged)} posterior(s) stopped without meeting the "
+              f"stopping rule ({starts}); their intervals are not comparable (exit status "
+              f"{EXIT_NOT_CONVERGED})", file=sys.stderr)
+    return rc
 
 
 # --------------------------------------------------------------------------
@@ -727,7 +753,8 @@ examples:
   bayes-bw COMMAND --help                        # options and examples of one command
 
 exit status: 0 success, 1 a fit did not converge (estimate) or the report could not be written (fit),
-2 bad input (one line on stderr: "bayes-bw COMMAND: error: ..."), 130 interrupted,
+3 a sampler stopped at --max-steps without meeting its stopping rule (sample, fit, sensitivity: the files
+are written and say so), 2 bad input (one line on stderr: "bayes-bw COMMAND: error: ..."), 130 interrupted,
 141 the reader of the output went away (e.g. `| head`).
 """
 

@@ -244,7 +244,7 @@ def test_a_new_run_in_the_same_directory_removes_the_files_of_the_earlier_one(ru
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         rc = main(["sample", str(path), "-o", str(out), "--max-steps", "100", "--no-plots", "--seed", "1"])
-    assert rc == 0
+    assert rc == 3  # 100 steps do not meet the stopping rule: the files are written, the status says so
     assert {p.name for p in out.iterdir()} == {"posterior.nc", "summary.json", "summary.csv"}
     printed = capsys.readouterr().out
     assert f"removed estimate.json, corner.png, trace.png, loop.png, report.html of an earlier run in {out}" in printed

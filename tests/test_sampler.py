@@ -298,7 +298,7 @@ def test_cli_sample_writes_the_run_directory(data, tmp_path, capsys):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         rc = main(["sample", str(csv), "-o", str(out), "--max-steps", "100", "--no-progress", "--seed", "3"])
-    assert rc == 0
+    assert rc == 3  # stopped at --max-steps without meeting the rule; the files are still written
     names = sorted(p.name for p in out.iterdir())
     assert names == ["corner.png", "loop.png", "posterior.nc", "summary.csv", "summary.json", "trace.png"]
     summ = json.loads((out / "summary.json").read_text())
@@ -315,12 +315,22 @@ def test_cli_fit_without_data_uses_the_bundled_dataset(tmp_path, capsys):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         rc = main(["fit", "-o", str(out), "--max-steps", "100", "--no-progress", "--no-plots", "--json"])
-    assert rc == 0
+    assert rc == 3  # 100 steps: not converged, so exit status 3 -- with every file written
+    assert "not converged" in (out / "report.html").read_text()
     est = json.loads((out / "estimate.json").read_text())
     assert est["model"] == "present" and set(est["params"]) == set(NAMES[:6])
     summ = json.loads(capsys.readouterr().out)
     assert summ["start"] == "estimate"
     assert (out / "posterior.nc").is_file() and (out / "summary.json").is_file()
+
+
+def test_cli_fit_that_converges_exits_0(tmp_path, capsys):
+    """The counterpart of the exit status 3 above: a chain that meets its rule exits 0 (about 10 s of sampling)."""
+    out = tmp_path / "fit"
+    rc = main(["fit", "-o", str(out), "--no-progress", "--no-plots", "--json"])
+    summ = json.loads(capsys.readouterr().out)
+    assert summ["converged"] is True and rc == 0
+    assert "not converged" not in (out / "report.html").read_text()
 
 
 @pytest.mark.parametrize(

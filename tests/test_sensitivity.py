@@ -157,7 +157,7 @@ def test_cli_tiny_run(tmp_path, capsys):
         warnings.simplefilter("ignore")
         rc = main(["sensitivity", "-o", str(out), "--starts", "0.6:1,3:0.6", "--no-extra",
                    "--max-steps", "200", "--json"])
-    assert rc == 0
+    assert rc == 3  # 200 steps meet no stopping rule: every file is written, the status says so
     d = json.loads(capsys.readouterr().out)
     assert d["data"] == "harmonic_3hz_1pct"
     assert d["failed"]["paper"] == [[3.0, 0.6]]

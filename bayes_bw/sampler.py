@@ -104,15 +104,17 @@ __all__ = ["sample", "PosteriorResult", "default_moves", "initial_positions", "B
 # --------------------------------------------------------------------------
 # Starting points
 # --------------------------------------------------------------------------
-def _noise_start(lp: LogPosterior, theta: np.ndarray) -> tuple[float, float]:
-    """Moment estimate of eps at ``theta`` and its rough standard error."""
+def _noise_start(lp: LogPosterior, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Moment estimates of the sampled noise parameters at ``theta`` and their rough standard errors."""
     zs = lp.simulate(theta[None, :])[0]
-    if not np.all(np.isfinite(zs)):
-        return 0.05, 0.01
-    r2 = (lp.z - zs) ** 2 - lp.sigma0**2
-    eps2 = max(float(np.sum(r2) / np.sum(zs**2)), 1e-8)
-    eps = math.sqrt(eps2)
-    return eps, eps / math.sqrt(2.0 * lp.n_samples)
+    k = len(lp.prior.param_names)
+    if not np.all(np.isfinite(zs)):  # the prior's geometric centre
+        vals = np.sqrt(lp.prior.low[k:] * lp.prior.high[k:])
+        return vals, 0.2 * vals
+    vals, sds = lp.noise.moment_start(lp.z, zs)
+    names = lp.noise.param_names
+    keep = [i for i, n in enumerate(names) if not (n == "eps" and lp.prior.eps_fixed is not None)]
+    return vals[keep], sds[keep]
 
 
 def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Generator,
@@ -131,7 +133,7 @@ def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Ge
           (k,) / (ndim,): a ball of 1 % around that point;
         * an array of shape (n_walkers, ndim): these positions;
         * ``"prior"``: draws from the prior.
-        ``eps`` starts at its moment estimate at the centre unless given.
+        The noise parameters start at their moment estimates at the centre unless given.
     n_walkers : int
     rng : numpy.random.Generator
     scale : float
@@ -176,10 +178,10 @@ def _given_walkers(lp: LogPosterior, start: np.ndarray, n_walkers: int) -> np.nd
 
 @dataclass
 class _Centre:
-    """Centre of the start ball: theta (k,), eps (or None: its moment estimate), covariance, source."""
+    """Centre of the start ball: theta (k,), the noise parameters (or None: moment estimates), covariance, source."""
 
     theta: np.ndarray
-    eps: float | None
+    noise: np.ndarray | None
     cov: Any
     source: str
 
@@ -188,7 +190,7 @@ def _start_centre(lp: LogPosterior, start) -> tuple[_Centre | None, str]:
     """The centre of the start ball, or ``(None, why)`` when the walkers must start from the prior."""
     k = len(lp.prior.param_names)
     ndim = lp.ndim
-    sample_eps = lp.prior.eps_fixed is None
+    noise_names = lp.prior.noise_names
     lo, hi = lp.prior.low, lp.prior.high
     cov = None
     if hasattr(start, "params") and hasattr(start, "converged"):
@@ -203,17 +205,18 @@ def _start_centre(lp: LogPosterior, start) -> tuple[_Centre | None, str]:
         else:
             centre = np.asarray(start, dtype=float).ravel()
             if centre.shape not in ((k,), (ndim,)):
+                with_noise = f" or {ndim} with {', '.join(noise_names)}" if noise_names else ""
                 raise ValueError(f"start point must have {k} values ({', '.join(lp.prior.param_names)})"
-                                 f"{' or ' + str(ndim) + ' with eps' if sample_eps else ''}, got {centre.shape}")
+                                 f"{with_noise}, got {centre.shape}")
         source = "point"
-    eps0 = None
-    if centre.size == ndim and sample_eps:
-        eps0 = float(centre[k])
+    noise0 = None
+    if centre.size == ndim and noise_names:
+        noise0 = centre[k:].copy()
         centre = centre[:k]
-    if not lp.prior.in_support(np.r_[centre, [eps0 if eps0 is not None else 0.5 * (lo[-1] + hi[-1])]
-                                     if sample_eps else []])[0]:
+    probe = noise0 if noise0 is not None else np.sqrt(lo[k:] * hi[k:])
+    if not lp.prior.in_support(np.r_[centre, probe])[0]:
         return None, "the starting point lies outside the prior support"
-    return _Centre(centre, eps0, cov, source), ""
+    return _Centre(centre, noise0, cov, source), ""
 
 
 def _ball_root(lp: LogPosterior, centre: np.ndarray, cov) -> np.ndarray:
@@ -241,18 +244,18 @@ def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random
                scale: float) -> np.ndarray | None:
     """Draws of the start ball with a finite log-posterior (None when fewer than 2 in 100 tries)."""
     k = centre.theta.size
-    sample_eps = lp.prior.eps_fixed is None
+    n_noise = lp.ndim - k
     root = _ball_root(lp, centre.theta, centre.cov)
-    if sample_eps:
+    if n_noise:
         e_hat, e_sd = _noise_start(lp, centre.theta)
-        if centre.eps is not None:
-            e_hat = centre.eps
-        e_hat = float(np.clip(e_hat, lp.prior.low[k] * 1.01, lp.prior.high[k] * 0.99))
+        if centre.noise is not None:
+            e_hat = centre.noise
+        e_hat = np.clip(e_hat, lp.prior.low[k:] * 1.01, lp.prior.high[k:] * 0.99)
 
     def draw(need):
         th = centre.theta + scale * rng.standard_normal((need, k)) @ root.T
-        if sample_eps:
-            return np.column_stack([th, e_hat + scale * e_sd * rng.standard_normal(need)])
+        if n_noise:
+            return np.column_stack([th, e_hat + scale * e_sd * rng.standard_normal((need, n_noise))])
         return th
 
     pos = np.empty((n_walkers, lp.ndim))
@@ -383,14 +386,14 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
     from .estimate import estimate
 
     est = default_est = None
-    fit = dict(model=lp.model, excitation=lp.excitation, z0=lp.z0)
+    fit = dict(model=lp.model, excitation=lp.excitation, z0=lp.z0, noise=lp.noise.name)
     if start is None:
-        est = start = estimate(data, **fit, **dict(estimate_options or {}))
+        est = start = estimate(data, **{**fit, **dict(estimate_options or {})})
         if not estimate_options:
             default_est = est
     elif hasattr(start, "params") and hasattr(start, "converged"):
         est = start
-    if default_floor:
+    if default_floor and lp.noise.name == "eq15":
         # The floor must depend on the data only, not on where the walkers start
         # (otherwise posteriors from different starts differ in width): take the
         # noise level at the default estimate; the start's only if that fit fails.
@@ -440,6 +443,7 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "wall_s": log.wall_s,
         "setup_s": setup_s,
         "sigma0": lp.sigma0,
+        "noise": lp.noise.name,
         "z0": lp.z0,
         "eps_fixed": lp.prior.eps_fixed,
         "prior": lp.prior.to_dict(),
@@ -460,7 +464,8 @@ def _build_result(lp: LogPosterior, data: Dataset, start: _Start, sampler, kept:
     n_walkers = kept.chain.shape[1]
     ll = pp = None
     if log_likelihood:
-        ll = lp.log_likelihood_pointwise(kept.flat).reshape(n_walkers, -1, lp.n_samples)
+        # float32 (7 digits: LOO's weights need far fewer), computed in batches
+        ll = lp.log_likelihood_pointwise(kept.flat, dtype=np.float32).reshape(n_walkers, -1, lp.n_samples)
     if posterior_predictive:
         pp = lp.predictive(kept.flat, np.random.default_rng(pred_seq)).reshape(n_walkers, -1, lp.n_samples)
     idata = _arviz.build_inference_data(
@@ -487,8 +492,8 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
            moves=None, seed: int | None = 0, max_steps: int = 20000, check_every: int = 100,
            n_tau: float = 50.0, tau_rtol: float = 0.05, max_rhat: float | None = 1.01,
            min_ess: float | None = 1000.0, backend=None, progress: bool | None = None,
-           log_likelihood: bool = True, posterior_predictive: bool = False,
-           hdi_prob: float = HDI_PROB) -> PosteriorResult:
+           log_likelihood: bool = False, posterior_predictive: bool = False,
+           hdi_prob: float = HDI_PROB, noise="eq15") -> PosteriorResult:
     """Sample the posterior of the model parameters and the noise level.
 
     Parameters
@@ -502,7 +507,14 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     constraints : "physical", sequence or None
         Physical constraints (default ``alpha > 0``, ``beta + gamma > 0``).
     eps : float, optional
-        Fix the Eq. 15 noise level instead of sampling it (> 0).
+        Fix the noise level eps (> 0) of ``"eq15"`` or ``"mixed"`` instead of sampling it.
+    noise : {"eq15", "additive", "mixed"} or NoiseModel
+        The noise model (:mod:`bayes_bw.likelihood.noise`): Eq. 15's relative
+        noise with a variance floor (default, the paper's), additive noise of
+        constant sd ``sigma``, or both (``eps^2 z^2 + sigma^2``). The noise
+        parameters are sampled (log-uniform priors, sigma's scaled by the rms
+        of z); the two-stage start uses the matching stage-3 weights. Choose
+        by the residuals against |z| (the report plots them).
     sigma0 : float, optional
         Variance floor of the likelihood. Default
         :func:`~bayes_bw.likelihood.default_sigma0`: 6 % of the noise sd at the
@@ -551,7 +563,9 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     progress : bool, optional
         tqdm progress bar; default on when stderr is a terminal.
     log_likelihood : bool
-        Store the pointwise log-likelihood of the kept draws (for LOO).
+        Store the pointwise log-likelihood of the kept draws (for LOO; float32,
+        computed in batches). Off by default: it is most of ``posterior.nc``
+        (N values per draw); :func:`bayes_bw.compare.compare_models` asks for it.
     posterior_predictive : bool
         Store posterior-predictive draws of z (one per kept draw).
     hdi_prob : float
@@ -598,7 +612,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         n_walkers, hdi_prob, seed, max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
         max_rhat=max_rhat, min_ess=min_ess)
     lp = _build_log_posterior(data, model, n_walkers, priors=priors, constraints=constraints, eps=eps,
-                              sigma0=sigma0, excitation=excitation, z0=z0)
+                              sigma0=sigma0, excitation=excitation, z0=z0, noise=noise)
     moves = default_moves() if moves is None else moves
     ss_start, ss_emcee, ss_pred = np.random.SeedSequence(seed).spawn(3)
     default_floor = sigma0 is None and eps is None

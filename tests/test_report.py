@@ -111,8 +111,8 @@ def test_images_are_embedded_png_and_nothing_is_external(report):
     _, text = report
     p = _parse(text)
     imgs = [a for t, a in p.tags if t == "img"]
-    # data, corner, traces, loop, fit over time
-    assert len(imgs) == 5
+    # data, corner, traces, loop, fit over time, residuals against |z|
+    assert len(imgs) == 6
     for a in imgs:
         src = a["src"]
         assert src.startswith("data:image/png;base64,")
@@ -266,7 +266,7 @@ def test_without_data_and_plots_the_report_draws_them_and_has_no_truth(run_dir, 
     p = _parse(out.read_text())
     ids = [a.get("id") for t, a in p.tags if t == "section"]
     assert ids == [s for s in SECTIONS if s != "truth"]
-    assert len([t for t, _ in p.tags if t == "img"]) == 5
+    assert len([t for t, _ in p.tags if t == "img"]) == 6
     text = " ".join("".join(p.text).split())
     assert text.count("drawn for this report") == 2  # corner and loop (the trace shows the kept draws)
     assert "No estimate.json in this run directory" in text
@@ -372,7 +372,7 @@ def test_hostile_run_files_are_escaped_and_foreign_files_not_embedded(run_dir, d
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text and "&lt;b&gt;bold&lt;/b&gt;" in text
     assert base64.b64encode(secret.read_bytes())[:200].decode() not in text
     assert "corner.png in the run directory is not a regular file" in " ".join(text.split())
-    assert len([t for t, _ in p.tags if t == "img"]) == 5  # the corner plot drawn instead
+    assert len([t for t, _ in p.tags if t == "img"]) == 6  # the corner plot drawn instead
 
 
 def test_diagnostics_does_not_import_the_report():

@@ -27,15 +27,18 @@ from .results import EstimateResult
 
 __all__ = ["estimate", "MIN_REVERSALS"]
 
+#: The stage-3 weights of each noise model (``noise=`` of :func:`estimate`).
+NOISE_WEIGHTS = {"eq15": "relative", "additive": "none", "mixed": "mixed"}
+
 #: At least this many velocity reversals (one full cycle) are required.
 MIN_REVERSALS = 2
 
 
 def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0,
              excitation: Excitation | None = None, form: str = "integral", refine: bool = True,
-             paper: bool = False, weights="relative", weight_floor: float = 0.01, bounds=None,
+             paper: bool = False, weights=None, weight_floor: float = 0.01, bounds=None,
              z_window: int | None = None, z_polyorder: int = 3, z0: float = 0.0,
-             max_nfev: int | None = None) -> EstimateResult:
+             max_nfev: int | None = None, noise: str = "eq15") -> EstimateResult:
     """Estimate the model parameters from a record of x and z (Section 3.3, robust).
 
     Parameters
@@ -63,10 +66,18 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
         the Savitzky--Golay ``zdot`` biases: on the noise-free canonical record
         gamma comes out 48 % high and n 12.5 % low. Use it to compare with the
         paper's tables, not as an estimate.
-    weights : {"relative", "none"} or array_like, shape (N,)
+    weights : {"relative", "none", "mixed"} or array_like, shape (N,), optional
         Stage-3 weights. ``"relative"``: one unweighted fit, then a refit with
         ``w_k = 1 / max(|z_fit,k|, weight_floor max|z_fit|)``, consistent with
-        the relative noise of Eq. 15 (noise standard deviation ``eps |z|``).
+        the relative noise of Eq. 15 (noise standard deviation ``eps |z|``);
+        ``"none"``: the unweighted fit (additive noise); ``"mixed"``: a refit
+        with ``w_k = 1 / sqrt(s^2 + e^2 z_fit,k^2)``, ``(s^2, e^2)`` regressed
+        from the squared residuals of the unweighted fit. Default: the
+        weights of ``noise``.
+    noise : {"eq15", "additive", "mixed"}
+        The noise model the stage-3 weights follow when ``weights`` is not
+        given: ``"relative"``, ``"none"`` and ``"mixed"`` respectively (see
+        :mod:`bayes_bw.likelihood.noise`).
     weight_floor : float
         Floor of ``|z_fit|`` in the relative weights, as a fraction of its peak.
     bounds : mapping, None or "none"
@@ -117,6 +128,10 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
     """
     t_start = time.perf_counter()
     model = get_model(model)
+    if noise not in NOISE_WEIGHTS:
+        raise ValueError(f"noise must be one of {', '.join(map(repr, NOISE_WEIGHTS))}, got {noise!r}")
+    if weights is None:
+        weights = NOISE_WEIGHTS[noise]
     _check_data(data, excitation)
     opts = _options(model, data, m0=m0, n0=n0, form=form, refine=refine, paper=paper, weights=weights,
                     weight_floor=weight_floor, bounds=bounds, z_window=z_window, z_polyorder=z_polyorder,
@@ -205,13 +220,13 @@ def _options(model: HysteresisModel, data: Dataset, *, m0, n0, form, refine, pap
 
 
 def _weights_array(weights, n_samples: int) -> np.ndarray | None:
-    """The given stage-3 weights as an array, or None for ``"relative"`` and ``"none"``."""
+    """The given stage-3 weights as an array, or None for ``"relative"``, ``"none"`` and ``"mixed"``."""
     if isinstance(weights, str):
-        if weights not in ("relative", "none"):
-            raise ValueError(f"weights must be 'relative', 'none' or an array, got {weights!r}")
+        if weights not in ("relative", "none", "mixed"):
+            raise ValueError(f"weights must be 'relative', 'none', 'mixed' or an array, got {weights!r}")
         return None
     wfixed = np.asarray(weights, dtype=float)
     if wfixed.shape != (n_samples,) or not np.all(np.isfinite(wfixed)) or np.any(wfixed < 0):
-        raise ValueError(f"weights must be 'relative', 'none' or a finite non-negative array of shape "
+        raise ValueError(f"weights must be 'relative', 'none', 'mixed' or a finite non-negative array of shape "
                          f"({n_samples},), got shape {wfixed.shape}")
     return wfixed

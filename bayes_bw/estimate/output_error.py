@@ -180,14 +180,28 @@ def _first_pass(run: _Run, oe: OutputError, candidates):
 
 
 def _reweight(run: _Run, oe: OutputError, sol, from_label: str):
-    """The refit with ``w_k = 1 / max(|z_fit,k|, weight_floor max|z_fit|)`` (Eq. 15), for ``weights="relative"``."""
+    """The refit with the weights of the noise model.
+
+    ``weights="relative"`` (Eq. 15): ``w_k = 1 / max(|z_fit,k|, weight_floor max|z_fit|)``;
+    ``"mixed"``: ``w_k = 1 / sqrt(s^2 + e^2 z_fit,k^2)`` with ``(s^2, e^2)`` the
+    least-squares fit of the squared unweighted residuals on ``(1, z_fit^2)``
+    (each at least ``weight_floor^2`` times its scale); ``"none"``: no refit.
+    """
     o = run.opts
-    if o.wfixed is not None or o.weights != "relative" or sol.status <= 0:
+    if o.wfixed is not None or o.weights not in ("relative", "mixed") or sol.status <= 0:
         return sol
     t0 = time.perf_counter()
     zs = oe.simulate(sol.x)[0]
     if not np.all(np.isfinite(zs)):
         return sol
     peak = float(np.max(np.abs(zs)))
-    w = 1.0 / np.maximum(np.abs(zs), o.weight_floor * peak)
-    return _fit_output_error(run, oe, sol.x, w, "relative weights", from_label, t0)
+    if o.weights == "relative":
+        w = 1.0 / np.maximum(np.abs(zs), o.weight_floor * peak)
+        return _fit_output_error(run, oe, sol.x, w, "relative weights", from_label, t0)
+    r2 = (run.data.z - zs) ** 2
+    s2, e2 = np.linalg.lstsq(np.column_stack([np.ones_like(zs), zs**2]), r2, rcond=None)[0]
+    rms2 = float(np.mean(r2))
+    s2 = max(float(s2), o.weight_floor**2 * rms2)
+    e2 = max(float(e2), o.weight_floor**2 * rms2 / peak**2)
+    w = 1.0 / np.sqrt(s2 + e2 * zs**2)
+    return _fit_output_error(run, oe, sol.x, w, "mixed weights", from_label, t0)

@@ -38,7 +38,7 @@ import numpy as np
 from .._validation import as_float
 from ..data import Dataset, read_csv
 from ..models import get_model
-from .noise import DEFAULT_EPS_BOUNDS
+from .noise import NoiseModel
 
 __all__ = ["BoundedPrior", "Prior", "CONSTRAINTS", "LogDensity", "Likelihood", "as_dataset"]
 
@@ -128,7 +128,7 @@ def _as_prior(name: str, spec) -> BoundedPrior:
 
 
 class Prior:
-    """Joint prior: independent bounded priors, optional constraints, and eps.
+    """Joint prior: independent bounded priors, optional constraints, and the noise parameters.
 
     Parameters
     ----------
@@ -136,20 +136,28 @@ class Prior:
     priors : mapping, optional
         ``name -> (low, high)`` (uniform), ``(low, high, "loguniform")`` or a
         :class:`BoundedPrior`, overriding the uniform prior on
-        ``model.default_bounds`` for those parameters; ``"eps"`` overrides the
-        log-uniform prior of the noise level.
+        ``model.default_bounds`` for those parameters; a noise parameter
+        (``"eps"``, ``"sigma"``) overrides its default prior.
     constraints : "physical", sequence or None
         ``"physical"`` (default): ``alpha > 0`` and ``beta + gamma > 0``; a
         sequence of names from :data:`CONSTRAINTS` and/or picklable callables
         taking a dict ``name -> array`` and returning a boolean array; None or
         ``()`` for none.
     eps : float, optional
-        Fixed noise level of Eq. 15 (> 0). Default: eps is sampled.
+        Fixed noise level eps (> 0) of a noise model that has one. Default: eps is sampled.
+    noise : NoiseModel, optional
+        The noise model whose parameters (:attr:`NoiseModel.param_names`) follow
+        the model's, with its default priors
+        (:meth:`~bayes_bw.likelihood.noise.NoiseModel.default_priors`).
+        Default: Eq. 15 (``eps``, log-uniform on ``DEFAULT_EPS_BOUNDS``).
 
     Attributes
     ----------
     names : tuple of str
-        The sampled coordinates: the model's parameters, then ``"eps"`` if sampled.
+        The sampled coordinates: the model's parameters, then the noise
+        parameters (``"eps"`` unless fixed; ``"sigma"``).
+    noise_names : tuple of str
+        The sampled noise parameters.
     param_names : tuple of str
     bounds : dict
         ``name -> BoundedPrior`` for every sampled coordinate.
@@ -162,14 +170,28 @@ class Prior:
     """
 
     def __init__(self, model="present", priors: Mapping | None = None, constraints="physical",
-                 eps: float | None = None):
+                 eps: float | None = None, noise: NoiseModel | None = None):
         self.model = get_model(model)
         self.param_names = tuple(self.model.param_names)
         if priors is None:
             priors = {}
         if not isinstance(priors, Mapping):
             raise TypeError(f"priors must be a mapping name -> (low, high), got {type(priors).__name__}")
-        allowed = set(self.param_names) | ({"eps"} if eps is None else set())
+        if noise is None:
+            from .noise import Eq15Noise
+
+            noise_priors = Eq15Noise(1.0).default_priors()
+            self.noise_model = "eq15"
+        elif isinstance(noise, NoiseModel):
+            noise_priors = noise.default_priors()
+            self.noise_model = noise.name
+        else:
+            raise TypeError(f"noise must be a bayes_bw.likelihood.NoiseModel, got {type(noise).__name__}")
+        if eps is not None and "eps" not in noise_priors:
+            raise ValueError(f"eps={eps!r} is fixed, but the {self.noise_model!r} noise model has no eps "
+                             f"(its parameters: {', '.join(noise_priors)})")
+        noise_priors = {k: v for k, v in noise_priors.items() if not (k == "eps" and eps is not None)}
+        allowed = set(self.param_names) | set(noise_priors)
         unknown = [k for k in priors if k not in allowed]
         if unknown:
             raise ValueError(
@@ -188,13 +210,14 @@ class Prior:
                 raise ValueError(f"prior of {name!r} must have low > 0 (the exponent must be positive), "
                                  f"got ({bp.low!r}, {bp.high!r})")
             bounds[name] = bp
-        if eps is None:
-            bounds["eps"] = _as_prior("eps", priors.get("eps", (*DEFAULT_EPS_BOUNDS, "loguniform")))
-            if bounds["eps"].low <= 0:
-                raise ValueError(f"prior of 'eps' must have low > 0, got ({bounds['eps'].low!r}, "
-                                 f"{bounds['eps'].high!r})")
+        for name, default in noise_priors.items():
+            bounds[name] = _as_prior(name, priors.get(name, default))
+            if bounds[name].low <= 0:
+                raise ValueError(f"prior of {name!r} must have low > 0 (a noise scale), got ({bounds[name].low!r}, "
+                                 f"{bounds[name].high!r})")
         self.bounds = bounds
         self.names = tuple(bounds)
+        self.noise_names = tuple(noise_priors)
         self.constraints = self._check_constraints(constraints)
         self._lo = np.array([b.low for b in bounds.values()])
         self._hi = np.array([b.high for b in bounds.values()])
@@ -277,6 +300,7 @@ class Prior:
             "bounds": {k: v.to_dict() for k, v in self.bounds.items()},
             "constraints": [c if isinstance(c, str) else getattr(c, "__name__", repr(c)) for c in self.constraints],
             "eps_fixed": self.eps_fixed,
+            "noise": self.noise_model,
         }
 
     def __repr__(self) -> str:

@@ -2,8 +2,12 @@
 
 Given the simulated restoring force ``z_k(theta)`` of a model driven by an
 input model built once from the data, each measured sample is Gaussian with
-the variance of the Eq. 15 noise model with its floor
-(:class:`~bayes_bw.likelihood.noise.Eq15Noise`), independently over ``k``.
+the variance of the chosen noise model (:mod:`bayes_bw.likelihood.noise`: by
+default Eq. 15 with its floor, :class:`~bayes_bw.likelihood.noise.Eq15Noise`;
+or additive, or both), independently over ``k``. The sampler's hot path
+simulates and reduces to the log-likelihood in one compiled call
+(:meth:`~bayes_bw.models.HysteresisModel.loglik_batch`); the pointwise values
+(for LOO) are computed in numpy, in batches.
 
 Input noise
 -----------
@@ -24,7 +28,7 @@ of 5 % of |z|, and by 0.04--0.37 % next to the zero crossings of z, where
 Parameters and support
 ----------------------
 The sampled vector is the model's parameters in the paper's order followed by
-``eps`` unless ``eps`` is fixed. Each parameter has an independent bounded
+the noise model's parameters (``eps`` unless fixed; ``sigma``). Each parameter has an independent bounded
 prior (:class:`~bayes_bw.likelihood.base.BoundedPrior`: uniform by default,
 log-uniform on request); ``eps`` has a log-uniform (scale-invariant, Jeffreys)
 prior on ``DEFAULT_EPS_BOUNDS``. Optional physical constraints cut the support
@@ -45,7 +49,7 @@ from ..excitation import Excitation
 from ..input_model import input_model
 from ..models import get_model
 from .base import Likelihood, Prior, as_dataset
-from .noise import Eq15Noise, default_sigma0
+from .noise import Eq15Noise, NoiseModel, default_sigma0, noise_model
 
 __all__ = ["LogPosterior"]
 
@@ -68,11 +72,14 @@ class LogPosterior(Likelihood):
     prior : Prior
         Must be for the same model.
     sigma0 : float
-        Variance floor (> 0), in the units of z.
+        Variance floor (> 0) of the Eq. 15 noise, in the units of z.
     z0 : float
         Initial Bouc--Wen state.
     substeps : int, optional
         Runge--Kutta steps per sample interval (default from the excitation).
+    noise : NoiseModel, optional
+        The noise model (default :class:`~bayes_bw.likelihood.noise.Eq15Noise`
+        with floor ``sigma0``); ``prior`` must hold its parameters.
 
     Notes
     -----
@@ -101,8 +108,8 @@ class LogPosterior(Likelihood):
     #: of another likelihood is not resumed).
     VARIANCE = Eq15Noise.VARIANCE
 
-    def __init__(self, model, excitation: Excitation, z, prior: Prior, *, sigma0: float,
-                 z0: float = 0.0, substeps: int | None = None):
+    def __init__(self, model, excitation: Excitation, z, prior: Prior, *, sigma0: float | None = None,
+                 z0: float = 0.0, substeps: int | None = None, noise: NoiseModel | None = None):
         self.model = get_model(model)
         if not isinstance(excitation, Excitation):
             raise TypeError(f"excitation must be an Excitation, got {type(excitation).__name__}")
@@ -115,7 +122,17 @@ class LogPosterior(Likelihood):
             raise ValueError(f"z must have shape ({excitation.n_samples},) like the excitation, got {z.shape}")
         if not np.all(np.isfinite(z)):
             raise ValueError("z has non-finite values; remove or fill them before sampling")
-        self.noise = Eq15Noise(sigma0)
+        if noise is None:
+            if sigma0 is None:
+                raise TypeError("LogPosterior needs sigma0 (the Eq. 15 variance floor) or a noise model")
+            noise = Eq15Noise(sigma0)
+        elif not isinstance(noise, NoiseModel):
+            raise TypeError(f"noise must be a bayes_bw.likelihood.NoiseModel, got {type(noise).__name__}")
+        elif sigma0 is not None:
+            noise = noise.with_sigma0(sigma0)
+        if prior.noise_model != noise.name:
+            raise ValueError(f"prior is for the {prior.noise_model!r} noise model, not {noise.name!r}")
+        self.noise = noise
         self.excitation = excitation
         self.z = z
         self.prior = prior
@@ -126,7 +143,8 @@ class LogPosterior(Likelihood):
     @classmethod
     def from_data(cls, data, model="present", *, priors: Mapping | None = None, constraints="physical",
                   eps: float | None = None, sigma0: float | None = None, excitation: Excitation | None = None,
-                  z0: float = 0.0, substeps: int | None = None, eps_ref: float | None = None) -> LogPosterior:
+                  z0: float = 0.0, substeps: int | None = None, eps_ref: float | None = None,
+                  noise="eq15") -> LogPosterior:
         """Build the log-posterior of a dataset with the default input model.
 
         Parameters
@@ -143,9 +161,12 @@ class LogPosterior(Likelihood):
             See :class:`LogPosterior`.
         eps_ref : float, optional
             A rough noise level setting the default ``sigma0``.
+        noise : {"eq15", "additive", "mixed"} or NoiseModel
+            The noise model (:data:`~bayes_bw.likelihood.noise.NOISE_MODELS`).
         """
         data = as_dataset(data)
-        prior = Prior(model, priors=priors, constraints=constraints, eps=eps)
+        noise = noise_model(noise, data.z, sigma0=1.0)
+        prior = Prior(model, priors=priors, constraints=constraints, eps=eps, noise=noise)
         if excitation is None:
             excitation = input_model(data)
         elif not isinstance(excitation, Excitation):
@@ -154,24 +175,34 @@ class LogPosterior(Likelihood):
             raise ValueError(f"excitation has {excitation.n_samples} samples, data has {data.n_samples}")
         if sigma0 is None:
             sigma0 = default_sigma0(data.z, eps if eps is not None else eps_ref)
-        return cls(prior.model, excitation, data.z, prior, sigma0=sigma0, z0=z0, substeps=substeps)
+        return cls(prior.model, excitation, data.z, prior, sigma0=sigma0, z0=z0, substeps=substeps, noise=noise)
 
     def with_sigma0(self, sigma0: float) -> LogPosterior:
-        """The same log-posterior with another variance floor."""
-        return LogPosterior(self.model, self.excitation, self.z, self.prior, sigma0=sigma0, z0=self.z0,
-                            substeps=self.substeps)
+        """The same log-posterior with another variance floor (of the Eq. 15 noise; else the same)."""
+        return LogPosterior(self.model, self.excitation, self.z, self.prior, z0=self.z0, substeps=self.substeps,
+                            noise=self.noise.with_sigma0(sigma0))
 
     @property
     def sigma0(self) -> float:
-        """Variance floor of the noise model."""
+        """Variance floor of the noise model (0 for a model without one)."""
         return self.noise.sigma0
 
     def split(self, coords) -> tuple[np.ndarray, np.ndarray]:
-        """``(thetas (W, k), eps (W,))`` from coordinates of shape (W, ndim)."""
+        """``(thetas (W, k), noise parameters (W, p))`` from coordinates of shape (W, ndim).
+
+        The noise parameters are those of ``noise.param_names`` (a fixed eps filled in).
+        """
         coords = np.atleast_2d(np.asarray(coords, dtype=float))
         th = coords[:, : self._k]
-        eps = np.full(coords.shape[0], self.prior.eps_fixed) if self.prior.eps_fixed is not None else coords[:, self._k]
-        return th, eps
+        cols = []
+        j = self._k
+        for name in self.noise.param_names:
+            if name == "eps" and self.prior.eps_fixed is not None:
+                cols.append(np.full(coords.shape[0], self.prior.eps_fixed))
+            else:
+                cols.append(coords[:, j])
+                j += 1
+        return th, np.column_stack(cols)
 
     # -- pieces -------------------------------------------------------------
     def simulate(self, coords) -> np.ndarray:
@@ -187,28 +218,47 @@ class LogPosterior(Likelihood):
             )
         return out
 
-    def variance(self, zsim, eps) -> np.ndarray:
-        """Noise variance of each sample, ``max((eps z_sim)^2, sigma0^2)``, shape (W, N).
+    def variance(self, zsim, pars) -> np.ndarray:
+        """Noise variance of each sample (e.g. ``max((eps z_sim)^2, sigma0^2)``), shape (W, N).
 
-        ``zsim`` of shape (W, N) (or (N,)) and ``eps`` of shape (W,) (or a float).
+        ``zsim`` of shape (W, N) (or (N,)) and the noise parameters of shape
+        (W, p) (for one parameter also (W,) or a float).
         """
-        return self.noise.variance(zsim, eps)
+        return self.noise.variance(zsim, pars)
 
-    def pointwise(self, coords) -> np.ndarray:
-        """Log-likelihood of every sample, shape (W, N) (``-inf`` rows for blow-ups)."""
-        _, eps = self.split(coords)
-        return self.noise.log_density(self.z, self.simulate(coords), eps)
+    def pointwise(self, coords, dtype=float) -> np.ndarray:
+        """Log-likelihood of every sample, shape (W, N) (``-inf`` rows for blow-ups).
+
+        Computed in batches of ``_BATCH`` rows (the memory of one batch's
+        simulation at a time) and stored as ``dtype`` (e.g. ``numpy.float32``).
+        """
+        coords = np.atleast_2d(np.asarray(coords, dtype=float))
+        out = np.empty((coords.shape[0], self.n_samples), dtype=dtype)
+        for lo in range(0, coords.shape[0], _BATCH):
+            part = coords[lo : lo + _BATCH]
+            _, pars = self.split(part)
+            out[lo : lo + _BATCH] = self.noise.log_density(self.z, self.simulate(part), pars)
+        return out
+
+    def log_likelihood_pointwise(self, coords, dtype=float) -> np.ndarray:
+        """Same as :meth:`pointwise`."""
+        return self.pointwise(coords, dtype=dtype)
+
+    def log_likelihood(self, coords) -> np.ndarray:
+        """Total log-likelihood, shape (W,), simulated and summed in the compiled kernel."""
+        th, pars = self.split(coords)
+        code, kpars, floor = self.noise.kernel_args(pars)
+        return self.model.loglik_batch(th, self.excitation, self.z, code, kpars, floor, z0=self.z0,
+                                       substeps=self.substeps)
 
     def predictive(self, coords, rng: np.random.Generator) -> np.ndarray:
-        """Posterior-predictive draws of the measured z (Eq. 15 noise plus floor), shape (W, N)."""
-        _, eps = self.split(coords)
-        return self.noise.draw(self.simulate(coords), eps, rng)
+        """Posterior-predictive draws of the measured z (the model's noise), shape (W, N)."""
+        _, pars = self.split(coords)
+        return self.noise.draw(self.simulate(coords), pars, rng)
 
     def _add_log_likelihood(self, lp, coords) -> np.ndarray:
-        # one compiled call for every in-support row (the sampler's hot path)
-        th, eps = self.split(coords)
-        zsim = self.model.simulate_batch(th, self.excitation, z0=self.z0, substeps=self.substeps)
-        return lp + np.sum(self.noise.log_density(self.z, zsim, eps), axis=1)
+        # one compiled call for every in-support row, simulated and reduced there (the sampler's hot path)
+        return lp + self.log_likelihood(coords)
 
     # -- what it is ---------------------------------------------------------
     def describe(self) -> dict:
@@ -222,18 +272,24 @@ class LogPosterior(Likelihood):
         'z~_k ~ N(z_k(theta), max(eps^2 z_k^2, sigma0^2))'
         """
         eps = self.prior.eps_fixed
-        return {
+        out = {
             "name": self.name,
             "formula": self.noise.formula("z"),
             "noise": self.noise.name,
             "variance": self.noise.VARIANCE,
             "sigma0": float(self.sigma0),
+            "noise_parameters": list(self.noise.param_names),
             "eps": "sampled" if eps is None else float(eps),
             "input": "conditioned on the input model built from the measured x (its error is not propagated)",
             "input_model": str(self.excitation.info.get("method", self.excitation.kind)),
             "z0": float(self.z0),
             "model": self.model.name,
         }
+        if "eps" not in self.noise.param_names:
+            del out["eps"]
+        if self.noise.name != "eq15":
+            del out["sigma0"]
+        return out
 
     def fingerprint(self) -> dict:
         """Data hash, model, coordinates, floor, variance model and prior (resume checks)."""
@@ -244,11 +300,12 @@ class LogPosterior(Likelihood):
             "model": self.model.name,
             "names": list(self.names),
             "sigma0": float(self.sigma0),
-            "variance": self.VARIANCE,
+            "variance": self.noise.VARIANCE,
+            "noise": self.noise.name,
             "prior": self.prior.to_dict(),
             "data_sha256": h.hexdigest(),
         }
 
     def __repr__(self) -> str:
-        return (f"LogPosterior(model={self.model.name!r}, n_samples={self.n_samples}, "
-                f"sigma0={self.sigma0:.3g}, {self.prior!r})")
+        return (f"LogPosterior(model={self.model.name!r}, n_samples={self.n_samples}, noise={self.noise!r}, "
+                f"{self.prior!r})")

@@ -369,6 +369,80 @@ def simulate_batch(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample, nt
     return z
 
 
+#: Noise models of :func:`loglik_batch` (the codes of :mod:`bayes_bw.likelihood.noise`).
+NOISE_EQ15 = 0  # v = max(eps^2 z^2, floor^2)
+NOISE_ADDITIVE = 1  # v = sigma^2
+NOISE_MIXED = 2  # v = eps^2 z^2 + sigma^2
+_HALF_LOG_2PI = 0.9189385332046727  # log(2 pi) / 2
+
+
+@_jit
+def _row_loglik(noise_code, eps, sigma, floor2, z_obs, z_row, first):
+    """Gaussian log-likelihood of ``z_obs[first:]`` given one simulated row; NaN for a blow-up.
+
+    ``-0.5 sum_k (log 2 pi v_k + (z~_k - z_k)^2 / v_k)`` with the variance
+    ``v_k`` of noise model ``noise_code``.
+    """
+    acc = 0.0
+    e2 = eps * eps
+    s2 = sigma * sigma
+    for k in range(first, z_row.shape[0]):
+        zs = z_row[k]
+        if not abs(zs) < BLOWUP:  # NaN too
+            return np.nan
+        if noise_code == NOISE_EQ15:
+            v = max(e2 * zs * zs, floor2)
+        elif noise_code == NOISE_ADDITIVE:
+            v = s2
+        else:
+            v = e2 * zs * zs + s2
+        r = z_obs[k] - zs
+        acc += math.log(v) + r * r / v
+    return -0.5 * acc - (z_row.shape[0] - first) * _HALF_LOG_2PI
+
+
+@_jit
+def _loglik_block(code, thetas, lo, nb, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, noise_pars,
+                  floor, z_obs, first, out):
+    """Rows ``lo:lo + nb`` as one padded block; their log-likelihood goes to ``out[lo:lo + nb]``."""
+    nsamp = sample_node.shape[0]
+    npad = ((nb + VECTOR - 1) // VECTOR) * VECTOR
+    th = np.empty((npad, thetas.shape[1]))
+    for i in range(npad):
+        for q in range(thetas.shape[1]):
+            th[i, q] = thetas[lo + min(i, nb - 1), q]
+    zb = np.empty((npad, nsamp))
+    zbw = np.empty((npad, nsamp))
+    _simulate_block(code, th, z0, h, v_node, v_mid, sample_node, v_sample, zb, zbw)
+    floor2 = floor * floor
+    for i in range(nb):
+        out[lo + i] = _row_loglik(noise_code, noise_pars[lo + i, 0], noise_pars[lo + i, 1], floor2, z_obs, zb[i],
+                                  first)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def loglik_batch(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, noise_pars, floor, z_obs,
+                 first=0, nthreads=1):
+    """Simulate many parameter sets and reduce each to its Gaussian log-likelihood.
+
+    The same blocks as :func:`simulate_batch`, but each row's simulated z is
+    reduced to ``sum_k log N(z_obs[k]; z_k, v_k)`` over ``k >= first`` inside
+    the block (the (P, N) array of simulated values is never built).
+    ``noise_pars`` has shape (P, 2): ``(eps, sigma)`` per row (the unused one
+    ignored); ``floor`` is the variance floor of ``NOISE_EQ15``. Returns shape
+    (P,), NaN for a row whose state blew up.
+    """
+    npar = thetas.shape[0]
+    out = np.empty(npar)
+    rows = _block_rows(npar, nthreads)
+    nblocks = (npar + rows - 1) // rows
+    for b in numba.prange(nblocks):
+        lo = b * rows
+        _loglik_block(code, thetas, lo, min(rows, npar - lo), z0, h, v_node, v_mid, sample_node, v_sample,
+                      noise_code, noise_pars, floor, z_obs, first, out)
+    return out
+
+
 @_jit
 def simulate_components(code, theta, z0, h, v_node, v_mid, sample_node, v_sample):
     """Simulate one parameter set; return ``(z, z_BW)`` at the samples."""

@@ -303,6 +303,55 @@ class HysteresisModel:
                 )
         return z
 
+    def loglik_batch(self, thetas, excitation: Excitation, z_obs, noise_code: int, noise_pars, floor: float, *,
+                     z0: float = 0.0, substeps: int | None = None, first: int = 0) -> np.ndarray:
+        """Gaussian log-likelihood of ``z_obs`` for many parameter sets, simulated and reduced in one compiled call.
+
+        The compiled counterpart of :meth:`simulate_batch` followed by a sum of
+        Gaussian log densities (:func:`bayes_bw.models._kernels.loglik_batch`):
+        rows are not validated, a blown-up row is retried like there and is
+        ``-inf`` if it blows up again.
+
+        Parameters
+        ----------
+        thetas : array_like, shape (P, k)
+        excitation : Excitation
+        z_obs : ndarray, shape (N,)
+            The measured output.
+        noise_code : int
+            ``_kernels.NOISE_EQ15``, ``NOISE_ADDITIVE`` or ``NOISE_MIXED``.
+        noise_pars : ndarray, shape (P, 2)
+            ``(eps, sigma)`` of each row.
+        floor : float
+            Variance floor of ``NOISE_EQ15``.
+        z0, substeps
+            As in :meth:`simulate_batch`.
+        first : int
+            Samples before this index are simulated but left out of the sum.
+
+        Returns
+        -------
+        ndarray, shape (P,)
+        """
+        th = np.asarray(thetas, dtype=float)
+        if self.code == _kernels.BOUC_WEN:
+            th = np.column_stack([np.zeros(th.shape[0]), np.ones(th.shape[0]), th])
+        th = np.ascontiguousarray(th)
+        pars = np.ascontiguousarray(noise_pars, dtype=float)
+        z_obs = np.ascontiguousarray(z_obs, dtype=float)
+        g = excitation.integration_grid(substeps)
+        nt = numba.get_num_threads()
+        ll = _kernels.loglik_batch(self.code, th, float(z0), g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
+                                   int(noise_code), pars, float(floor), z_obs, int(first), nt)
+        bad = np.flatnonzero(np.isnan(ll))
+        if bad.size and substeps is None:
+            g = excitation.integration_grid(RETRY_FACTOR * g.substeps)
+            ll[bad] = _kernels.loglik_batch(self.code, np.ascontiguousarray(th[bad]), float(z0), g.h, g.v_node,
+                                            g.v_mid, g.sample_node, g.v_sample, int(noise_code),
+                                            np.ascontiguousarray(pars[bad]), float(floor), z_obs, int(first), nt)
+        ll[np.isnan(ll)] = -np.inf
+        return ll
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
 

@@ -19,7 +19,7 @@ import numpy as np
 from .. import _arviz
 from .._format import NA, count, label, num, pc, pct, plain, short, size, val
 from ..diagnostics import MAX_RHAT, MIN_ESS
-from .figures import data_figure, data_uri, draws_trace_figure, fit_figure, png_bytes
+from .figures import data_figure, data_uri, draws_trace_figure, fit_figure, png_bytes, residual_scale_figure
 from .run import N_PREDICTIVE, RunRecord
 
 __all__ = ["build_context"]
@@ -248,8 +248,10 @@ def _loop_items(run: RunRecord, stats: dict) -> list[dict]:
     items = [_kv("E_z (Eq. 16)", "— posterior-mean parameters, simulated z against the measured z",
                  strong=pct(stats["E_z"]))]
     if "E_z_noise" in stats:
+        pars = ", ".join(f"{'ε' if k == 'eps' else 'σ'} = {num(v, 3)}" for k, v in stats["noise_mean"].items())
+        floor = " and the floor σ₀" if stats.get("noise") == "eq15" else ""
         items.append(_kv("noise alone", f"{pct(stats['E_z_noise'])} — the E_z a perfect model would have with "
-                                        f"noise level ε = {num(stats['eps_mean'], 3)} and the floor σ₀"))
+                                        f"the {stats.get('noise')} noise at {pars}{floor}"))
     if "E_z_truth" in stats:
         items.append(_kv("against the truth", f"{pct(stats['E_z_truth'])} — the same prediction against the "
                                               "noise-free z of the synthetic data"))
@@ -273,7 +275,8 @@ def _loop(run: RunRecord, stats: dict | None) -> dict:
            "plus the Eq. 15 noise and the floor) against the input model's x: median (line) and central 90 % "
            "band (shaded), branch by branch between velocity reversals."
            + (" Dashed: the noise-free truth." if run.data.z_true is not None else "") + made)
-    out = {"figure": _figure(png, "hysteresis loop", cap), "unavailable": None, "facts": [], "fit": None}
+    out = {"figure": _figure(png, "hysteresis loop", cap), "unavailable": None, "facts": [], "fit": None,
+           "residual_scale": None}
     if stats is None:
         out["unavailable"] = run.note
         return out
@@ -282,9 +285,19 @@ def _loop(run: RunRecord, stats: dict | None) -> dict:
         fig = fit_figure(run.data.t, run.data.z, stats["z_mean"], stats["lo"], stats["hi"], stats["sd_mean"])
         out["fit"] = _figure(png_bytes(fig), "fit over time",
                              "Top: measured z, the prediction at the posterior mean and the 90 % posterior-"
-                             "predictive band against time. Bottom: residuals with the band the Eq. 15 noise "
+                             "predictive band against time. Bottom: residuals with the band the noise "
                              "model expects (±1.645 sd at the posterior mean); residuals that stay on one side "
                              "for a long stretch point to model error rather than noise.")
+    if "residual" in stats:
+        fig = residual_scale_figure(stats["z_mean"], stats["residual"], stats["sd_mean"], stats.get("noise", "eq15"))
+        out["residual_scale"] = _figure(
+            png_bytes(fig), "residuals against |z|",
+            f"Choosing the noise model (this run: {stats.get('noise', 'eq15')}). Residuals of the posterior-mean "
+            "prediction against |z|, the band this run's noise model expects (blue) and the residuals' own spread "
+            "per decile of |z| (red). A spread growing in proportion to |z| from near zero is the relative noise "
+            "of Eq. 15 (noise eq15); a flat spread is additive sensor noise (noise additive: the Eq. 15 weighting "
+            "then biases the estimate); a spread growing from a non-zero value is both (noise mixed). Where the "
+            "red points leave the blue band, rerun with the other noise model (sample/fit --noise).")
     return out
 
 

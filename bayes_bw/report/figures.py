@@ -77,13 +77,46 @@ def fit_figure(t, z, z_mean, lo, hi, sd_mean) -> Figure:
               borderaxespad=0.1)
     r = z - z_mean
     ar.fill_between(t, -1.645 * sd_mean, 1.645 * sd_mean, color="tab:blue", alpha=0.18, lw=0,
-                    label="±1.645 × noise sd (Eq. 15 + floor)")
+                    label="±1.645 × noise sd of the noise model")
     ar.plot(t, r, ".", ms=ms, color="0.35")
     ar.axhline(0, color="k", lw=0.5)
     ar.set_ylabel("residual")
     ar.set_xlabel("time t (s)")
     ar.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize="x-small", frameon=False, borderaxespad=0.1)
     _style(ax, ar)
+    return fig
+
+
+def residual_scale_figure(z_mean, residual, sd_mean, noise: str) -> Figure:
+    """Residuals against |z| (posterior-mean prediction), with the band the noise model expects.
+
+    The spread of the residuals is the way to choose a noise model: growing in
+    proportion to |z| from (nearly) zero under Eq. 15, flat under additive noise,
+    growing from a non-zero value under mixed noise.
+    """
+    fig = Figure(figsize=(9.4, 3.2), layout="constrained")
+    ax = fig.subplots()
+    az = np.abs(z_mean)
+    ms = 2.0 if az.size <= 2000 else 0.8
+    ax.plot(az, residual, ".", ms=ms, color="0.35", label="residual (measured - posterior-mean z)")
+    order = np.argsort(az)
+    ax.plot(az[order], 1.645 * sd_mean[order], color="tab:blue", lw=1.0,
+            label=f"±1.645 × noise sd of the {noise} model")
+    ax.plot(az[order], -1.645 * sd_mean[order], color="tab:blue", lw=1.0)
+    # the spread in bins of |z|: the sd of the residuals per decile
+    edges = np.quantile(az, np.linspace(0, 1, 11))
+    idx = np.clip(np.searchsorted(edges, az, side="right") - 1, 0, 9)
+    centres = [float(np.median(az[idx == b])) for b in range(10) if np.sum(idx == b) > 2]
+    spread = [float(np.std(residual[idx == b])) for b in range(10) if np.sum(idx == b) > 2]
+    ax.plot(centres, 1.645 * np.asarray(spread), "o-", color="tab:red", ms=3, lw=0.8,
+            label="±1.645 × residual sd per decile of |z|")
+    ax.plot(centres, -1.645 * np.asarray(spread), "o-", color="tab:red", ms=3, lw=0.8)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("|z| of the posterior-mean prediction")
+    ax.set_ylabel("residual")
+    ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize="x-small", frameon=False, ncol=3,
+              borderaxespad=0.1)
+    _style(ax)
     return fig
 
 

@@ -255,7 +255,7 @@ def _rebuild_input_model(data: Dataset, info: dict, x_model):
 
 def _rebuild_result(run: RunRecord, x_model):
     """A PosteriorResult for the plots and the predictive (chain and start are not stored)."""
-    from ..likelihood import LogPosterior, Prior
+    from ..likelihood import LogPosterior, Prior, noise_model
     from ..sampler import PosteriorResult
 
     a = run.attrs
@@ -268,10 +268,12 @@ def _rebuild_result(run: RunRecord, x_model):
     try:
         bounds = {k: (v["low"], v["high"], v.get("kind", "uniform"))
                   for k, v in (prior_d.get("bounds") or {}).items()}
+        noise_name = str(a.get("noise", prior_d.get("noise", "eq15")) or "eq15")
+        sigma0 = float(a["sigma0"]) if noise_name == "eq15" else None
+        noise = noise_model(noise_name, run.data.z, sigma0=sigma0)
         prior = Prior(run.model, priors=bounds, constraints=list(prior_d.get("constraints") or []),
-                      eps=eps_fixed)
-        lp = LogPosterior(run.model, exc, run.data.z, prior, sigma0=float(a["sigma0"]),
-                          z0=float(a.get("z0", 0.0) or 0.0))
+                      eps=eps_fixed, noise=noise)
+        lp = LogPosterior(run.model, exc, run.data.z, prior, z0=float(a.get("z0", 0.0) or 0.0), noise=noise)
         acc = np.asarray(a.get("acceptance", []), dtype=float)
         tau = np.asarray(a.get("tau", [np.nan] * len(run.names)), dtype=float)
         res = PosteriorResult(
@@ -394,11 +396,14 @@ def _predictive_stats(run: RunRecord, prob: float = 0.9) -> dict | None:
         out["E_z"] = math.inf
         return out
     out["E_z"] = relative_error_Ez(z, z_mean)
-    _, eps = lp.split(mean[None])
-    sd = np.sqrt(lp.variance(z_mean, eps[0])[0])
+    _, pars = lp.split(mean[None])
+    sd = np.sqrt(lp.variance(z_mean, pars)[0])
     out["sd_mean"] = sd
     out["E_z_noise"] = math.sqrt(float(np.sum(sd**2)) / float(np.sum(z**2)))
-    out["eps_mean"] = float(eps[0])
+    out["noise"] = lp.noise.name
+    out["noise_mean"] = {name: float(v) for name, v in zip(lp.noise.param_names, pars[0])}
+    out["eps_mean"] = out["noise_mean"].get("eps")
+    out["residual"] = z - z_mean
     if run.data.z_true is not None:
         out["E_z_truth"] = relative_error_Ez(run.data.z_true, z_mean)
     pred = res.predictive(n_draws=N_PREDICTIVE, seed=0)

@@ -2,6 +2,10 @@
 
 Every subcommand reports bad input as one line on stderr and exits with
 status 2 (no traceback); results are written atomically.
+
+Size: the parser, help text, examples and runner of every subcommand live
+together so that one file is the whole command-line contract; each runner is
+short and calls the library.
 """
 
 from __future__ import annotations
@@ -275,6 +279,13 @@ def _parse_priors(items) -> dict[str, tuple[float, float]]:
     return out
 
 
+def _add_noise_option(p):
+    p.add_argument("--noise", default="eq15", choices=["eq15", "additive", "mixed"],
+                   help="noise model: eq15 = the paper's relative noise, variance max(eps^2 z^2, sigma0^2); "
+                   "additive = constant sd sigma (sensor noise); mixed = eps^2 z^2 + sigma^2. Choose by the "
+                   "residuals against |z| in the report")
+
+
 def _add_posterior_options(p):
     p.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="directory for the results")
     p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
@@ -293,6 +304,7 @@ def _add_posterior_options(p):
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: on a terminal only)")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of a table")
+    _add_noise_option(p)
 
 
 def _add_sample(sub):
@@ -339,6 +351,7 @@ def _posterior_run(args, data, start) -> int:
     try:
         res = sample(data, args.model, priors=priors or None, constraints=None if args.no_constraints else "physical",
                      eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
+                     noise=args.noise,
                      backend=args.backend, progress=False if args.no_progress else None,
                      posterior_predictive=args.predictive)
     except KeyboardInterrupt:
@@ -385,7 +398,7 @@ def _run_fit(args) -> int:
         data = load_dataset(DEFAULT_DATASET)
     else:
         data = _load_data(args.data)
-    est = estimate(data, model=args.model, m0=args.m0, n0=args.n0)
+    est = estimate(data, model=args.model, m0=args.m0, n0=args.n0, noise=args.noise)
     if not args.json:
         state = "converged" if est.converged else f"did not converge ({est.message})"
         print(f"two-stage estimate {state}: " + ", ".join(f"{k}={v:.4g}" for k, v in est.params.items())
@@ -496,7 +509,9 @@ def _add_estimate(sub):
                    help="the paper's procedure: derivative form, unbounded LM, no refinement "
                         "(biased: gamma +48 %% and n -12.5 %% on the noise-free canonical record; "
                         "for comparison with the paper)")
-    p.add_argument("--weights", default="relative", choices=["relative", "none"], help="stage-3 weights")
+    p.add_argument("--weights", default=None, choices=["relative", "none", "mixed"],
+                   help="stage-3 weights (default: those of --noise: relative, none, mixed)")
+    _add_noise_option(p)
     p.add_argument("--multistart", action="store_true",
                    help="run from every (m0, n0) of the paper's Table 4 and keep the best converged fit")
     p.add_argument("--bootstrap", type=int, default=0, metavar="B",
@@ -530,7 +545,7 @@ def _run_estimate(args) -> int:
     from .exceptions import ConvergenceWarning, InputNoiseWarning
 
     data = _load_data(args.data)
-    kw = dict(form=args.form, refine=not args.no_refine, paper=args.paper, weights=args.weights)
+    kw = dict(form=args.form, refine=not args.no_refine, paper=args.paper, weights=args.weights, noise=args.noise)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         if args.multistart:

@@ -40,7 +40,7 @@ def data():
 
 @pytest.fixture(scope="module")
 def short(data):
-    return short_run(data, seed=5, posterior_predictive=True)
+    return short_run(data, seed=5, posterior_predictive=True, log_likelihood=True)
 
 
 # -- what the posterior must show ---------------------------------------------
@@ -198,8 +198,11 @@ def test_inference_data_groups_and_shapes(short, data):
     # log-probability of the draws: log prior + the stored pointwise log-likelihood
     lp = short.log_posterior
     flat = short.flat_samples()
-    ll = idata.log_likelihood["z"].values.reshape(-1, data.n_samples).sum(axis=1)
-    np.testing.assert_allclose(ll + lp.prior(flat), idata.sample_stats["lp"].values.ravel(), rtol=1e-10)
+    # (stored as float32: N = 400 values of |ll_k| <~ 10, each rounded by <= 2^-24 relative, so the sum is off
+    # by <= 400 * 10 * 6e-8 = 2.4e-4 on a total of ~1400: rtol 1e-6 holds with margin; float64 would give 1e-10)
+    assert idata.log_likelihood["z"].dtype == np.float32
+    ll = idata.log_likelihood["z"].values.astype(float).reshape(-1, data.n_samples).sum(axis=1)
+    np.testing.assert_allclose(ll + lp.prior(flat), idata.sample_stats["lp"].values.ravel(), rtol=1e-6)
     acc = idata.sample_stats["acceptance_rate"].values
     assert np.all((acc >= 0) & (acc <= 1))
     # the per-draw acceptance agrees with emcee's count over the kept part

@@ -305,6 +305,9 @@ def _add_posterior_options(p):
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: on a terminal only)")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of a table")
     _add_noise_option(p)
+    p.add_argument("--warmup", type=float, default=0.0, metavar="SECONDS",
+                   help="simulate the first SECONDS of the record but leave them out of the likelihood (an "
+                   "unknown initial hysteretic state; default 0: the state starts at z0 = 0 and every sample counts)")
 
 
 def _add_sample(sub):
@@ -351,7 +354,7 @@ def _posterior_run(args, data, start) -> int:
     try:
         res = sample(data, args.model, priors=priors or None, constraints=None if args.no_constraints else "physical",
                      eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
-                     noise=args.noise,
+                     noise=args.noise, warmup=args.warmup,
                      backend=args.backend, progress=False if args.no_progress else None,
                      posterior_predictive=args.predictive)
     except KeyboardInterrupt:

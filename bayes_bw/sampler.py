@@ -111,7 +111,7 @@ def _noise_start(lp: LogPosterior, theta: np.ndarray) -> tuple[np.ndarray, np.nd
     if not np.all(np.isfinite(zs)):  # the prior's geometric centre
         vals = np.sqrt(lp.prior.low[k:] * lp.prior.high[k:])
         return vals, 0.2 * vals
-    vals, sds = lp.noise.moment_start(lp.z, zs)
+    vals, sds = lp.noise.moment_start(lp.z[lp.first :], zs[lp.first :])
     names = lp.noise.param_names
     keep = [i for i, n in enumerate(names) if not (n == "eps" and lp.prior.eps_fixed is not None)]
     return vals[keep], sds[keep]
@@ -445,6 +445,7 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "sigma0": lp.sigma0,
         "noise": lp.noise.name,
         "z0": lp.z0,
+        "warmup": lp.warmup,
         "eps_fixed": lp.prior.eps_fixed,
         "prior": lp.prior.to_dict(),
         "input_model": lp.excitation.info,
@@ -493,7 +494,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
            n_tau: float = 50.0, tau_rtol: float = 0.05, max_rhat: float | None = 1.01,
            min_ess: float | None = 1000.0, backend=None, progress: bool | None = None,
            log_likelihood: bool = False, posterior_predictive: bool = False,
-           hdi_prob: float = HDI_PROB, noise="eq15") -> PosteriorResult:
+           hdi_prob: float = HDI_PROB, noise="eq15", warmup: float = 0.0) -> PosteriorResult:
     """Sample the posterior of the model parameters and the noise level.
 
     Parameters
@@ -526,6 +527,12 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         with the number of Fourier harmonics chosen by the BIC).
     z0 : float
         Initial Bouc--Wen state.
+    warmup : float
+        Seconds at the start of the record simulated from ``z0`` but left out
+        of the likelihood (default 0), for a record whose initial hysteretic
+        state is unknown. The simulated state forgets ``z0`` geometrically:
+        on the canonical case the gap between two initial states shrinks about
+        24-fold per cycle (2e-6 of rms z after four cycles).
     start : optional
         Where the walkers start (see :func:`initial_positions`): an estimate
         result, a point, walker positions or ``"prior"``. Default: run
@@ -612,7 +619,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         n_walkers, hdi_prob, seed, max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
         max_rhat=max_rhat, min_ess=min_ess)
     lp = _build_log_posterior(data, model, n_walkers, priors=priors, constraints=constraints, eps=eps,
-                              sigma0=sigma0, excitation=excitation, z0=z0, noise=noise)
+                              sigma0=sigma0, excitation=excitation, z0=z0, noise=noise, warmup=warmup)
     moves = default_moves() if moves is None else moves
     ss_start, ss_emcee, ss_pred = np.random.SeedSequence(seed).spawn(3)
     default_floor = sigma0 is None and eps is None

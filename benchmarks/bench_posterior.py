@@ -15,6 +15,13 @@ the machine, then
    the compiled run measured in (1);
 3. optionally (``--compare-moves``) tau and ESS per second of a few emcee move
    mixtures for a fixed number of steps started from the posterior;
+5. optionally (``--kernel-ratio``) the sampler as it was before the
+   log-likelihood moved into the compiled kernel (simulate the (W, N) array,
+   then the Gaussian log density and its sum in numpy) against today's (one
+   compiled call that simulates and reduces), alternating, same seeds, same
+   process: sampling wall time of each, their ratio, and whether the chains
+   are bit-identical (they differ by float rounding of the sum: the order of
+   the additions changes);
 4. optionally (``--noise-study 0.01,0.05,0.1``) how much Eq. 15 noise on x and z
    the posterior tolerates: for each level and 5 seeds (the CSV alone, as in
    the test-suite), the largest |posterior mean - truth| / sd and the count of
@@ -111,6 +118,40 @@ def run_compiled(data, seeds):
     return rows
 
 
+def _numpy_log_likelihood(self, lp, coords):
+    """The hot path before the compiled reduction: simulate (W, N), numpy log density, sum."""
+    th, pars = self.split(coords)
+    zsim = self.model.simulate_batch(th, self.excitation, z0=self.z0, substeps=self.substeps)
+    return lp + np.sum(self.noise.log_density(self.z, zsim, pars), axis=1)
+
+
+def kernel_ratio(data, seeds, repeats=2):
+    """Sampling wall of the numpy reduction (before) and of the compiled one (now), alternating."""
+    compiled = LogPosterior._add_log_likelihood
+    walls = {"before": [], "now": []}
+    for s in seeds:
+        chains = {}
+        for _ in range(repeats):
+            for which in ("before", "now"):
+                LogPosterior._add_log_likelihood = _numpy_log_likelihood if which == "before" else compiled
+                try:
+                    res = sample(data, seed=s, progress=False)
+                finally:
+                    LogPosterior._add_log_likelihood = compiled
+                walls[which].append(res.wall_s / res.n_steps)
+                chains[which] = res.chain
+                print(f"  seed {s} {which:6s}: {res.n_steps} steps, sampling {res.wall_s:.2f} s, "
+                      f"{1e3 * res.wall_s / res.n_steps:.2f} ms/step, converged {res.converged}", flush=True)
+        same = chains["before"].shape == chains["now"].shape and np.array_equal(chains["before"], chains["now"])
+        diff = (float(np.max(np.abs(chains["before"] - chains["now"])))
+                if chains["before"].shape == chains["now"].shape else float("nan"))
+        print(f"  seed {s}: chains bit-identical: {same} (max abs difference {diff:.3g})")
+    r = np.median(walls["now"]) / np.median(walls["before"])
+    print(f"  median ms/step: before {1e3 * np.median(walls['before']):.2f}, now {1e3 * np.median(walls['now']):.2f}: "
+          f"now / before = {r:.2f}")
+    return r
+
+
 def run_solve_ivp(data, steps, n_walkers=32, seed=0):
     exc = input_model(data)
     lp_fast = LogPosterior.from_data(data, excitation=exc)
@@ -204,6 +245,8 @@ def main(argv=None):
     ap.add_argument("--move-steps", type=int, default=4000, help="steps per move mixture")
     ap.add_argument("--noise-study", metavar="LEVELS", help="comma-separated Eq. 15 noise levels, e.g. 0.01,0.05")
     ap.add_argument("--skip-main", action="store_true", help="skip parts 1 and 2")
+    ap.add_argument("--kernel-ratio", action="store_true",
+                    help="also time the numpy log-likelihood (before) against the compiled one (now)")
     ap.add_argument("--threads", type=int, help="numba threads (default: numba's, one per core)")
     args = ap.parse_args(argv)
     if args.threads:
@@ -217,6 +260,9 @@ def main(argv=None):
     with warnings.catch_warnings():  # warm-up: compile the kernels, import arviz
         warnings.simplefilter("ignore")
         sample(data, seed=99, max_steps=100, progress=False)
+    if args.kernel_ratio:
+        print("5. the log-likelihood reduced in numpy (before) and in the compiled kernel (now):")
+        kernel_ratio(data, range(args.seeds))
     if args.skip_main:
         if args.compare_moves:
             print(f"3. move mixtures, 32 walkers, {args.move_steps} steps from the posterior:")

@@ -126,3 +126,29 @@ def test_additive_posterior_covers_on_an_additive_record():
     z = (flat.mean(axis=0) - np.r_[TRUTH, sigma]) / flat.std(axis=0)
     assert np.all(np.abs(z) < 4), z
     assert res.log_posterior.describe()["formula"] == "z~_k ~ N(z_k(theta), sigma^2)"
+
+
+def test_warmup_forgets_an_unknown_initial_state():
+    """A record whose hysteretic state starts at z0 = 0.5 (noise-free x, 1 % Eq. 15 noise on z), fitted at
+    the true theta with the default z0 = 0. Without a warm-up the first loading branch is simulated from
+    the wrong state and the log-likelihood falls far below that of the true z0. The two simulations
+    approach each other by a factor of about 24 per cycle (measured: max |dz| / rms z = 0.69, 0.026,
+    1.1e-3, 4.7e-5, 2.0e-6 in cycles 1--5), so with four cycles (4/3 s) of warm-up the counted samples
+    differ by <= 2.0e-6 rms z: against a noise sd of ~1 % of |z| that moves the log-likelihood by about
+    sum_k r_k dz_k / v_k ~ sqrt(N) * 2e-4 ~ 0.005; 0.05 is required.
+    """
+    data = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.01, seed=4, noise_on="z", z0=0.5)
+    row = np.r_[TRUTH, 0.01][None]
+
+    def ll(z0, warmup):
+        return float(LogPosterior.from_data(data, z0=z0, warmup=warmup, eps=0.01).log_likelihood(TRUTH[None])[0])
+
+    assert ll(0.5, 0.0) - ll(0.0, 0.0) > 100  # measured: the wrong z0 costs thousands of log units
+    assert abs(ll(0.5, 4 / 3) - ll(0.0, 4 / 3)) < 0.05
+    lp = LogPosterior.from_data(data, warmup=4 / 3)
+    assert lp.first == int(np.sum(data.t - data.t[0] < 4 / 3)) and lp.describe()["warmup_samples"] == lp.first
+    pw = lp.pointwise(row)
+    assert np.all(pw[:, : lp.first] == 0.0)
+    np.testing.assert_allclose(lp.log_likelihood(row), pw.sum(axis=1), rtol=1e-12)
+    with pytest.raises(ValueError, match="warmup must be"):
+        LogPosterior.from_data(data, warmup=10.0)

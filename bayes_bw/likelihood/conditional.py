@@ -80,6 +80,11 @@ class LogPosterior(Likelihood):
     noise : NoiseModel, optional
         The noise model (default :class:`~bayes_bw.likelihood.noise.Eq15Noise`
         with floor ``sigma0``); ``prior`` must hold its parameters.
+    warmup : float
+        Seconds at the start of the record that are simulated (from ``z0``)
+        but left out of the likelihood, so that an unknown initial hysteretic
+        state has decayed before the data count (default 0: every sample
+        counts). The pointwise log-likelihood of those samples is 0.
 
     Notes
     -----
@@ -109,7 +114,8 @@ class LogPosterior(Likelihood):
     VARIANCE = Eq15Noise.VARIANCE
 
     def __init__(self, model, excitation: Excitation, z, prior: Prior, *, sigma0: float | None = None,
-                 z0: float = 0.0, substeps: int | None = None, noise: NoiseModel | None = None):
+                 z0: float = 0.0, substeps: int | None = None, noise: NoiseModel | None = None,
+                 warmup: float = 0.0):
         self.model = get_model(model)
         if not isinstance(excitation, Excitation):
             raise TypeError(f"excitation must be an Excitation, got {type(excitation).__name__}")
@@ -139,12 +145,20 @@ class LogPosterior(Likelihood):
         self.z0 = as_float("z0", z0)
         self.substeps = substeps
         self._k = len(prior.param_names)
+        self.warmup = as_float("warmup", warmup)
+        t = np.asarray(excitation.t, dtype=float)
+        duration = float(t[-1] - t[0]) if t.size else 0.0
+        if not 0.0 <= self.warmup < 0.9 * duration:
+            raise ValueError(f"warmup must be >= 0 seconds and leave at least 10 % of the record "
+                             f"({duration:.4g} s), got {warmup!r}")
+        #: Index of the first sample in the likelihood.
+        self.first = int(np.searchsorted(t - t[0], self.warmup, side="left")) if self.warmup > 0 else 0
 
     @classmethod
     def from_data(cls, data, model="present", *, priors: Mapping | None = None, constraints="physical",
                   eps: float | None = None, sigma0: float | None = None, excitation: Excitation | None = None,
                   z0: float = 0.0, substeps: int | None = None, eps_ref: float | None = None,
-                  noise="eq15") -> LogPosterior:
+                  noise="eq15", warmup: float = 0.0) -> LogPosterior:
         """Build the log-posterior of a dataset with the default input model.
 
         Parameters
@@ -163,6 +177,8 @@ class LogPosterior(Likelihood):
             A rough noise level setting the default ``sigma0``.
         noise : {"eq15", "additive", "mixed"} or NoiseModel
             The noise model (:data:`~bayes_bw.likelihood.noise.NOISE_MODELS`).
+        warmup : float
+            See :class:`LogPosterior`.
         """
         data = as_dataset(data)
         noise = noise_model(noise, data.z, sigma0=1.0)
@@ -175,12 +191,13 @@ class LogPosterior(Likelihood):
             raise ValueError(f"excitation has {excitation.n_samples} samples, data has {data.n_samples}")
         if sigma0 is None:
             sigma0 = default_sigma0(data.z, eps if eps is not None else eps_ref)
-        return cls(prior.model, excitation, data.z, prior, sigma0=sigma0, z0=z0, substeps=substeps, noise=noise)
+        return cls(prior.model, excitation, data.z, prior, sigma0=sigma0, z0=z0, substeps=substeps, noise=noise,
+                   warmup=warmup)
 
     def with_sigma0(self, sigma0: float) -> LogPosterior:
         """The same log-posterior with another variance floor (of the Eq. 15 noise; else the same)."""
         return LogPosterior(self.model, self.excitation, self.z, self.prior, z0=self.z0, substeps=self.substeps,
-                            noise=self.noise.with_sigma0(sigma0))
+                            noise=self.noise.with_sigma0(sigma0), warmup=self.warmup)
 
     @property
     def sigma0(self) -> float:
@@ -238,6 +255,9 @@ class LogPosterior(Likelihood):
             part = coords[lo : lo + _BATCH]
             _, pars = self.split(part)
             out[lo : lo + _BATCH] = self.noise.log_density(self.z, self.simulate(part), pars)
+        if self.first:
+            finite = np.isfinite(out[:, self.first :]).all(axis=1)
+            out[:, : self.first] = np.where(finite, 0.0, -np.inf)[:, None]
         return out
 
     def log_likelihood_pointwise(self, coords, dtype=float) -> np.ndarray:
@@ -249,7 +269,7 @@ class LogPosterior(Likelihood):
         th, pars = self.split(coords)
         code, kpars, floor = self.noise.kernel_args(pars)
         return self.model.loglik_batch(th, self.excitation, self.z, code, kpars, floor, z0=self.z0,
-                                       substeps=self.substeps)
+                                       substeps=self.substeps, first=self.first)
 
     def predictive(self, coords, rng: np.random.Generator) -> np.ndarray:
         """Posterior-predictive draws of the measured z (the model's noise), shape (W, N)."""
@@ -283,6 +303,8 @@ class LogPosterior(Likelihood):
             "input": "conditioned on the input model built from the measured x (its error is not propagated)",
             "input_model": str(self.excitation.info.get("method", self.excitation.kind)),
             "z0": float(self.z0),
+            "warmup_s": float(self.warmup),
+            "warmup_samples": int(self.first),
             "model": self.model.name,
         }
         if "eps" not in self.noise.param_names:
@@ -302,6 +324,7 @@ class LogPosterior(Likelihood):
             "sigma0": float(self.sigma0),
             "variance": self.noise.VARIANCE,
             "noise": self.noise.name,
+            "warmup_samples": int(self.first),
             "prior": self.prior.to_dict(),
             "data_sha256": h.hexdigest(),
         }

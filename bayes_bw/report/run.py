@@ -273,7 +273,8 @@ def _rebuild_result(run: RunRecord, x_model):
         noise = noise_model(noise_name, run.data.z, sigma0=sigma0)
         prior = Prior(run.model, priors=bounds, constraints=list(prior_d.get("constraints") or []),
                       eps=eps_fixed, noise=noise)
-        lp = LogPosterior(run.model, exc, run.data.z, prior, z0=float(a.get("z0", 0.0) or 0.0), noise=noise)
+        lp = LogPosterior(run.model, exc, run.data.z, prior, z0=float(a.get("z0", 0.0) or 0.0), noise=noise,
+                          warmup=float(a.get("warmup", 0.0) or 0.0))
         acc = np.asarray(a.get("acceptance", []), dtype=float)
         tau = np.asarray(a.get("tau", [np.nan] * len(run.names)), dtype=float)
         res = PosteriorResult(

@@ -60,7 +60,7 @@ def _jsonable_attrs(attrs: dict) -> dict:
 
 
 def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_model=None,
-                         log_likelihood=None, posterior_predictive=None, attrs=None):
+                         log_likelihood=None, posterior_predictive=None, attrs=None, log_likelihood_draws=None):
     """Assemble an InferenceData from arrays shaped ``(chain, draw, ...)``.
 
     Parameters
@@ -80,8 +80,11 @@ def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_m
         Sample times and measured displacement (``constant_data``).
     x_model : ndarray, shape (N,), optional
         Displacement of the input model (``constant_data.x_model``).
-    log_likelihood : ndarray, shape (C, D, N), optional
+    log_likelihood : ndarray, shape (C, D, N) or (C, len(log_likelihood_draws), N), optional
         Pointwise log-likelihood of ``z`` (``log_likelihood.z``).
+    log_likelihood_draws : array of int, optional
+        The draws (indices into D) ``log_likelihood`` holds, when it holds a
+        thinned subset; its ``draw`` coordinate is then these indices.
     posterior_predictive : ndarray, shape (C, D, N), optional
         Predictive draws of the measured z (``posterior_predictive.z``).
     attrs : dict, optional
@@ -103,7 +106,7 @@ def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_m
         coords=coords,
         dims=dims,
     )
-    if log_likelihood is not None:
+    if log_likelihood is not None and log_likelihood_draws is None:
         kwargs["log_likelihood"] = {"z": np.asarray(log_likelihood)}
     if posterior_predictive is not None:
         kwargs["posterior_predictive"] = {"z": np.asarray(posterior_predictive)}
@@ -112,6 +115,14 @@ def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_m
         # walkers are the chains: a short run may have more chains than draws
         warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
         idata = az.from_dict(**kwargs)
+    if log_likelihood is not None and log_likelihood_draws is not None:
+        import xarray as xr
+
+        ll = np.asarray(log_likelihood)
+        idata.add_groups({"log_likelihood": xr.Dataset(
+            {"z": (("chain", "draw", "time"), ll)},
+            coords={"chain": np.arange(ll.shape[0]), "draw": np.asarray(log_likelihood_draws, dtype=int),
+                    "time": np.arange(n)})})
     idata.posterior.attrs.update(_jsonable_attrs(attrs or {}))
     return idata
 

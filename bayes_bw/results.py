@@ -95,10 +95,13 @@ class PosteriorResult(PosteriorDraws):
         ``posterior`` (burn-in removed, thinned; walkers as chains),
         ``sample_stats`` (``lp``, ``acceptance_rate``), ``observed_data``
         (``z``), ``constant_data`` (``t``, ``x``, ``x_model``),
-        ``log_likelihood`` (pointwise, on the kept draws) and, on request,
-        ``posterior_predictive``.
+        and, on request, ``log_likelihood`` (pointwise, float32 rounded to
+        2^-14, on every ``attrs["log_likelihood_thin"]``-th kept draw: about
+        as many draws as the smallest bulk ESS; its ``draw`` coordinate holds
+        their indices) and ``posterior_predictive``.
     names : tuple of str
-        Sampled coordinates: the model's parameters, then ``eps`` unless fixed.
+        Sampled coordinates: the model's parameters, then the noise parameters
+        (``eps`` unless fixed; ``sigma``).
     model : HysteresisModel
     log_posterior : LogPosterior
         The target, with the input model it conditioned on (a

@@ -458,21 +458,48 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
     }
 
 
+#: The stored pointwise log-likelihood is rounded to a multiple of this (2^-14, exact in float32 for
+#: |value| < 1024): the importance weights of PSIS-LOO, exp(-value), change by at most 3e-5 relative,
+#: and zlib compresses the zeroed low bits (canonical case: 11.1 -> 8.3 MB for 4768 x 667 values).
+LL_STEP = 2.0**-14
+
+
+def pointwise_for_storage(lp: LogPosterior, draws: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The pointwise log-likelihood as stored: ``(values (C, D', N) float32, draw indices (D',), thin)``.
+
+    Thinned to about the draws' smallest bulk ESS (every ``thin``-th kept draw,
+    ``thin = floor(C D / min ESS)``: the thinned draws carry nearly all the
+    information), rounded to :data:`LL_STEP`, computed in batches of rows.
+    """
+    from .diagnostics import ess_rhat
+
+    n_chains, n_draws = draws.shape[:2]
+    ess, _ = ess_rhat(draws)
+    min_ess = float(np.min(ess)) if np.all(np.isfinite(ess)) else float(n_chains * n_draws)
+    thin = max(1, int(n_chains * n_draws // max(min_ess, 1.0)))
+    idx = np.arange(0, n_draws, thin)
+    sub = draws[:, idx].reshape(-1, draws.shape[-1])
+    ll = lp.log_likelihood_pointwise(sub, dtype=np.float32)
+    with np.errstate(invalid="ignore"):
+        ll = (np.round(ll / np.float32(LL_STEP)) * np.float32(LL_STEP)).astype(np.float32)
+    return ll.reshape(n_chains, idx.size, lp.n_samples), idx, thin
+
+
 def _build_result(lp: LogPosterior, data: Dataset, start: _Start, sampler, kept: KeptDraws, log: RunLog, *,
                   start_pos, source: str, message: str, seed, pred_seq, log_likelihood: bool,
                   posterior_predictive: bool, attrs: dict) -> PosteriorResult:
     """The InferenceData (with the pointwise log-likelihood and predictive on request) and the result."""
     n_walkers = kept.chain.shape[1]
-    ll = pp = None
+    ll = pp = ll_draws = None
     if log_likelihood:
-        # float32 (7 digits: LOO's weights need far fewer), computed in batches
-        ll = lp.log_likelihood_pointwise(kept.flat, dtype=np.float32).reshape(n_walkers, -1, lp.n_samples)
+        ll, ll_draws, ll_thin = pointwise_for_storage(lp, kept.draws)
+        attrs = {**attrs, "log_likelihood_thin": ll_thin, "log_likelihood_step": LL_STEP}
     if posterior_predictive:
         pp = lp.predictive(kept.flat, np.random.default_rng(pred_seq)).reshape(n_walkers, -1, lp.n_samples)
     idata = _arviz.build_inference_data(
         names=lp.names, draws=kept.draws, log_prob=kept.lp_draws, acceptance=kept.acceptance(start_pos),
         z_obs=lp.z, t=data.t, x=data.x, x_model=lp.excitation.x, log_likelihood=ll, posterior_predictive=pp,
-        attrs=attrs,
+        attrs=attrs, log_likelihood_draws=ll_draws,
     )
     return PosteriorResult(
         idata=idata, names=tuple(lp.names), model=lp.model, log_posterior=lp, chain=kept.chain,

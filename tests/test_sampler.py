@@ -188,21 +188,28 @@ def test_inference_data_groups_and_shapes(short, data):
             "posterior_predictive"} <= groups
     n_draws = len(range(short.burn, short.n_steps, short.thin))
     assert short.draws.shape == (32, n_draws, 7)
-    assert idata.log_likelihood["z"].shape == (32, n_draws, data.n_samples)
+    # the pointwise log-likelihood: every thin-th kept draw, thin = floor(draws / min ESS bulk)
+    thin = idata.posterior.attrs["log_likelihood_thin"]
+    ess = short.summary()["ess_bulk"].min()
+    assert thin == max(1, int(32 * n_draws // ess))
+    idx = np.arange(0, n_draws, thin)
+    assert idata.log_likelihood["z"].shape == (32, idx.size, data.n_samples)
+    np.testing.assert_array_equal(idata.log_likelihood["draw"].values, idx)
     assert idata.posterior_predictive["z"].shape == (32, n_draws, data.n_samples)
     np.testing.assert_array_equal(idata.observed_data["z"].values, data.z)
     np.testing.assert_array_equal(idata.constant_data["t"].values, data.t)
     np.testing.assert_array_equal(idata.constant_data["x"].values, data.x)
     # the kept draws are the chain after burn-in, thinned, walkers as chains
     np.testing.assert_array_equal(short.draws, np.transpose(short.chain[short.burn :: short.thin], (1, 0, 2)))
-    # log-probability of the draws: log prior + the stored pointwise log-likelihood
+    # log-probability of the draws: log prior + the stored pointwise log-likelihood. Stored as float32
+    # rounded to 2^-14: each of the N = 667 values is off by <= 2^-15 (plus float32's 2^-24 relative of
+    # |ll_k| <~ 10, 6e-7), so the sum is off by <= 667 * (3.1e-5 + 6e-7) = 0.021; atol 0.03.
     lp = short.log_posterior
-    flat = short.flat_samples()
-    # (stored as float32: N = 400 values of |ll_k| <~ 10, each rounded by <= 2^-24 relative, so the sum is off
-    # by <= 400 * 10 * 6e-8 = 2.4e-4 on a total of ~1400: rtol 1e-6 holds with margin; float64 would give 1e-10)
+    sub = short.draws[:, idx].reshape(-1, 7)
     assert idata.log_likelihood["z"].dtype == np.float32
     ll = idata.log_likelihood["z"].values.astype(float).reshape(-1, data.n_samples).sum(axis=1)
-    np.testing.assert_allclose(ll + lp.prior(flat), idata.sample_stats["lp"].values.ravel(), rtol=1e-6)
+    np.testing.assert_allclose(ll + lp.prior(sub), idata.sample_stats["lp"].values[:, idx].ravel(), rtol=0,
+                               atol=0.03)
     acc = idata.sample_stats["acceptance_rate"].values
     assert np.all((acc >= 0) & (acc <= 1))
     # the per-draw acceptance agrees with emcee's count over the kept part
@@ -387,3 +394,24 @@ def test_a_walker_stuck_in_another_mode_is_not_converged():
     with pytest.warns(ConvergenceWarning, match=r"walker\(s\) 23 did not reach the bulk"):
         res = sample(data, start=p0, seed=3, progress=False, log_likelihood=False, max_steps=3000)
     assert not res.converged
+
+
+def test_integrated_time_equals_emcees_estimator():
+    """The batched FFT estimate against emcee's own (independent code: one complex FFT per walker), on AR(1)
+    chains of three lengths and a constant coordinate (NaN in both)."""
+    import emcee
+
+    from bayes_bw.diagnostics import integrated_time
+
+    rng = np.random.default_rng(0)
+    for n in (50, 640, 1500):
+        x = np.zeros((n, 8, 3))
+        e = rng.standard_normal((n, 8, 3))
+        for i in range(1, n):
+            x[i] = np.array([0.5, 0.9, 0.97]) * x[i - 1] + e[i]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ref = emcee.autocorr.integrated_time(x, c=5, tol=0, quiet=True)
+        np.testing.assert_allclose(integrated_time(x), ref, rtol=1e-12)
+    const = np.ones((100, 8, 1))
+    assert np.isnan(integrated_time(const)[0])

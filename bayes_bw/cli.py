@@ -239,6 +239,7 @@ SAMPLE_EPILOG = """\
 examples:
   bayes-bw sample data.csv -o run                  # posterior.nc, summary.json/.csv, corner/trace/loop.png
   bayes-bw sample data.csv -o run --eps 0.05       # noise level known: fix it
+  bayes-bw sample data.csv -o run --noise additive # constant-sd sensor noise instead of Eq. 15's relative noise
   bayes-bw sample data.csv -o run --prior n=1:6 --backend run/chain.h5   # resumable after Ctrl-C
 
 exit status: 0 converged, 3 the chain stopped at --max-steps without meeting the stopping rule (files written,
@@ -307,13 +308,14 @@ def _add_posterior_options(p):
     _add_noise_option(p)
     p.add_argument("--warmup", type=float, default=0.0, metavar="SECONDS",
                    help="simulate the first SECONDS of the record but leave them out of the likelihood (an "
-                   "unknown initial hysteretic state; default 0: the state starts at z0 = 0 and every sample counts)")
+                   "unknown initial hysteretic state; 0: the state starts at z0 = 0 and every sample counts)")
 
 
 def _add_sample(sub):
     p = sub.add_parser(
         "sample", help="sample the posterior of the parameters and the noise level (emcee)",
-        description="Sample the posterior of theta and the Eq. 15 noise level eps for a record of x and z "
+        description="Sample the posterior of theta and the noise parameters (the Eq. 15 noise level eps by default; "
+        "see --noise) for a record of x and z "
         "(CSV with columns t,x,z; a JSON sidecar is optional) with an emcee ensemble, started around the "
         "two-stage estimate, until the chain is longer than 50 autocorrelation times with R-hat <= 1.01 and "
         "ESS >= 1000. Writes posterior.nc (arviz InferenceData), summary.json, summary.csv and the plots "

@@ -73,10 +73,13 @@ def main(argv=None):
     cases = [("canonical", False, 20000), ("canonical", True, 20000)]
     if not args.skip_sweep:
         cases += [("sweep", False, args.sweep_steps), ("sweep", True, args.sweep_steps)]
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=HERE).stdout.strip()
     rows = []
     for case, ll, steps in cases:
         r = run_case(case, ll, steps)
         r["machine"] = machine()
+        r["commit"] = commit
         r["limit_mb"] = LIMITS_MB[case]
         r["within"] = r["file_mb"] <= LIMITS_MB[case] and (case != "sweep" or r["peak_rss_mb"] <= RSS_LIMIT_MB)
         rows.append(r)

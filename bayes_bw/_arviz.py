@@ -210,12 +210,18 @@ def attrs(idata) -> dict:
     return out
 
 
+def _loo_view(idata):
+    """The posterior and the pointwise log-likelihood of ``idata`` in float64 (stored as float32; the sums of
+    PSIS-LOO over N samples need double precision)."""
+    return az.InferenceData(posterior=idata.posterior, log_likelihood=idata.log_likelihood.astype(float))
+
+
 def loo(idata, pointwise: bool | None = None):
     """PSIS-LOO of ``log_likelihood.z`` (arviz ``loo``; ``pointwise=None``: arviz's default, which
-    keeps ``loo_i`` and ``pareto_k``)."""
+    keeps ``loo_i`` and ``pareto_k``), computed in float64."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
-        return az.loo(idata, var_name="z", pointwise=pointwise)
+        return az.loo(_loo_view(idata), var_name="z", pointwise=pointwise)
 
 
 def compare(idatas: dict, ic: str = "loo"):
@@ -231,7 +237,7 @@ def compare(idatas: dict, ic: str = "loo"):
         # the model weights take log(0) / exp(large) when the elpd gaps are large (weights 0 and 1)
         warnings.filterwarnings("ignore", message="divide by zero", category=RuntimeWarning)
         warnings.filterwarnings("ignore", message="overflow encountered", category=RuntimeWarning)
-        return az.compare(dict(idatas), ic=ic, var_name="z")
+        return az.compare({k: _loo_view(v) for k, v in idatas.items()}, ic=ic, var_name="z")
 
 
 def to_netcdf(idata, path) -> Path:

@@ -17,11 +17,12 @@ the machine, then
    mixtures for a fixed number of steps started from the posterior;
 5. optionally (``--kernel-ratio``) the sampler as it was before the
    log-likelihood moved into the compiled kernel (simulate the (W, N) array,
-   then the Gaussian log density and its sum in numpy) against today's (one
-   compiled call that simulates and reduces), alternating, same seeds, same
-   process: sampling wall time of each, their ratio, and whether the chains
-   are bit-identical (they differ by float rounding of the sum: the order of
-   the additions changes);
+   then the Gaussian log density and its sum in numpy; the checks' tau by
+   emcee's loop over walkers) against today's (one compiled call that
+   simulates and reduces; one batched FFT per coordinate), alternating, same
+   seeds, same process: sampling wall time of each, their ratio, and whether
+   the chains are bit-identical (the sum's rounding differs: the order of the
+   additions changes);
 4. optionally (``--noise-study 0.01,0.05,0.1``) how much Eq. 15 noise on x and z
    the posterior tolerates: for each level and 5 seeds (the CSV alone, as in
    the test-suite), the largest |posterior mean - truth| / sd and the count of
@@ -41,6 +42,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from bayes_bw import CANONICAL_TRUTH, __version__, _arviz, harmonic, synthetic
+from bayes_bw.diagnostics import integrated_time as batched_integrated_time
 from bayes_bw.estimate import input_model
 from bayes_bw.likelihood import LogPosterior
 from bayes_bw.sampler import default_moves, sample
@@ -118,6 +120,10 @@ def run_compiled(data, seeds):
     return rows
 
 
+_COMPILED = LogPosterior._add_log_likelihood
+_BATCHED_TAU = batched_integrated_time
+
+
 def _numpy_log_likelihood(self, lp, coords):
     """The hot path before the compiled reduction: simulate (W, N), numpy log density, sum."""
     th, pars = self.split(coords)
@@ -125,19 +131,34 @@ def _numpy_log_likelihood(self, lp, coords):
     return lp + np.sum(self.noise.log_density(self.z, zsim, pars), axis=1)
 
 
+def _emcee_integrated_time(chain):
+    """The autocorrelation time as the checks computed it before: emcee's loop over walkers."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return np.asarray(emcee.autocorr.integrated_time(chain, c=5, tol=0, quiet=True), dtype=float)
+
+
+def _use(before: bool):
+    """Switch the hot path and the checks' tau between the earlier code (``before``) and today's."""
+    from bayes_bw import _run, diagnostics
+
+    LogPosterior._add_log_likelihood = _numpy_log_likelihood if before else _COMPILED
+    tau = _emcee_integrated_time if before else _BATCHED_TAU
+    diagnostics.integrated_time = _run.integrated_time = tau
+
+
 def kernel_ratio(data, seeds, repeats=2):
-    """Sampling wall of the numpy reduction (before) and of the compiled one (now), alternating."""
-    compiled = LogPosterior._add_log_likelihood
+    """Sampling wall of the earlier sampler (numpy reduction, emcee's tau) and of today's, alternating."""
     walls = {"before": [], "now": []}
     for s in seeds:
         chains = {}
         for _ in range(repeats):
             for which in ("before", "now"):
-                LogPosterior._add_log_likelihood = _numpy_log_likelihood if which == "before" else compiled
+                _use(which == "before")
                 try:
                     res = sample(data, seed=s, progress=False)
                 finally:
-                    LogPosterior._add_log_likelihood = compiled
+                    _use(False)
                 walls[which].append(res.wall_s / res.n_steps)
                 chains[which] = res.chain
                 print(f"  seed {s} {which:6s}: {res.n_steps} steps, sampling {res.wall_s:.2f} s, "

@@ -67,7 +67,7 @@ def test_comparison_numbers_are_consistent(swept_comparison):
         assert math.isclose(fit.Ez_posterior, relative_error_Ez(data.z, z_hat), rel_tol=1e-9)
         assert math.isclose(table.loc[name, "Ez_posterior_pct"], 100 * fit.Ez_posterior)
         # elpd_loo <= lppd = sum_k log mean_s p(z_k | theta_s), with p_loo = lppd - elpd_loo
-        ll = fit.posterior.idata.log_likelihood["z"].values.reshape(-1, data.n_samples)
+        ll = fit.posterior.idata.log_likelihood["z"].values.astype(float).reshape(-1, data.n_samples)
         mx = ll.max(axis=0)
         lppd = float(np.sum(mx + np.log(np.mean(np.exp(ll - mx), axis=0))))
         assert math.isclose(lppd - fit.elpd_loo, fit.p_loo, rel_tol=1e-6, abs_tol=1e-6)

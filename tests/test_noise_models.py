@@ -110,6 +110,10 @@ def test_on_an_eq15_record_the_relative_weights_are_the_efficient_ones(eq15_data
     assert np.all(np.abs(_z_scores(rel)) < 4) and np.all(np.abs(_z_scores(add)) < 4)
     se_rel, se_add = np.sqrt(np.diag(rel.cov)), np.sqrt(np.diag(add.cov))
     assert np.all(se_add > se_rel)
+    # the mixed weights (1 / sqrt(s^2 + e^2 z^2), regressed from the residuals) fit it as well
+    mix = estimate(eq15_data, noise="mixed")
+    assert mix.start["weights"] == "mixed" and "mixed weights" in mix.stages[-1]["stage"]
+    assert np.all(np.abs(_z_scores(mix)) < 4)
 
 
 def test_additive_posterior_covers_on_an_additive_record():

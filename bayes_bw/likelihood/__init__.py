@@ -6,14 +6,28 @@
   makes (:class:`LogDensity`), and the priors (:class:`Prior`,
   :class:`BoundedPrior`, :data:`CONSTRAINTS`);
 * :mod:`~bayes_bw.likelihood.noise`: the noise models (Eq. 15 with a variance
-  floor, :class:`Eq15Noise`) and the default floor :func:`default_sigma0`;
+  floor, :class:`Eq15Noise`; additive, :class:`AdditiveNoise`; both,
+  :class:`MixedNoise`; by name :func:`noise_model`) and the default floor
+  :func:`default_sigma0`;
 * :mod:`~bayes_bw.likelihood.conditional`: the likelihood conditioned on the
   input model built from the measured x (:class:`LogPosterior`).
 """
 
 from .base import CONSTRAINTS, BoundedPrior, Likelihood, LogDensity, Prior, as_dataset
 from .conditional import LogPosterior
-from .noise import DEFAULT_EPS_BOUNDS, SIGMA0_NOISE_REL, SIGMA0_REL, Eq15Noise, default_sigma0
+from .noise import (
+    DEFAULT_EPS_BOUNDS,
+    DEFAULT_SIGMA_REL_BOUNDS,
+    NOISE_MODELS,
+    SIGMA0_NOISE_REL,
+    SIGMA0_REL,
+    AdditiveNoise,
+    Eq15Noise,
+    MixedNoise,
+    NoiseModel,
+    default_sigma0,
+    noise_model,
+)
 
 __all__ = [
     "BoundedPrior",
@@ -22,6 +36,12 @@ __all__ = [
     "Likelihood",
     "LogDensity",
     "Eq15Noise",
+    "AdditiveNoise",
+    "MixedNoise",
+    "NoiseModel",
+    "NOISE_MODELS",
+    "noise_model",
+    "DEFAULT_SIGMA_REL_BOUNDS",
     "CONSTRAINTS",
     "DEFAULT_EPS_BOUNDS",
     "SIGMA0_REL",

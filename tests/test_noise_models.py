@@ -156,3 +156,16 @@ def test_warmup_forgets_an_unknown_initial_state():
     np.testing.assert_allclose(lp.log_likelihood(row), pw.sum(axis=1), rtol=1e-12)
     with pytest.raises(ValueError, match="warmup must be"):
         LogPosterior.from_data(data, warmup=10.0)
+
+
+def test_cli_noise_option_reaches_the_estimate(tmp_path, capsys):
+    import json
+
+    from bayes_bw.cli import main
+
+    data, _ = additive_record(0)
+    csv = data.to_csv(tmp_path / "a.csv")
+    assert main(["estimate", str(csv), "--noise", "additive", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["start"]["weights"] == "none"
+    assert main(["estimate", str(csv), "--noise", "gauss"]) == 2
+    assert "--noise" in capsys.readouterr().err

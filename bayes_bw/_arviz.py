@@ -12,6 +12,7 @@ is silenced here.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
 from pathlib import Path
@@ -135,6 +136,26 @@ def add_group(idata, group: str, values: dict, dims: dict | None = None):
     return idata
 
 
+@contextlib.contextmanager
+def _without_numba():
+    """arviz's numpy code path inside the block (its numba path is restored afterwards).
+
+    arviz compiles its numba variance kernel (no cache) at the first ESS of
+    a process: 0.6--2 s measured, inside the first convergence check that
+    reaches R-hat and ESS, while its numpy path is as fast on arrays of this
+    size (0.09 s against 0.10 s for the seven coordinates of a canonical
+    check) and gives identical numbers.
+    """
+    flag = bool(getattr(az.Numba, "numba_flag", False))
+    if flag:
+        az.Numba.disable_numba()
+    try:
+        yield
+    finally:
+        if flag:
+            az.Numba.enable_numba()
+
+
 def summary(idata, names, hdi_prob: float = 0.9):
     """Posterior summary as a pandas DataFrame indexed by parameter name.
 
@@ -142,7 +163,7 @@ def summary(idata, names, hdi_prob: float = 0.9):
     ess_tail, r_hat`` (rank-normalised split R-hat and bulk/tail ESS of
     Vehtari et al. 2021, computed by arviz with each walker as a chain).
     """
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _without_numba():
         warnings.simplefilter("ignore", FutureWarning)
         df = az.summary(idata, var_names=list(names), hdi_prob=hdi_prob, kind="all", round_to="none")
     lo = [c for c in df.columns if c.startswith("hdi_")]
@@ -168,7 +189,7 @@ def ess_rhat(draws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``draws`` has shape ``(chain, draw, ndim)``; returns two arrays of shape (ndim,).
     """
     draws = np.asarray(draws, dtype=float)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _without_numba():
         warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
         ess = np.array([float(az.ess(draws[:, :, i], method="bulk")) for i in range(draws.shape[2])])
         rh = np.array([float(az.rhat(draws[:, :, i])) for i in range(draws.shape[2])])

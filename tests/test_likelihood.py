@@ -225,3 +225,21 @@ def test_nan_in_data_raises(data):
 def test_bad_sigma0_raises(data, sigma0):
     with pytest.raises(ValueError, match="sigma0 must be > 0"):
         LogPosterior.from_data(data, sigma0=sigma0)
+
+
+def test_joint_prior_is_the_sum_of_the_coordinates_logpdf():
+    """Prior.__call__ (constants summed once) against the per-coordinate BoundedPrior.logpdf, inside and
+    outside the box and the constraints, with uniform and log-uniform coordinates."""
+    from bayes_bw.likelihood import Prior
+    from bayes_bw.likelihood.noise import noise_model
+
+    rng = np.random.default_rng(0)
+    prior = Prior("present", priors={"c": (1e-3, 1.0, "loguniform")}, noise=noise_model("mixed", np.ones(10)))
+    x = prior.sample(rng, 500)
+    x[:20] *= rng.uniform(-3, 3, (20, x.shape[1]))  # many outside the box or the constraints
+    ref = np.sum([bp.logpdf(x[:, i]) for i, bp in enumerate(prior.bounds.values())], axis=0)
+    ref[~prior.in_support(x)] = -np.inf
+    got = prior(x)
+    np.testing.assert_array_equal(np.isfinite(got), np.isfinite(ref))
+    assert np.sum(~np.isfinite(got)) >= 10
+    np.testing.assert_allclose(got[np.isfinite(got)], ref[np.isfinite(ref)], rtol=0, atol=1e-13)

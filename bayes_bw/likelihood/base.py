@@ -221,6 +221,10 @@ class Prior:
         self.constraints = self._check_constraints(constraints)
         self._lo = np.array([b.low for b in bounds.values()])
         self._hi = np.array([b.high for b in bounds.values()])
+        # the log density's constant, and the columns whose log it subtracts (see __call__)
+        self._log_cols = np.array([i for i, b in enumerate(bounds.values()) if b.kind == "loguniform"], dtype=int)
+        self._log_const = -sum(math.log(b.high - b.low) if b.kind == "uniform" else math.log(math.log(b.high / b.low))
+                               for b in bounds.values())
 
     def _check_constraints(self, constraints) -> tuple:
         if constraints is None:
@@ -276,12 +280,21 @@ class Prior:
         return ok
 
     def __call__(self, coords) -> np.ndarray:
-        """Log prior density, shape (W,) (up to the constant of the constraint truncation)."""
+        """Log prior density, shape (W,) (up to the constant of the constraint truncation).
+
+        The sum of the :meth:`BoundedPrior.logpdf` of every coordinate, with
+        the normalising constants summed once: ``const - sum log x`` over the
+        log-uniform coordinates, on the rows inside the support (the
+        sampler calls this at every half-step).
+        """
         coords = np.atleast_2d(np.asarray(coords, dtype=float))
-        lp = np.zeros(coords.shape[0])
-        for i, bp in enumerate(self.bounds.values()):
-            lp += bp.logpdf(coords[:, i])
-        lp[~self.in_support(coords)] = -np.inf
+        ok = self.in_support(coords)
+        lp = np.full(coords.shape[0], -np.inf)
+        if np.any(ok):
+            val = np.full(int(np.count_nonzero(ok)), self._log_const)
+            if self._log_cols.size:
+                val -= np.sum(np.log(coords[np.ix_(ok, self._log_cols)]), axis=1)
+            lp[ok] = val
         return lp
 
     def sample(self, rng: np.random.Generator, size: int, max_tries: int = 1000) -> np.ndarray:

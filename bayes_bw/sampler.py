@@ -462,21 +462,27 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
 #: |value| < 1024): the importance weights of PSIS-LOO, exp(-value), change by at most 3e-5 relative,
 #: and zlib compresses the zeroed low bits (canonical case: 11.1 -> 8.3 MB for 4768 x 667 values).
 LL_STEP = 2.0**-14
+#: At most this many pointwise values are stored (8e6: ~11 MB in posterior.nc at the 1.4 bytes per value
+#: that zlib leaves of the rounded float32, 32 MB in memory): a 4000-sample sweep keeps ~2000 draws.
+LL_MAX_VALUES = 8_000_000
 
 
 def pointwise_for_storage(lp: LogPosterior, draws: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """The pointwise log-likelihood as stored: ``(values (C, D', N) float32, draw indices (D',), thin)``.
 
-    Thinned to about the draws' smallest bulk ESS (every ``thin``-th kept draw,
-    ``thin = floor(C D / min ESS)``: the thinned draws carry nearly all the
-    information), rounded to :data:`LL_STEP`, computed in batches of rows.
+    Every ``thin``-th kept draw, ``thin`` the larger of ``floor(C D / min ESS)``
+    (about the draws' smallest bulk ESS: the thinned draws carry nearly all
+    the information) and ``ceil(C D N / LL_MAX_VALUES)`` (a bound on the
+    stored values, hence on the file and the memory whatever N), rounded to
+    :data:`LL_STEP`, computed in batches of rows.
     """
     from .diagnostics import ess_rhat
 
     n_chains, n_draws = draws.shape[:2]
     ess, _ = ess_rhat(draws)
     min_ess = float(np.min(ess)) if np.all(np.isfinite(ess)) else float(n_chains * n_draws)
-    thin = max(1, int(n_chains * n_draws // max(min_ess, 1.0)))
+    thin = max(1, int(n_chains * n_draws // max(min_ess, 1.0)),
+               math.ceil(n_chains * n_draws * lp.n_samples / LL_MAX_VALUES))
     idx = np.arange(0, n_draws, thin)
     sub = draws[:, idx].reshape(-1, draws.shape[-1])
     ll = lp.log_likelihood_pointwise(sub, dtype=np.float32)

@@ -18,8 +18,11 @@ the machine, then
 5. optionally (``--kernel-ratio``) the sampler as it was before the
    log-likelihood moved into the compiled kernel (simulate the (W, N) array,
    then the Gaussian log density and its sum in numpy; the checks' tau by
-   emcee's loop over walkers) against today's (one compiled call that
-   simulates and reduces; one batched FFT per coordinate), alternating, same
+   emcee's loop over walkers; arviz's numba ESS; the prior summed coordinate
+   by coordinate) against today's (one compiled call that simulates and
+   reduces; one batched FFT per coordinate; arviz's numpy ESS; the prior's
+   constants summed once), alternating (the "before" run first, so it pays
+   arviz's one-off numba compilation, as every command-line run does), same
    seeds, same process: sampling wall time of each, their ratio, and whether
    the chains are bit-identical (the sum's rounding differs: the order of the
    additions changes);
@@ -44,7 +47,7 @@ from scipy.integrate import solve_ivp
 from bayes_bw import CANONICAL_TRUTH, __version__, _arviz, harmonic, synthetic
 from bayes_bw.diagnostics import integrated_time as batched_integrated_time
 from bayes_bw.estimate import input_model
-from bayes_bw.likelihood import LogPosterior
+from bayes_bw.likelihood import LogPosterior, Prior
 from bayes_bw.sampler import default_moves, sample
 
 
@@ -122,6 +125,8 @@ def run_compiled(data, seeds):
 
 _COMPILED = LogPosterior._add_log_likelihood
 _BATCHED_TAU = batched_integrated_time
+_WITHOUT_NUMBA = _arviz._without_numba
+_PRIOR = Prior.__call__
 
 
 def _numpy_log_likelihood(self, lp, coords):
@@ -138,13 +143,28 @@ def _emcee_integrated_time(chain):
         return np.asarray(emcee.autocorr.integrated_time(chain, c=5, tol=0, quiet=True), dtype=float)
 
 
+def _loop_prior(self, coords):
+    """The prior as it was before: one BoundedPrior.logpdf per coordinate, summed."""
+    coords = np.atleast_2d(np.asarray(coords, dtype=float))
+    lp = np.zeros(coords.shape[0])
+    for i, bp in enumerate(self.bounds.values()):
+        lp += bp.logpdf(coords[:, i])
+    lp[~self.in_support(coords)] = -np.inf
+    return lp
+
+
 def _use(before: bool):
-    """Switch the hot path and the checks' tau between the earlier code (``before``) and today's."""
+    """Switch the hot path, the checks' tau, arviz's ESS path and the prior between the earlier code
+    (``before``) and today's."""
+    import contextlib
+
     from bayes_bw import _run, diagnostics
 
     LogPosterior._add_log_likelihood = _numpy_log_likelihood if before else _COMPILED
     tau = _emcee_integrated_time if before else _BATCHED_TAU
     diagnostics.integrated_time = _run.integrated_time = tau
+    _arviz._without_numba = contextlib.nullcontext if before else _WITHOUT_NUMBA
+    Prior.__call__ = _loop_prior if before else _PRIOR
 
 
 def kernel_ratio(data, seeds, repeats=2):

@@ -1,6 +1,7 @@
 """The posterior sampler: coverage of the truth, diagnostics, seeding, resuming, results, CLI."""
 
 import json
+import math
 import os
 import signal
 import warnings
@@ -188,10 +189,13 @@ def test_inference_data_groups_and_shapes(short, data):
             "posterior_predictive"} <= groups
     n_draws = len(range(short.burn, short.n_steps, short.thin))
     assert short.draws.shape == (32, n_draws, 7)
-    # the pointwise log-likelihood: every thin-th kept draw, thin = floor(draws / min ESS bulk)
+    # the pointwise log-likelihood: every thin-th kept draw, thin = floor(draws / min ESS bulk) or more when
+    # the values would exceed LL_MAX_VALUES
+    from bayes_bw.sampler import LL_MAX_VALUES
+
     thin = idata.posterior.attrs["log_likelihood_thin"]
     ess = short.summary()["ess_bulk"].min()
-    assert thin == max(1, int(32 * n_draws // ess))
+    assert thin == max(1, int(32 * n_draws // ess), math.ceil(32 * n_draws * data.n_samples / LL_MAX_VALUES))
     idx = np.arange(0, n_draws, thin)
     assert idata.log_likelihood["z"].shape == (32, idx.size, data.n_samples)
     np.testing.assert_array_equal(idata.log_likelihood["draw"].values, idx)
@@ -309,6 +313,8 @@ def test_cli_sample_writes_the_run_directory(data, tmp_path, capsys):
         warnings.simplefilter("ignore", ConvergenceWarning)
         rc = main(["sample", str(csv), "-o", str(out), "--max-steps", "100", "--no-progress", "--seed", "3"])
     assert rc == 3  # stopped at --max-steps without meeting the rule; the files are still written
+    # by default no pointwise log-likelihood (N values per draw, most of the file): only on request
+    assert "log_likelihood" not in _arviz.from_netcdf(out / "posterior.nc").groups()
     names = sorted(p.name for p in out.iterdir())
     assert names == ["corner.png", "loop.png", "posterior.nc", "summary.csv", "summary.json", "trace.png"]
     summ = json.loads((out / "summary.json").read_text())

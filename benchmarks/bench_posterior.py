@@ -167,8 +167,31 @@ def _use(before: bool):
     Prior.__call__ = _loop_prior if before else _PRIOR
 
 
+def call_ratio(data, n_calls=300):
+    """Per call of the log-posterior on 16 rows (one half-step): the fastest of ``n_calls`` interleaved
+    calls of each path (the minimum is the least disturbed by other load on a shared machine)."""
+    lp = LogPosterior.from_data(data)
+    truth = np.r_[[CANONICAL_TRUTH[k] for k in ("c", "m", "alpha", "beta", "gamma", "n")], 0.05]
+    rows = truth * (1 + 0.002 * np.random.default_rng(0).standard_normal((16, truth.size)))
+    best = {"before": np.inf, "now": np.inf}
+    for _ in range(n_calls):
+        for which in ("before", "now"):
+            _use(which == "before")
+            try:
+                t0 = time.perf_counter()
+                lp(rows)
+                best[which] = min(best[which], time.perf_counter() - t0)
+            finally:
+                _use(False)
+    r = best["now"] / best["before"]
+    print(f"  one log-posterior call on 16 rows, fastest of {n_calls}: before {1e3 * best['before']:.3f} ms, "
+          f"now {1e3 * best['now']:.3f} ms: now / before = {r:.2f}")
+    return r
+
+
 def kernel_ratio(data, seeds, repeats=2):
     """Sampling wall of the earlier sampler (numpy reduction, emcee's tau) and of today's, alternating."""
+    call_ratio(data)
     walls = {"before": [], "now": []}
     for s in seeds:
         chains = {}
@@ -188,8 +211,9 @@ def kernel_ratio(data, seeds, repeats=2):
                 if chains["before"].shape == chains["now"].shape else float("nan"))
         print(f"  seed {s}: chains bit-identical: {same} (max abs difference {diff:.3g})")
     r = np.median(walls["now"]) / np.median(walls["before"])
+    pairs = np.array(walls["now"]) / np.array(walls["before"])
     print(f"  median ms/step: before {1e3 * np.median(walls['before']):.2f}, now {1e3 * np.median(walls['now']):.2f}: "
-          f"now / before = {r:.2f}")
+          f"now / before = {r:.2f} (run by run: {', '.join(f'{v:.2f}' for v in pairs)})")
     return r
 
 

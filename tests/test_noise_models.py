@@ -116,7 +116,7 @@ def test_on_an_eq15_record_the_relative_weights_are_the_efficient_ones(eq15_data
     assert np.all(np.abs(_z_scores(mix)) < 4)
 
 
-def test_additive_posterior_covers_on_an_additive_record():
+def test_additive_posterior_covers_on_an_additive_record(tmp_path):
     """The posterior under noise="additive" on the additive record (seed 0): every theta coordinate and
     sigma within 4 posterior sd of the truth (a calibrated posterior misses that by chance with
     probability 6.3e-5 per coordinate, 7 coordinates: < 5e-4). About 20 s of sampling (idle machine)."""
@@ -130,6 +130,13 @@ def test_additive_posterior_covers_on_an_additive_record():
     z = (flat.mean(axis=0) - np.r_[TRUTH, sigma]) / flat.std(axis=0)
     assert np.all(np.abs(z) < 4), z
     assert res.log_posterior.describe()["formula"] == "z~_k ~ N(z_k(theta), sigma^2)"
+    # the report of the run states that formula and draws the residuals against |z|
+    from bayes_bw.report import write_report
+
+    res.save(tmp_path / "run", plots=False)
+    text = " ".join(write_report(tmp_path / "run", data=data).read_text().split())
+    assert "z~_k ~ N(z_k(theta), sigma^2)" in text and "noise model additive" in text
+    assert "residuals against |z|" in text and "the variance floor" not in text
 
 
 def test_warmup_forgets_an_unknown_initial_state():

@@ -12,6 +12,7 @@ is silenced here.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
 from pathlib import Path
@@ -60,7 +61,7 @@ def _jsonable_attrs(attrs: dict) -> dict:
 
 
 def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_model=None,
-                         log_likelihood=None, posterior_predictive=None, attrs=None):
+                         log_likelihood=None, posterior_predictive=None, attrs=None, log_likelihood_draws=None):
     """Assemble an InferenceData from arrays shaped ``(chain, draw, ...)``.
 
     Parameters
@@ -80,8 +81,11 @@ def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_m
         Sample times and measured displacement (``constant_data``).
     x_model : ndarray, shape (N,), optional
         Displacement of the input model (``constant_data.x_model``).
-    log_likelihood : ndarray, shape (C, D, N), optional
+    log_likelihood : ndarray, shape (C, D, N) or (C, len(log_likelihood_draws), N), optional
         Pointwise log-likelihood of ``z`` (``log_likelihood.z``).
+    log_likelihood_draws : array of int, optional
+        The draws (indices into D) ``log_likelihood`` holds, when it holds a
+        thinned subset; its ``draw`` coordinate is then these indices.
     posterior_predictive : ndarray, shape (C, D, N), optional
         Predictive draws of the measured z (``posterior_predictive.z``).
     attrs : dict, optional
@@ -103,7 +107,7 @@ def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_m
         coords=coords,
         dims=dims,
     )
-    if log_likelihood is not None:
+    if log_likelihood is not None and log_likelihood_draws is None:
         kwargs["log_likelihood"] = {"z": np.asarray(log_likelihood)}
     if posterior_predictive is not None:
         kwargs["posterior_predictive"] = {"z": np.asarray(posterior_predictive)}
@@ -112,6 +116,14 @@ def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_m
         # walkers are the chains: a short run may have more chains than draws
         warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
         idata = az.from_dict(**kwargs)
+    if log_likelihood is not None and log_likelihood_draws is not None:
+        import xarray as xr
+
+        ll = np.asarray(log_likelihood)
+        idata.add_groups({"log_likelihood": xr.Dataset(
+            {"z": (("chain", "draw", "time"), ll)},
+            coords={"chain": np.arange(ll.shape[0]), "draw": np.asarray(log_likelihood_draws, dtype=int),
+                    "time": np.arange(n)})})
     idata.posterior.attrs.update(_jsonable_attrs(attrs or {}))
     return idata
 
@@ -124,6 +136,26 @@ def add_group(idata, group: str, values: dict, dims: dict | None = None):
     return idata
 
 
+@contextlib.contextmanager
+def _without_numba():
+    """arviz's numpy code path inside the block (its numba path is restored afterwards).
+
+    arviz compiles its numba variance kernel (no cache) at the first ESS of
+    a process: 0.6--2 s measured, inside the first convergence check that
+    reaches R-hat and ESS, while its numpy path is as fast on arrays of this
+    size (0.09 s against 0.10 s for the seven coordinates of a canonical
+    check) and gives identical numbers.
+    """
+    flag = bool(getattr(az.Numba, "numba_flag", False))
+    if flag:
+        az.Numba.disable_numba()
+    try:
+        yield
+    finally:
+        if flag:
+            az.Numba.enable_numba()
+
+
 def summary(idata, names, hdi_prob: float = 0.9):
     """Posterior summary as a pandas DataFrame indexed by parameter name.
 
@@ -131,7 +163,7 @@ def summary(idata, names, hdi_prob: float = 0.9):
     ess_tail, r_hat`` (rank-normalised split R-hat and bulk/tail ESS of
     Vehtari et al. 2021, computed by arviz with each walker as a chain).
     """
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _without_numba():
         warnings.simplefilter("ignore", FutureWarning)
         df = az.summary(idata, var_names=list(names), hdi_prob=hdi_prob, kind="all", round_to="none")
     lo = [c for c in df.columns if c.startswith("hdi_")]
@@ -157,7 +189,7 @@ def ess_rhat(draws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``draws`` has shape ``(chain, draw, ndim)``; returns two arrays of shape (ndim,).
     """
     draws = np.asarray(draws, dtype=float)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _without_numba():
         warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
         ess = np.array([float(az.ess(draws[:, :, i], method="bulk")) for i in range(draws.shape[2])])
         rh = np.array([float(az.rhat(draws[:, :, i])) for i in range(draws.shape[2])])
@@ -199,12 +231,18 @@ def attrs(idata) -> dict:
     return out
 
 
+def _loo_view(idata):
+    """The posterior and the pointwise log-likelihood of ``idata`` in float64 (stored as float32; the sums of
+    PSIS-LOO over N samples need double precision)."""
+    return az.InferenceData(posterior=idata.posterior, log_likelihood=idata.log_likelihood.astype(float))
+
+
 def loo(idata, pointwise: bool | None = None):
     """PSIS-LOO of ``log_likelihood.z`` (arviz ``loo``; ``pointwise=None``: arviz's default, which
-    keeps ``loo_i`` and ``pareto_k``)."""
+    keeps ``loo_i`` and ``pareto_k``), computed in float64."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
-        return az.loo(idata, var_name="z", pointwise=pointwise)
+        return az.loo(_loo_view(idata), var_name="z", pointwise=pointwise)
 
 
 def compare(idatas: dict, ic: str = "loo"):
@@ -220,7 +258,7 @@ def compare(idatas: dict, ic: str = "loo"):
         # the model weights take log(0) / exp(large) when the elpd gaps are large (weights 0 and 1)
         warnings.filterwarnings("ignore", message="divide by zero", category=RuntimeWarning)
         warnings.filterwarnings("ignore", message="overflow encountered", category=RuntimeWarning)
-        return az.compare(dict(idatas), ic=ic, var_name="z")
+        return az.compare({k: _loo_view(v) for k, v in idatas.items()}, ic=ic, var_name="z")
 
 
 def to_netcdf(idata, path) -> Path:

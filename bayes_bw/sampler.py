@@ -126,225 +126,7 @@ __all__ = ["sample", "PosteriorResult", "default_moves", "initial_positions", "B
            "RUN_FILES"]
 
 
-# --------------------------------------------------------------------------
-# Starting points
-# --------------------------------------------------------------------------
-def _noise_start(lp: LogPosterior, theta: np.ndarray) -> tuple[float, float]:
-    """Moment estimate of eps at ``theta`` and its rough standard error."""
-    zs = lp.simulate(theta[None, :])[0]
-    if not np.all(np.isfinite(zs)):
-        return 0.05, 0.01
-    r2 = (lp.z - zs) ** 2 - lp.sigma0**2
-    eps2 = max(float(np.sum(r2) / np.sum(zs**2)), 1e-8)
-    eps = math.sqrt(eps2)
-    return eps, eps / math.sqrt(2.0 * lp.n_samples)
-
-
-def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Generator,
-                      scale: float = 1.0, coordinates: Coordinates | None = None) -> tuple[np.ndarray, str]:
-    """Initial walker positions for :func:`sample`.
-
-    Parameters
-    ----------
-    lp : LogPosterior
-    start : object
-        * an estimate result (attributes ``params``, ``cov``, ``converged``):
-          a Gaussian ball ``N(params, scale^2 cov)`` when it converged with a
-          covariance, a ball of 1 % of each value when the covariance is
-          missing, prior draws when the fit failed;
-        * :class:`~bayes_bw.models.Parameters`, a mapping or an array of shape
-          (k,) / (ndim,): a ball of 1 % around that point;
-        * an array of shape (n_walkers, ndim): these positions;
-        * ``"prior"``: draws from the prior.
-        ``eps`` starts at its moment estimate at the centre unless given.
-    n_walkers : int
-    rng : numpy.random.Generator
-    scale : float
-        Multiplies the ball's standard deviations.
-    coordinates : Coordinates, optional
-        Draw the ball in these sampling coordinates: a Gaussian in ``u`` with
-        the covariance mapped by the Jacobian at the centre (so a log-sampled
-        c is log-normal around the estimate and no walker starts next to c = 0,
-        where m is not identified). Default: a Gaussian in the parameters.
-
-    Returns
-    -------
-    positions : ndarray, shape (n_walkers, ndim)
-        Every row inside the support with a finite log-posterior.
-    source : str
-        ``"estimate"``, ``"point"``, ``"walkers"`` or ``"prior"``.
-    """
-    if isinstance(start, str):
-        if start != "prior":
-            raise ValueError(f"start must be an estimate, a point, walker positions or 'prior', got {start!r}")
-        return _finite_prior_draws(lp, n_walkers, rng), "prior"
-    if isinstance(start, np.ndarray) and start.ndim == 2:
-        return _given_walkers(lp, start, n_walkers), "walkers"
-    centre, why = _start_centre(lp, start)
-    if centre is not None:
-        pos = _fill_ball(lp, centre, n_walkers, rng, scale, coordinates)
-        if pos is not None:
-            return pos, centre.source
-        why = "no finite log-posterior near the starting point"
-    warnings.warn(f"{why}; starting the walkers from prior draws", ConvergenceWarning, stacklevel=3)
-    return _finite_prior_draws(lp, n_walkers, rng), "prior"
-
-
-def _given_walkers(lp: LogPosterior, start: np.ndarray, n_walkers: int) -> np.ndarray:
-    """Walker positions given by the caller, checked: right shape, finite log-posterior."""
-    pos = np.asarray(start, dtype=float)
-    if pos.shape != (n_walkers, lp.ndim):
-        raise ValueError(f"start positions must have shape ({n_walkers}, {lp.ndim}) "
-                         f"(n_walkers, {', '.join(lp.names)}), got {pos.shape}")
-    vals = lp(pos)
-    if not np.all(np.isfinite(vals)):
-        bad = int(np.flatnonzero(~np.isfinite(vals))[0])
-        raise ValueError(f"start position {bad} has a log-posterior of -inf (outside the prior support "
-                         "or the simulation blows up)")
-    return pos
-
-
-@dataclass
-class _Centre:
-    """Centre of the start ball: theta (k,), eps (or None: its moment estimate), covariance, source."""
-
-    theta: np.ndarray
-    eps: float | None
-    cov: Any
-    source: str
-
-
-def _start_centre(lp: LogPosterior, start) -> tuple[_Centre | None, str]:
-    """The centre of the start ball, or ``(None, why)`` when the walkers must start from the prior."""
-    k = len(lp.prior.param_names)
-    ndim = lp.ndim
-    sample_eps = lp.prior.eps_fixed is None
-    lo, hi = lp.prior.low, lp.prior.high
-    cov = None
-    if hasattr(start, "params") and hasattr(start, "converged"):
-        if not start.converged or start.params is None:
-            return None, f"the two-stage estimate did not converge ({getattr(start, 'message', '')})"
-        centre = lp.model.params(start.params).to_array()
-        cov = getattr(start, "cov", None)
-        source = "estimate"
-    else:
-        if isinstance(start, (Parameters, Mapping)):
-            centre = lp.model.params(start).to_array()
-        else:
-            centre = np.asarray(start, dtype=float).ravel()
-            if centre.shape not in ((k,), (ndim,)):
-                raise ValueError(f"start point must have {k} values ({', '.join(lp.prior.param_names)})"
-                                 f"{' or ' + str(ndim) + ' with eps' if sample_eps else ''}, got {centre.shape}")
-        source = "point"
-    eps0 = None
-    if centre.size == ndim and sample_eps:
-        eps0 = float(centre[k])
-        centre = centre[:k]
-    point = np.r_[centre, [eps0 if eps0 is not None else 0.5 * (lo[-1] + hi[-1])] if sample_eps else []]
-    if not lp.prior.in_support(point)[0]:
-        why = "; ".join(lp.prior.violations(point)) or "outside the prior support"
-        return None, f"the starting point ({source}) violates {why}"
-    return _Centre(centre, eps0, cov, source), ""
-
-
-def _ball_root(lp: LogPosterior, centre: np.ndarray, cov) -> np.ndarray:
-    """Square root of the start ball's covariance (the estimate's, capped; else 1 % of each value)."""
-    k = centre.size
-    lo, hi = lp.prior.low, lp.prior.high
-    if cov is not None:
-        cov = np.asarray(cov, dtype=float)
-        if cov.shape != (k, k) or not np.all(np.isfinite(cov)):
-            cov = None
-    if cov is not None:
-        cov = 0.5 * (cov + cov.T)
-        # an ill-conditioned fit can report huge variances: cap each sd at 5 % of the prior width
-        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        cap = 0.05 * (hi[:k] - lo[:k])
-        f = np.where(sd > cap, cap / np.where(sd > 0, sd, 1.0), 1.0)
-        cov = cov * np.outer(f, f)
-        w, v = np.linalg.eigh(cov)
-        if np.all(w > 0):
-            return v * np.sqrt(w)
-    return np.diag(0.01 * np.maximum(np.abs(centre), 1e-3 * (hi[:k] - lo[:k])))
-
-
-def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random.Generator,
-               scale: float, coordinates: Coordinates | None = None) -> np.ndarray | None:
-    """Draws of the start ball with a finite log-posterior (None when fewer than 2 in 100 tries)."""
-    k = centre.theta.size
-    sample_eps = lp.prior.eps_fixed is None
-    root = _ball_root(lp, centre.theta, centre.cov)
-    full, full_root = centre.theta, root
-    if sample_eps:
-        e_hat, e_sd = _noise_start(lp, centre.theta)
-        if centre.eps is not None:
-            e_hat = centre.eps
-        e_hat = float(np.clip(e_hat, lp.prior.low[k] * 1.01, lp.prior.high[k] * 0.99))
-        full = np.r_[centre.theta, e_hat]
-        full_root = np.zeros((k + 1, k + 1))
-        full_root[:k, :k], full_root[k, k] = root, e_sd
-    u_root = _root_in(coordinates, full, full_root) if coordinates is not None and not coordinates.is_identity \
-        else None
-
-    def draw(need):
-        if u_root is not None:
-            u = coordinates.to_sampling(full[None])[0] + scale * rng.standard_normal((need, full.size)) @ u_root.T
-            return coordinates.from_sampling(u)
-        th = centre.theta + scale * rng.standard_normal((need, k)) @ root.T
-        if sample_eps:
-            return np.column_stack([th, e_hat + scale * e_sd * rng.standard_normal(need)])
-        return th
-
-    pos = np.empty((n_walkers, lp.ndim))
-    filled = 0
-    for _ in range(100):
-        filled = _take_finite(lp, pos, filled, draw(n_walkers - filled))
-        if filled == n_walkers:
-            return pos
-    if filled < 2:
-        return None
-    base = pos[:filled]  # the ball is mostly outside the support: fill with jittered copies
-    while filled < n_walkers:
-        cand = base[rng.integers(0, base.shape[0], n_walkers - filled)]
-        filled = _take_finite(lp, pos, filled, cand * (1 + 1e-4 * rng.standard_normal(cand.shape)))
-    return pos
-
-
-def _root_in(coordinates: Coordinates, centre: np.ndarray, root: np.ndarray) -> np.ndarray | None:
-    """The ball's root in sampling coordinates: ``J^-1 root`` with ``J = d theta / d u`` at the centre."""
-    u0 = coordinates.to_sampling(centre[None])[0]
-    if not np.all(np.isfinite(u0)):
-        return None
-    h = 1e-6 * np.maximum(1.0, np.abs(u0))
-    jac = np.empty((u0.size, u0.size))
-    for j in range(u0.size):
-        du = np.zeros(u0.size)
-        du[j] = h[j]
-        jac[:, j] = (coordinates.from_sampling((u0 + du)[None])[0] - coordinates.from_sampling((u0 - du)[None])[0]) \
-            / (2 * h[j])
-    try:
-        out = np.linalg.solve(jac, root)
-    except np.linalg.LinAlgError:
-        return None
-    return out if np.all(np.isfinite(out)) else None
-
-
-def _take_finite(lp: LogPosterior, pos: np.ndarray, filled: int, cand: np.ndarray) -> int:
-    """Copy the candidates with a finite log-posterior into ``pos[filled:]``; the new fill count."""
-    cand = cand[np.isfinite(lp(cand))]
-    take = min(pos.shape[0] - filled, cand.shape[0])
-    pos[filled : filled + take] = cand[:take]
-    return filled + take
-
-
-def _finite_prior_draws(lp: LogPosterior, n_walkers: int, rng: np.random.Generator) -> np.ndarray:
-    out = np.empty((0, lp.ndim))
-    for _ in range(200):
-        draw = lp.prior.sample(rng, 4 * n_walkers)
-        out = np.vstack([out, draw[np.isfinite(lp(draw))]])
-        if out.shape[0] >= n_walkers:
-            return out[:n_walkers]
-    raise ValueError("fewer than n_walkers prior draws have a finite log-posterior; narrow the priors")
+from ._start import _Centre, _fill_ball, _finite_prior_draws, _noise_start, _start_centre, initial_positions  # noqa: F401
 
 
 # --------------------------------------------------------------------------
@@ -472,7 +254,7 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
     from .estimate import estimate
 
     est = default_est = None
-    fit = dict(model=lp.model, excitation=lp.excitation, z0=lp.z0)
+    fit = dict(model=lp.model, excitation=lp.excitation, z0=lp.z0, noise=lp.noise.name)
     if lp.prior.scaled:  # the estimator's box follows the record's units like the prior's (its outer box)
         fit["bounds"] = estimate_bounds(lp.prior)
     if start is None:
@@ -481,7 +263,7 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
             default_est = est
     elif hasattr(start, "params") and hasattr(start, "converged"):
         est = start
-    if default_floor:
+    if default_floor and lp.noise.name == "eq15":
         # The floor must depend on the data only, not on where the walkers start
         # (otherwise posteriors from different starts differ in width): take the
         # noise level at the default estimate; the start's only if that fit fails.
@@ -566,7 +348,9 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "wall_s": log.wall_s,
         "setup_s": setup_s,
         "sigma0": lp.sigma0,
+        "noise": lp.noise.name,
         "z0": lp.z0,
+        "warmup": lp.warmup,
         "eps_fixed": lp.prior.eps_fixed,
         "prior": lp.prior.to_dict(at=np.median(kept.flat, axis=0)),
         "input_model": lp.excitation.info,
@@ -581,20 +365,54 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
     }
 
 
+#: The stored pointwise log-likelihood is rounded to a multiple of this (2^-14, exact in float32 for
+#: |value| < 1024): the importance weights of PSIS-LOO, exp(-value), change by at most 3e-5 relative,
+#: and zlib compresses the zeroed low bits (canonical case: 11.1 -> 8.3 MB for 4768 x 667 values).
+LL_STEP = 2.0**-14
+#: At most this many pointwise values are stored (8e6: ~11 MB in posterior.nc at the 1.4 bytes per value
+#: that zlib leaves of the rounded float32, 32 MB in memory): a 4000-sample sweep keeps ~2000 draws.
+LL_MAX_VALUES = 8_000_000
+
+
+def pointwise_for_storage(lp: LogPosterior, draws: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The pointwise log-likelihood as stored: ``(values (C, D', N) float32, draw indices (D',), thin)``.
+
+    Every ``thin``-th kept draw, ``thin`` the larger of ``floor(C D / min ESS)``
+    (about the draws' smallest bulk ESS: the thinned draws carry nearly all
+    the information) and ``ceil(C D N / LL_MAX_VALUES)`` (a bound on the
+    stored values, hence on the file and the memory whatever N), rounded to
+    :data:`LL_STEP`, computed in batches of rows.
+    """
+    from .diagnostics import ess_rhat
+
+    n_chains, n_draws = draws.shape[:2]
+    ess, _ = ess_rhat(draws)
+    min_ess = float(np.min(ess)) if np.all(np.isfinite(ess)) else float(n_chains * n_draws)
+    thin = max(1, int(n_chains * n_draws // max(min_ess, 1.0)),
+               math.ceil(n_chains * n_draws * lp.n_samples / LL_MAX_VALUES))
+    idx = np.arange(0, n_draws, thin)
+    sub = draws[:, idx].reshape(-1, draws.shape[-1])
+    ll = lp.log_likelihood_pointwise(sub, dtype=np.float32)
+    with np.errstate(invalid="ignore"):
+        ll = (np.round(ll / np.float32(LL_STEP)) * np.float32(LL_STEP)).astype(np.float32)
+    return ll.reshape(n_chains, idx.size, lp.n_samples), idx, thin
+
+
 def _build_result(lp: LogPosterior, data: Dataset, start: _Start, sampler, kept: KeptDraws, log: RunLog, *,
                   start_pos, source: str, message: str, seed, pred_seq, log_likelihood: bool,
                   posterior_predictive: bool, attrs: dict) -> PosteriorResult:
     """The InferenceData (with the pointwise log-likelihood and predictive on request) and the result."""
     n_walkers = kept.chain.shape[1]
-    ll = pp = None
+    ll = pp = ll_draws = None
     if log_likelihood:
-        ll = lp.log_likelihood_pointwise(kept.flat).reshape(n_walkers, -1, lp.n_samples)
+        ll, ll_draws, ll_thin = pointwise_for_storage(lp, kept.draws)
+        attrs = {**attrs, "log_likelihood_thin": ll_thin, "log_likelihood_step": LL_STEP}
     if posterior_predictive:
         pp = lp.predictive(kept.flat, np.random.default_rng(pred_seq)).reshape(n_walkers, -1, lp.n_samples)
     idata = _arviz.build_inference_data(
         names=lp.names, draws=kept.draws, log_prob=kept.lp_draws, acceptance=kept.acceptance(start_pos),
         z_obs=lp.z, t=data.t, x=data.x, x_model=lp.excitation.x, log_likelihood=ll, posterior_predictive=pp,
-        attrs=attrs,
+        attrs=attrs, log_likelihood_draws=ll_draws,
     )
     return PosteriorResult(
         idata=idata, names=tuple(lp.names), model=lp.model, log_posterior=lp, chain=kept.chain,
@@ -615,8 +433,9 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
            moves=None, seed: int | None = 0, max_steps: int = 20000, check_every: int = 100,
            n_tau: float = 50.0, tau_rtol: float = 0.05, max_rhat: float | None = 1.01,
            min_ess: float | None = 1000.0, backend=None, progress: bool | None = None,
-           log_likelihood: bool = True, posterior_predictive: bool = False,
-           hdi_prob: float = HDI_PROB, coordinates="scale-free", prior_scale="data") -> PosteriorResult:
+           log_likelihood: bool = False, posterior_predictive: bool = False,
+           hdi_prob: float = HDI_PROB, coordinates="scale-free", prior_scale="data", noise="eq15",
+           warmup: float = 0.0) -> PosteriorResult:
     """Sample the posterior of the model parameters and the noise level.
 
     Parameters
@@ -633,7 +452,14 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         simulated response stays finite), ``"bouc-wen-stable"`` (also
         ``beta + gamma > 0``), ``"none"``, or names and callables.
     eps : float, optional
-        Fix the Eq. 15 noise level instead of sampling it (> 0).
+        Fix the noise level eps (> 0) of ``"eq15"`` or ``"mixed"`` instead of sampling it.
+    noise : {"eq15", "additive", "mixed"} or NoiseModel
+        The noise model (:mod:`bayes_bw.likelihood.noise`): Eq. 15's relative
+        noise with a variance floor (default, the paper's), additive noise of
+        constant sd ``sigma``, or both (``eps^2 z^2 + sigma^2``). The noise
+        parameters are sampled (log-uniform priors, sigma's scaled by the rms
+        of z); the two-stage start uses the matching stage-3 weights. Choose
+        by the residuals against |z| (the report plots them).
     sigma0 : float, optional
         Variance floor of the likelihood. Default
         :func:`~bayes_bw.likelihood.default_sigma0`: 6 % of the noise sd at the
@@ -645,6 +471,12 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         with the number of Fourier harmonics chosen by the BIC).
     z0 : float
         Initial Bouc--Wen state.
+    warmup : float
+        Seconds at the start of the record simulated from ``z0`` but left out
+        of the likelihood (default 0), for a record whose initial hysteretic
+        state is unknown. The simulated state forgets ``z0`` geometrically:
+        on the canonical case the gap between two initial states shrinks about
+        24-fold per cycle (2e-6 of rms z after four cycles).
     start : optional
         Where the walkers start (see :func:`initial_positions`): an estimate
         result, a point, walker positions or ``"prior"``. Default: run
@@ -682,7 +514,9 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     progress : bool, optional
         tqdm progress bar; default on when stderr is a terminal.
     log_likelihood : bool
-        Store the pointwise log-likelihood of the kept draws (for LOO).
+        Store the pointwise log-likelihood of the kept draws (for LOO; float32,
+        computed in batches). Off by default: it is most of ``posterior.nc``
+        (N values per draw); :func:`bayes_bw.compare.compare_models` asks for it.
     posterior_predictive : bool
         Store posterior-predictive draws of z (one per kept draw).
     hdi_prob : float
@@ -741,7 +575,8 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         max_rhat=max_rhat, min_ess=min_ess)
     _check_truth(data, model)
     lp = _build_log_posterior(data, model, n_walkers, priors=priors, constraints=constraints, eps=eps,
-                              sigma0=sigma0, excitation=excitation, z0=z0, prior_scale=prior_scale)
+                              sigma0=sigma0, excitation=excitation, z0=z0, prior_scale=prior_scale, noise=noise,
+                              warmup=warmup)
     _coordinates_of(lp, coordinates)  # a bad choice fails before the estimate
     moves = default_moves() if moves is None else moves
     ss_start, ss_emcee, ss_pred = np.random.SeedSequence(seed).spawn(3)

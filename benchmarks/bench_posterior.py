@@ -15,6 +15,17 @@ the machine, then
    the compiled run measured in (1);
 3. optionally (``--compare-moves``) tau and ESS per second of a few emcee move
    mixtures for a fixed number of steps started from the posterior;
+5. optionally (``--kernel-ratio``) the sampler as it was before the
+   log-likelihood moved into the compiled kernel (simulate the (W, N) array,
+   then the Gaussian log density and its sum in numpy; the checks' tau by
+   emcee's loop over walkers; arviz's numba ESS; the prior summed coordinate
+   by coordinate) against today's (one compiled call that simulates and
+   reduces; one batched FFT per coordinate; arviz's numpy ESS; the prior's
+   constants summed once), alternating (the "before" run first, so it pays
+   arviz's one-off numba compilation, as every command-line run does), same
+   seeds, same process: sampling wall time of each, their ratio, and whether
+   the chains are bit-identical (the sum's rounding differs: the order of the
+   additions changes);
 4. optionally (``--noise-study 0.01,0.05,0.1``) how much Eq. 15 noise on x and z
    the posterior tolerates: for each level and 5 seeds (the CSV alone, as in
    the test-suite), the largest |posterior mean - truth| / sd and the count of
@@ -34,8 +45,9 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from bayes_bw import CANONICAL_TRUTH, __version__, _arviz, harmonic, synthetic
+from bayes_bw.diagnostics import integrated_time as batched_integrated_time
 from bayes_bw.estimate import input_model
-from bayes_bw.likelihood import LogPosterior
+from bayes_bw.likelihood import LogPosterior, Prior
 from bayes_bw.sampler import default_moves, sample
 
 
@@ -109,6 +121,100 @@ def run_compiled(data, seeds):
               f"max R-hat {summ['r_hat'].max():.4f}, ESS/s {ess / res.wall_s:.0f}, "
               f"{1e3 * res.wall_s / res.n_steps:.2f} ms/step", flush=True)
     return rows
+
+
+_COMPILED = LogPosterior._add_log_likelihood
+_BATCHED_TAU = batched_integrated_time
+_WITHOUT_NUMBA = _arviz._without_numba
+_PRIOR = Prior.__call__
+
+
+def _numpy_log_likelihood(self, lp, coords):
+    """The hot path before the compiled reduction: simulate (W, N), numpy log density, sum."""
+    th, pars = self.split(coords)
+    zsim = self.model.simulate_batch(th, self.excitation, z0=self.z0, substeps=self.substeps)
+    return lp + np.sum(self.noise.log_density(self.z, zsim, pars), axis=1)
+
+
+def _emcee_integrated_time(chain):
+    """The autocorrelation time as the checks computed it before: emcee's loop over walkers."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return np.asarray(emcee.autocorr.integrated_time(chain, c=5, tol=0, quiet=True), dtype=float)
+
+
+def _loop_prior(self, coords):
+    """The prior as it was before: one BoundedPrior.logpdf per coordinate, summed."""
+    coords = np.atleast_2d(np.asarray(coords, dtype=float))
+    lp = np.zeros(coords.shape[0])
+    for i, bp in enumerate(self.bounds.values()):
+        lp += bp.logpdf(coords[:, i])
+    lp[~self.in_support(coords)] = -np.inf
+    return lp
+
+
+def _use(before: bool):
+    """Switch the hot path, the checks' tau, arviz's ESS path and the prior between the earlier code
+    (``before``) and today's."""
+    import contextlib
+
+    from bayes_bw import _run, diagnostics
+
+    LogPosterior._add_log_likelihood = _numpy_log_likelihood if before else _COMPILED
+    tau = _emcee_integrated_time if before else _BATCHED_TAU
+    diagnostics.integrated_time = _run.integrated_time = tau
+    _arviz._without_numba = contextlib.nullcontext if before else _WITHOUT_NUMBA
+    Prior.__call__ = _loop_prior if before else _PRIOR
+
+
+def call_ratio(data, n_calls=300):
+    """Per call of the log-posterior on 16 rows (one half-step): the fastest of ``n_calls`` interleaved
+    calls of each path (the minimum is the least disturbed by other load on a shared machine)."""
+    lp = LogPosterior.from_data(data)
+    truth = np.r_[[CANONICAL_TRUTH[k] for k in ("c", "m", "alpha", "beta", "gamma", "n")], 0.05]
+    rows = truth * (1 + 0.002 * np.random.default_rng(0).standard_normal((16, truth.size)))
+    best = {"before": np.inf, "now": np.inf}
+    for _ in range(n_calls):
+        for which in ("before", "now"):
+            _use(which == "before")
+            try:
+                t0 = time.perf_counter()
+                lp(rows)
+                best[which] = min(best[which], time.perf_counter() - t0)
+            finally:
+                _use(False)
+    r = best["now"] / best["before"]
+    print(f"  one log-posterior call on 16 rows, fastest of {n_calls}: before {1e3 * best['before']:.3f} ms, "
+          f"now {1e3 * best['now']:.3f} ms: now / before = {r:.2f}")
+    return r
+
+
+def kernel_ratio(data, seeds, repeats=2):
+    """Sampling wall of the earlier sampler (numpy reduction, emcee's tau) and of today's, alternating."""
+    call_ratio(data)
+    walls = {"before": [], "now": []}
+    for s in seeds:
+        chains = {}
+        for _ in range(repeats):
+            for which in ("before", "now"):
+                _use(which == "before")
+                try:
+                    res = sample(data, seed=s, progress=False)
+                finally:
+                    _use(False)
+                walls[which].append(res.wall_s / res.n_steps)
+                chains[which] = res.chain
+                print(f"  seed {s} {which:6s}: {res.n_steps} steps, sampling {res.wall_s:.2f} s, "
+                      f"{1e3 * res.wall_s / res.n_steps:.2f} ms/step, converged {res.converged}", flush=True)
+        same = chains["before"].shape == chains["now"].shape and np.array_equal(chains["before"], chains["now"])
+        diff = (float(np.max(np.abs(chains["before"] - chains["now"])))
+                if chains["before"].shape == chains["now"].shape else float("nan"))
+        print(f"  seed {s}: chains bit-identical: {same} (max abs difference {diff:.3g})")
+    r = np.median(walls["now"]) / np.median(walls["before"])
+    pairs = np.array(walls["now"]) / np.array(walls["before"])
+    print(f"  median ms/step: before {1e3 * np.median(walls['before']):.2f}, now {1e3 * np.median(walls['now']):.2f}: "
+          f"now / before = {r:.2f} (run by run: {', '.join(f'{v:.2f}' for v in pairs)})")
+    return r
 
 
 def run_solve_ivp(data, steps, n_walkers=32, seed=0):
@@ -204,6 +310,8 @@ def main(argv=None):
     ap.add_argument("--move-steps", type=int, default=4000, help="steps per move mixture")
     ap.add_argument("--noise-study", metavar="LEVELS", help="comma-separated Eq. 15 noise levels, e.g. 0.01,0.05")
     ap.add_argument("--skip-main", action="store_true", help="skip parts 1 and 2")
+    ap.add_argument("--kernel-ratio", action="store_true",
+                    help="also time the numpy log-likelihood (before) against the compiled one (now)")
     ap.add_argument("--threads", type=int, help="numba threads (default: numba's, one per core)")
     args = ap.parse_args(argv)
     if args.threads:
@@ -217,6 +325,9 @@ def main(argv=None):
     with warnings.catch_warnings():  # warm-up: compile the kernels, import arviz
         warnings.simplefilter("ignore")
         sample(data, seed=99, max_steps=100, progress=False)
+    if args.kernel_ratio:
+        print("5. the log-likelihood reduced in numpy (before) and in the compiled kernel (now):")
+        kernel_ratio(data, range(args.seeds))
     if args.skip_main:
         if args.compare_moves:
             print(f"3. move mixtures, 32 walkers, {args.move_steps} steps from the posterior:")

@@ -59,6 +59,7 @@ LAYERS: dict[str, int] = {
     # 9-10: the posterior sampler: run loop, HDF5 backend and results, then sample()
     "bayes_bw._backend": 9,
     "bayes_bw._run": 9,
+    "bayes_bw._start": 9,
     "bayes_bw.results": 9,
     "bayes_bw.sampler": 10,
     "bayes_bw.oscillator_posterior": 10,

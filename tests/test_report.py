@@ -113,8 +113,8 @@ def test_images_are_embedded_png_and_nothing_is_external(report):
     p = _parse(text)
     imgs = [a for t, a in p.tags if t == "img"]
     # data, corner, traces, log-probability and tau, estimate on the marginals, prior and posterior, loop,
-    # fit over time, residual autocorrelation
-    assert len(imgs) == 9
+    # fit over time, residuals against |z|, residual autocorrelation
+    assert len(imgs) == 10
     for a in imgs:
         src = a["src"]
         assert src.startswith("data:image/png;base64,")
@@ -246,7 +246,7 @@ def test_a_new_run_in_the_same_directory_removes_the_files_of_the_earlier_one(ru
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         rc = main(["sample", str(path), "-o", str(out), "--max-steps", "100", "--no-plots", "--seed", "1"])
-    assert rc == 0
+    assert rc == 3  # 100 steps do not meet the stopping rule: the files are written, the status says so
     assert {p.name for p in out.iterdir()} == {"posterior.nc", "summary.json", "summary.csv"}
     printed = capsys.readouterr().out
     assert f"removed estimate.json, corner.png, trace.png, loop.png, report.html of an earlier run in {out}" in printed
@@ -268,7 +268,7 @@ def test_without_data_and_plots_the_report_draws_them_and_has_no_truth(run_dir, 
     p = _parse(out.read_text())
     ids = [a.get("id") for t, a in p.tags if t == "section"]
     assert ids == [s for s in SECTIONS if s != "truth"]
-    assert len([t for t, _ in p.tags if t == "img"]) == 8  # no estimate.json: no estimate on the marginals
+    assert len([t for t, _ in p.tags if t == "img"]) == 9  # no estimate.json: no estimate on the marginals
     text = " ".join("".join(p.text).split())
     assert text.count("drawn for this report") == 2  # corner and loop (the trace shows the kept draws)
     assert "No estimate.json in this run directory" in text
@@ -374,7 +374,7 @@ def test_hostile_run_files_are_escaped_and_foreign_files_not_embedded(run_dir, d
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text and "&lt;b&gt;bold&lt;/b&gt;" in text
     assert base64.b64encode(secret.read_bytes())[:200].decode() not in text
     assert "corner.png in the run directory is not a regular file" in " ".join(text.split())
-    assert len([t for t, _ in p.tags if t == "img"]) == 9  # the corner plot drawn instead
+    assert len([t for t, _ in p.tags if t == "img"]) == 10  # the corner plot drawn instead
 
 
 def test_diagnostics_does_not_import_the_report():

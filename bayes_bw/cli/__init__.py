@@ -39,8 +39,9 @@ examples:
   bayes-bw COMMAND --help                        # options and examples of one command
 
 exit status: 0 success, 1 a fit did not converge (estimate), the report could not be written (fit) or a
-record failed (batch), 2 bad input or an output that cannot be written, e.g. a full disk (one line on stderr:
-"bayes-bw COMMAND: error: ..."; earlier files intact), 130 interrupted,
+record failed (batch), 3 a sampler stopped at --max-steps without meeting its stopping rule (sample, fit,
+sensitivity: the files are written and say so), 2 bad input or an output that cannot be written, e.g. a full
+disk (one line on stderr: "bayes-bw COMMAND: error: ..."; earlier files intact), 130 interrupted,
 141 the reader of the output went away (e.g. `| head`).
 """
 

@@ -13,6 +13,9 @@ from .. import CANONICAL_TRUTH
 from .._validation import MAX_SEED
 
 EXIT_USAGE = 2
+#: Exit status when a sampler stopped at --max-steps without meeting its stopping rule (the files
+#: are written; the run directory and the report say so).
+EXIT_NOT_CONVERGED = 3
 #: Exit status when stdout is closed by its reader (128 + SIGPIPE, as the shell reports it).
 EXIT_BROKEN_PIPE = 141
 

@@ -11,6 +11,7 @@ from ._common import (
     _REAL,
     _SEED,
     _SEED_HELP,
+    EXIT_NOT_CONVERGED,
     MAX_EPS,
     MAX_STEPS,
     MAX_WALKER_STEPS,
@@ -32,7 +33,11 @@ SAMPLE_EPILOG = """\
 examples:
   bayes-bw sample data.csv -o run                  # posterior.nc, summary.json/.csv, corner/trace/loop.png
   bayes-bw sample data.csv -o run --eps 0.05       # noise level known: fix it
+  bayes-bw sample data.csv -o run --noise additive # constant-sd sensor noise instead of Eq. 15's relative noise
   bayes-bw sample data.csv -o run --prior n=1:6 --backend run/chain.h5   # resumable after Ctrl-C
+
+exit status: 0 converged, 3 the chain stopped at --max-steps without meeting the stopping rule (files written,
+the summary and the report say so), 2 bad input.
 """
 
 FIT_EPILOG = """\
@@ -40,6 +45,9 @@ examples:
   bayes-bw fit -o run                              # the bundled default dataset: estimate, posterior, report
   bayes-bw fit data.csv -o run --m0 0.6 --n0 2     # two-stage start from another initial guess
   bayes-bw fit table5_3hz -o run --json            # a bundled dataset; summary.json on stdout
+
+exit status: 0 converged, 3 the chain stopped at --max-steps without meeting the stopping rule (files written,
+the summary and the report say so), 2 bad input.
 """
 
 REPORT_EPILOG = """\
@@ -64,6 +72,13 @@ def _parse_priors(items) -> dict[str, tuple[float, float]]:
         except ValueError:
             raise UsageError(f"--prior: bounds of {key.strip()!r} are not numbers: {rng!r}") from None
     return out
+
+
+def _add_noise_option(p):
+    p.add_argument("--noise", default="eq15", choices=["eq15", "additive", "mixed"],
+                   help="noise model: eq15 = the paper's relative noise, variance max(eps^2 z^2, sigma0^2); "
+                   "additive = constant sd sigma (sensor noise); mixed = eps^2 z^2 + sigma^2. Choose by the "
+                   "residuals against |z| in the report")
 
 
 def _add_posterior_options(p):
@@ -94,12 +109,17 @@ def _add_posterior_options(p):
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: on a terminal only)")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of a table")
+    _add_noise_option(p)
+    p.add_argument("--warmup", type=_float_type(0.0, None), default=0.0, metavar="SECONDS",
+                   help="simulate the first SECONDS of the record but leave them out of the likelihood (an "
+                   "unknown initial hysteretic state; 0: the state starts at z0 = 0 and every sample counts)")
 
 
 def _add_sample(sub):
     p = sub.add_parser(
         "sample", help="sample the posterior of the parameters and the noise level (emcee)",
-        description="Sample the posterior of theta and the Eq. 15 noise level eps for a record of x and z "
+        description="Sample the posterior of theta and the noise parameters (the Eq. 15 noise level eps by "
+        "default; see --noise) for a record of x and z "
         "(CSV with columns t,x,z; a JSON sidecar is optional) with an emcee ensemble, started around the "
         "two-stage estimate, until the chain is longer than 50 autocorrelation times with R-hat <= 1.01 and "
         "ESS >= 1000. Writes posterior.nc (arviz InferenceData), summary.json, summary.csv and the plots "
@@ -150,15 +170,16 @@ def _posterior_run(args, data, start) -> int:
     constraints = "none" if args.no_constraints else args.constraint
     res = sample(data, args.model, priors=priors or None, constraints=constraints, coordinates=args.coordinates,
                  eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
-                 backend=args.backend, progress=False if args.no_progress else None,
-                 posterior_predictive=args.predictive)
+                 noise=args.noise, warmup=args.warmup, backend=args.backend,
+                 progress=False if args.no_progress else None, posterior_predictive=args.predictive)
     report_rc = []
     finish = (lambda staging: _fit_report(args, data, staging, out, report_rc)) if args.command == "fit" else None
     paths = res.save(out, plots=not args.no_plots, estimate=args.command == "fit", finish=finish)
     summary = res.summary_dict()
+    rc = 0 if res.converged else EXIT_NOT_CONVERGED
     if args.json:
         print(dumps_json(summary))
-        return max(report_rc, default=0)
+        return rc or max(report_rc, default=0)
     print(f"bayes_bw {__version__} -- posterior of the {res.model.name} model, {data.n_samples} samples "
           f"({data.name or 'data'})")
     if res.resumed:
@@ -173,7 +194,11 @@ def _posterior_run(args, data, start) -> int:
     print(f"  wrote {', '.join(sorted(p.name for p in paths.values()))} in {out}")
     if res.removed_stale:
         print(f"  removed {', '.join(res.removed_stale)} of an earlier run in {out}")
-    return max(report_rc, default=0)
+    if not res.converged:
+        print(f"bayes-bw {args.command}: warning: the chain stopped without meeting the stopping rule; "
+              f"the files are written, but do not use the posterior (exit status {EXIT_NOT_CONVERGED})",
+              file=sys.stderr)
+    return rc or max(report_rc, default=0)
 
 
 def _run_sample(args) -> int:
@@ -193,7 +218,7 @@ def _run_fit(args) -> int:
         data = load_dataset(DEFAULT_DATASET)
     else:
         data = _load_data(args.data)
-    est = estimate(data, model=args.model, m0=args.m0, n0=args.n0)
+    est = estimate(data, model=args.model, m0=args.m0, n0=args.n0, noise=args.noise)
     if not args.json:
         state = "converged" if est.converged else f"did not converge ({est.message})"
         print(f"two-stage estimate {state}: " + ", ".join(f"{k}={v:.4g}" for k, v in est.params.items())

@@ -12,6 +12,7 @@ from ._common import (
     _REAL,
     _SEED,
     _SEED_HELP,
+    EXIT_NOT_CONVERGED,
     MAX_REPLICATES,
     MAX_SEED,
     MAX_STARTS,
@@ -23,6 +24,7 @@ from ._common import (
     _load_data,
     _one_line,
 )
+from .posterior import _add_noise_option
 
 # --------------------------------------------------------------------------
 # estimate
@@ -59,7 +61,9 @@ def _add_estimate(sub):
                    help="the paper's procedure: derivative form, unbounded LM, no refinement "
                         "(biased: gamma +48 %% and n -12.5 %% on the noise-free canonical record; "
                         "for comparison with the paper)")
-    p.add_argument("--weights", default="relative", choices=["relative", "none"], help="stage-3 weights")
+    p.add_argument("--weights", default=None, choices=["relative", "none", "mixed"],
+                   help="stage-3 weights (default: those of --noise: relative, none, mixed)")
+    _add_noise_option(p)
     p.add_argument("--multistart", action="store_true",
                    help="run from every (m0, n0) of the paper's Table 4 and keep the best converged fit")
     p.add_argument("--bootstrap", type=_int_type(0, MAX_REPLICATES), default=0, metavar="B",
@@ -78,7 +82,7 @@ def _run_estimate(args) -> int:
     from ..exceptions import ConvergenceWarning, InputNoiseWarning
 
     data = _load_data(args.data)
-    kw = dict(form=args.form, refine=not args.no_refine, paper=args.paper, weights=args.weights)
+    kw = dict(form=args.form, refine=not args.no_refine, paper=args.paper, weights=args.weights, noise=args.noise)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         if args.multistart:
@@ -190,6 +194,9 @@ examples:
   bayes-bw sensitivity -o sens                         # harmonic_3hz_1pct, the Table 4 grid + m0 = 0.9, 1.0
   bayes-bw sensitivity data.csv -o sens --json         # your record; print the result as one JSON object
   bayes-bw sensitivity -o sens --starts 0.6:1,0.8:3 --max-steps 2000   # a quick look
+
+exit status: 0 every posterior converged, 3 at least one stopped at --max-steps without meeting the stopping
+rule (files written), 2 bad input.
 """
 
 
@@ -276,13 +283,21 @@ def _run_sensitivity(args) -> int:
     _write_text(out / "sensitivity.json", text)
     fig = sensitivity_plot(res, out / "sensitivity.png")
     plt.close(fig)
+    unconverged = [(mode, g) for mode in res.posterior_modes for g, p in zip(res.grid, res.posteriors[mode])
+                   if not p.converged]
+    rc = EXIT_NOT_CONVERGED if unconverged else 0
     if args.json:
         print(dumps_json(d))
-        return 0
+        return rc
     print(res.format())
     print(f"wrote {out / 'sensitivity.csv'}, {out / 'sensitivity.json'}, {out / 'sensitivity.png'} "
           f"({d['seconds']:.1f} s)")
-    return 0
+    if unconverged:
+        starts = ", ".join(f"{mode} m0={g[0]:g} n0={g[1]:g}" for mode, g in unconverged)
+        print(f"bayes-bw sensitivity: warning: {len(unconverged)} posterior(s) stopped without meeting the "
+              f"stopping rule ({starts}); their intervals are not comparable (exit status "
+              f"{EXIT_NOT_CONVERGED})", file=sys.stderr)
+    return rc
 
 
 # --------------------------------------------------------------------------

@@ -373,6 +373,68 @@ class HysteresisModel:
                                          RETRY_FACTOR * s_rows[bad], nthreads)
         return z
 
+    def loglik_batch(self, thetas, excitation: Excitation, z_obs, noise_code: int, noise_pars, floor: float, *,
+                     z0: float = 0.0, substeps: int | None = None, first: int = 0) -> np.ndarray:
+        """Gaussian log-likelihood of ``z_obs`` for many parameter sets, simulated and reduced in one compiled call.
+
+        The compiled counterpart of :meth:`simulate_batch` followed by a sum of
+        Gaussian log densities (:func:`bayes_bw.models._kernels.loglik_batch`):
+        rows are not validated, a blown-up row is retried like there and is
+        ``-inf`` if it blows up again.
+
+        Parameters
+        ----------
+        thetas : array_like, shape (P, k)
+        excitation : Excitation
+        z_obs : ndarray, shape (N,)
+            The measured output.
+        noise_code : int
+            ``_kernels.NOISE_EQ15``, ``NOISE_ADDITIVE`` or ``NOISE_MIXED``.
+        noise_pars : ndarray, shape (P, 2)
+            ``(eps, sigma)`` of each row.
+        floor : float
+            Variance floor of ``NOISE_EQ15``.
+        z0, substeps
+            As in :meth:`simulate_batch`.
+        first : int
+            Samples before this index are simulated but left out of the sum.
+
+        Returns
+        -------
+        ndarray, shape (P,)
+        """
+        th = np.asarray(thetas, dtype=float)
+        if self.code == _kernels.BOUC_WEN:
+            th = np.column_stack([np.zeros(th.shape[0]), np.ones(th.shape[0]), th])
+        th = np.ascontiguousarray(th)
+        pars = np.ascontiguousarray(noise_pars, dtype=float)
+        z_obs = np.ascontiguousarray(z_obs, dtype=float)
+        nt = numba.get_num_threads()
+
+        def reduce(rows, s):
+            g = excitation.integration_grid(int(s))
+            return _kernels.loglik_batch(self.code, np.ascontiguousarray(th[rows]), float(z0), g.h, g.v_node,
+                                         g.v_mid, g.sample_node, g.v_sample, int(noise_code),
+                                         np.ascontiguousarray(pars[rows]), float(floor), z_obs, int(first), nt)
+
+        ll = np.empty(th.shape[0])
+        if substeps is not None:
+            excitation.integration_grid(substeps)  # validates substeps
+            ll[:] = reduce(slice(None), substeps)
+            ll[np.isnan(ll)] = -np.inf
+            return ll
+        # each row its own substeps (the amplitude-aware rule of simulate_batch), one call per distinct count
+        s_rows = excitation.substeps_for(_stick_length(th[:, 2:]))
+        for s in np.unique(s_rows):
+            rows = np.flatnonzero(s_rows == s)
+            ll[rows] = reduce(rows, s)
+        bad = np.flatnonzero(np.isnan(ll))
+        for s in np.unique(s_rows[bad]) if bad.size else ():
+            rows = bad[s_rows[bad] == s]
+            ll[rows] = reduce(rows, RETRY_FACTOR * s)
+        ll[np.isnan(ll)] = -np.inf
+        return ll
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
 

@@ -1,0 +1,247 @@
+"""Starting points of the posterior sampler: the ball around the two-stage estimate, or prior draws.
+
+:func:`initial_positions` places the walkers of :func:`bayes_bw.sampler.sample`:
+a Gaussian ball around a converged estimate (its covariance capped and mapped
+into the sampling coordinates), a given point or walkers, or draws from the
+prior when the estimate failed; every position has a finite log-posterior.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .exceptions import ConvergenceWarning
+from .likelihood import Coordinates, LogPosterior
+from .models import Parameters
+
+__all__ = ["initial_positions"]
+
+
+def _noise_start(lp: LogPosterior, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Moment estimates of the sampled noise parameters at ``theta`` and their rough standard errors."""
+    zs = lp.simulate(theta[None, :])[0]
+    k = len(lp.prior.param_names)
+    if not np.all(np.isfinite(zs)):  # the prior's geometric centre
+        vals = np.sqrt(lp.prior.low[k:] * lp.prior.high[k:])
+        return vals, 0.2 * vals
+    vals, sds = lp.noise.moment_start(lp.z[lp.first :], zs[lp.first :])
+    names = lp.noise.param_names
+    keep = [i for i, n in enumerate(names) if not (n == "eps" and lp.prior.eps_fixed is not None)]
+    return vals[keep], sds[keep]
+
+
+def initial_positions(lp: LogPosterior, start, n_walkers: int, rng: np.random.Generator,
+                      scale: float = 1.0, coordinates: Coordinates | None = None) -> tuple[np.ndarray, str]:
+    """Initial walker positions for :func:`sample`.
+
+    Parameters
+    ----------
+    lp : LogPosterior
+    start : object
+        * an estimate result (attributes ``params``, ``cov``, ``converged``):
+          a Gaussian ball ``N(params, scale^2 cov)`` when it converged with a
+          covariance, a ball of 1 % of each value when the covariance is
+          missing, prior draws when the fit failed;
+        * :class:`~bayes_bw.models.Parameters`, a mapping or an array of shape
+          (k,) / (ndim,): a ball of 1 % around that point;
+        * an array of shape (n_walkers, ndim): these positions;
+        * ``"prior"``: draws from the prior.
+        The noise parameters start at their moment estimates at the centre unless given.
+    n_walkers : int
+    rng : numpy.random.Generator
+    scale : float
+        Multiplies the ball's standard deviations.
+    coordinates : Coordinates, optional
+        Draw the ball in these sampling coordinates: a Gaussian in ``u`` with
+        the covariance mapped by the Jacobian at the centre (so a log-sampled
+        c is log-normal around the estimate and no walker starts next to c = 0,
+        where m is not identified). Default: a Gaussian in the parameters.
+
+    Returns
+    -------
+    positions : ndarray, shape (n_walkers, ndim)
+        Every row inside the support with a finite log-posterior.
+    source : str
+        ``"estimate"``, ``"point"``, ``"walkers"`` or ``"prior"``.
+    """
+    if isinstance(start, str):
+        if start != "prior":
+            raise ValueError(f"start must be an estimate, a point, walker positions or 'prior', got {start!r}")
+        return _finite_prior_draws(lp, n_walkers, rng), "prior"
+    if isinstance(start, np.ndarray) and start.ndim == 2:
+        return _given_walkers(lp, start, n_walkers), "walkers"
+    centre, why = _start_centre(lp, start)
+    if centre is not None:
+        pos = _fill_ball(lp, centre, n_walkers, rng, scale, coordinates)
+        if pos is not None:
+            return pos, centre.source
+        why = "no finite log-posterior near the starting point"
+    warnings.warn(f"{why}; starting the walkers from prior draws", ConvergenceWarning, stacklevel=3)
+    return _finite_prior_draws(lp, n_walkers, rng), "prior"
+
+
+def _given_walkers(lp: LogPosterior, start: np.ndarray, n_walkers: int) -> np.ndarray:
+    """Walker positions given by the caller, checked: right shape, finite log-posterior."""
+    pos = np.asarray(start, dtype=float)
+    if pos.shape != (n_walkers, lp.ndim):
+        raise ValueError(f"start positions must have shape ({n_walkers}, {lp.ndim}) "
+                         f"(n_walkers, {', '.join(lp.names)}), got {pos.shape}")
+    vals = lp(pos)
+    if not np.all(np.isfinite(vals)):
+        bad = int(np.flatnonzero(~np.isfinite(vals))[0])
+        raise ValueError(f"start position {bad} has a log-posterior of -inf (outside the prior support "
+                         "or the simulation blows up)")
+    return pos
+
+
+@dataclass
+class _Centre:
+    """Centre of the start ball: theta (k,), the noise parameters (or None: moment estimates), covariance, source."""
+
+    theta: np.ndarray
+    noise: np.ndarray | None
+    cov: Any
+    source: str
+
+
+def _start_centre(lp: LogPosterior, start) -> tuple[_Centre | None, str]:
+    """The centre of the start ball, or ``(None, why)`` when the walkers must start from the prior."""
+    k = len(lp.prior.param_names)
+    ndim = lp.ndim
+    noise_names = lp.prior.noise_names
+    lo, hi = lp.prior.low, lp.prior.high
+    cov = None
+    if hasattr(start, "params") and hasattr(start, "converged"):
+        if not start.converged or start.params is None:
+            return None, f"the two-stage estimate did not converge ({getattr(start, 'message', '')})"
+        centre = lp.model.params(start.params).to_array()
+        cov = getattr(start, "cov", None)
+        source = "estimate"
+    else:
+        if isinstance(start, (Parameters, Mapping)):
+            centre = lp.model.params(start).to_array()
+        else:
+            centre = np.asarray(start, dtype=float).ravel()
+            if centre.shape not in ((k,), (ndim,)):
+                with_noise = f" or {ndim} with {', '.join(noise_names)}" if noise_names else ""
+                raise ValueError(f"start point must have {k} values ({', '.join(lp.prior.param_names)})"
+                                 f"{with_noise}, got {centre.shape}")
+        source = "point"
+    noise0 = None
+    if centre.size == ndim and noise_names:
+        noise0 = centre[k:].copy()
+        centre = centre[:k]
+    probe = noise0 if noise0 is not None else np.sqrt(lo[k:] * hi[k:])
+    point = np.r_[centre, probe]
+    if not lp.prior.in_support(point)[0]:
+        why = "; ".join(lp.prior.violations(point)) or "outside the prior support"
+        return None, f"the starting point ({source}) violates {why}"
+    return _Centre(centre, noise0, cov, source), ""
+
+
+def _ball_root(lp: LogPosterior, centre: np.ndarray, cov) -> np.ndarray:
+    """Square root of the start ball's covariance (the estimate's, capped; else 1 % of each value)."""
+    k = centre.size
+    lo, hi = lp.prior.low, lp.prior.high
+    if cov is not None:
+        cov = np.asarray(cov, dtype=float)
+        if cov.shape != (k, k) or not np.all(np.isfinite(cov)):
+            cov = None
+    if cov is not None:
+        cov = 0.5 * (cov + cov.T)
+        # an ill-conditioned fit can report huge variances: cap each sd at 5 % of the prior width
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        cap = 0.05 * (hi[:k] - lo[:k])
+        f = np.where(sd > cap, cap / np.where(sd > 0, sd, 1.0), 1.0)
+        cov = cov * np.outer(f, f)
+        w, v = np.linalg.eigh(cov)
+        if np.all(w > 0):
+            return v * np.sqrt(w)
+    return np.diag(0.01 * np.maximum(np.abs(centre), 1e-3 * (hi[:k] - lo[:k])))
+
+
+def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random.Generator,
+               scale: float, coordinates: Coordinates | None = None) -> np.ndarray | None:
+    """Draws of the start ball with a finite log-posterior (None when fewer than 2 in 100 tries)."""
+    k = centre.theta.size
+    n_noise = lp.ndim - k
+    root = _ball_root(lp, centre.theta, centre.cov)
+    full, full_root = centre.theta, root
+    if n_noise:
+        e_hat, e_sd = _noise_start(lp, centre.theta)
+        if centre.noise is not None:
+            e_hat = centre.noise
+        e_hat = np.clip(e_hat, lp.prior.low[k:] * 1.01, lp.prior.high[k:] * 0.99)
+        full = np.r_[centre.theta, e_hat]
+        full_root = np.zeros((k + n_noise, k + n_noise))
+        full_root[:k, :k] = root
+        full_root[k:, k:] = np.diag(np.broadcast_to(e_sd, (n_noise,)))
+    u_root = _root_in(coordinates, full, full_root) if coordinates is not None and not coordinates.is_identity \
+        else None
+
+    def draw(need):
+        if u_root is not None:
+            u = coordinates.to_sampling(full[None])[0] + scale * rng.standard_normal((need, full.size)) @ u_root.T
+            return coordinates.from_sampling(u)
+        th = centre.theta + scale * rng.standard_normal((need, k)) @ root.T
+        if n_noise:
+            return np.column_stack([th, e_hat + scale * e_sd * rng.standard_normal((need, n_noise))])
+        return th
+
+    pos = np.empty((n_walkers, lp.ndim))
+    filled = 0
+    for _ in range(100):
+        filled = _take_finite(lp, pos, filled, draw(n_walkers - filled))
+        if filled == n_walkers:
+            return pos
+    if filled < 2:
+        return None
+    base = pos[:filled]  # the ball is mostly outside the support: fill with jittered copies
+    while filled < n_walkers:
+        cand = base[rng.integers(0, base.shape[0], n_walkers - filled)]
+        filled = _take_finite(lp, pos, filled, cand * (1 + 1e-4 * rng.standard_normal(cand.shape)))
+    return pos
+
+
+def _root_in(coordinates: Coordinates, centre: np.ndarray, root: np.ndarray) -> np.ndarray | None:
+    """The ball's root in sampling coordinates: ``J^-1 root`` with ``J = d theta / d u`` at the centre."""
+    u0 = coordinates.to_sampling(centre[None])[0]
+    if not np.all(np.isfinite(u0)):
+        return None
+    h = 1e-6 * np.maximum(1.0, np.abs(u0))
+    jac = np.empty((u0.size, u0.size))
+    for j in range(u0.size):
+        du = np.zeros(u0.size)
+        du[j] = h[j]
+        jac[:, j] = (coordinates.from_sampling((u0 + du)[None])[0] - coordinates.from_sampling((u0 - du)[None])[0]) \
+            / (2 * h[j])
+    try:
+        out = np.linalg.solve(jac, root)
+    except np.linalg.LinAlgError:
+        return None
+    return out if np.all(np.isfinite(out)) else None
+
+
+def _take_finite(lp: LogPosterior, pos: np.ndarray, filled: int, cand: np.ndarray) -> int:
+    """Copy the candidates with a finite log-posterior into ``pos[filled:]``; the new fill count."""
+    cand = cand[np.isfinite(lp(cand))]
+    take = min(pos.shape[0] - filled, cand.shape[0])
+    pos[filled : filled + take] = cand[:take]
+    return filled + take
+
+
+def _finite_prior_draws(lp: LogPosterior, n_walkers: int, rng: np.random.Generator) -> np.ndarray:
+    out = np.empty((0, lp.ndim))
+    for _ in range(200):
+        draw = lp.prior.sample(rng, 4 * n_walkers)
+        out = np.vstack([out, draw[np.isfinite(lp(draw))]])
+        if out.shape[0] >= n_walkers:
+            return out[:n_walkers]
+    raise ValueError("fewer than n_walkers prior draws have a finite log-posterior; narrow the priors")
+
+

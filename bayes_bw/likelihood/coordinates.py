@@ -227,7 +227,8 @@ def default_coordinates(prior, scale: DataScale | None = None, kind: str = "scal
         log eps only (no scales); ``"paper"``: the paper's parameters as they are.
     names : sequence of str, optional
         The coordinates (default ``prior.names``); names starting ``eps`` are
-        noise levels (log-sampled except under ``"paper"``).
+        noise levels, names starting ``sigma`` additive noise sds (both
+        log-sampled except under ``"paper"``; sigma over rms z).
     """
     if kind not in COORDINATE_CHOICES:
         raise ValueError(f"coordinates must be one of {', '.join(COORDINATE_CHOICES)} or a Coordinates, "
@@ -241,6 +242,8 @@ def default_coordinates(prior, scale: DataScale | None = None, kind: str = "scal
     for p in names:
         if p.startswith("eps"):
             out.append(Transform(p, f"log_{p}", "log"))
+        elif p.startswith("sigma") and _positive(prior, p):  # an additive noise sd, in units of rms z
+            out.append(Transform(p, f"log_{p}_s", "log", const=lz))
     if kind == "log":
         if "c" in names and _positive(prior, "c"):
             out.append(Transform("c", "log_c", "log"))

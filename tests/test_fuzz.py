@@ -231,12 +231,13 @@ def test_estimate_options_give_a_documented_exit_status(data_file, opts, model):
 @given(_options(["--eps", "--seed", "--walkers", "--max-steps"]))
 @example([])
 @example(["--eps", "0.05", "--walkers", "16"])
-def test_sample_options_give_exit_0_or_2_and_stay_in_the_output(data_file, opts):
+def test_sample_options_give_exit_0_2_or_3_and_stay_in_the_output(data_file, opts):
     with _workdir() as d:
         out = d / "run"
         argv = ["sample", str(data_file), "-o", str(out), "--max-steps", "1", *opts, "--no-plots", "--no-progress",
                 "--json"]
         rc, stdout, _ = _run_cli(argv, d, out)
-        assert rc in (0, 2)
-        if rc == 0:
+        # 3: the chain stopped at --max-steps without meeting the stopping rule (files written, as documented)
+        assert rc in (0, 2, 3)
+        if rc in (0, 3):
             json.loads(stdout, parse_constant=lambda c: pytest.fail(f"bare {c} in --json output"))

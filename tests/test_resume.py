@@ -28,6 +28,14 @@ def data():
     return synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=11, name="resume")
 
 
+def _walked(res, chain):
+    """``chain`` (in the paper's parameters) in the coordinates the walkers moved in, where tau is measured."""
+    from bayes_bw.sampler import _coordinates_of
+
+    coords = _coordinates_of(res.log_posterior, "scale-free")
+    return coords.to_sampling(chain.reshape(-1, chain.shape[-1])).reshape(chain.shape)
+
+
 def _run(data, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
@@ -85,7 +93,8 @@ def test_resume_with_another_seed_records_the_first_seed_and_the_step(data, chai
     assert res.idata.posterior.attrs["seed"] == 1
     # the tau history covers the whole chain, the first run's check included
     assert [it for it, _ in res.tau_history] == [100, 200]
-    np.testing.assert_allclose(res.tau_history[0][1], integrated_time(straight.chain[:100]))
+    np.testing.assert_allclose(res.tau_history[0][1], integrated_time(_walked(straight, straight.chain[:100])),
+                               rtol=1e-10)
 
 
 def test_cli_says_it_resumed_and_prints_interrupted_once(data, tmp_path, capsys, monkeypatch):
@@ -94,9 +103,10 @@ def test_cli_says_it_resumed_and_prints_interrupted_once(data, tmp_path, capsys,
     args = ["sample", str(csv), "-o", str(tmp_path / "run"), "--backend", str(b), "--no-progress", "--no-plots"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        assert main(args + ["--max-steps", "100"]) == 0
+        # 100 and 200 steps do not meet the stopping rule: exit status 3, files written
+        assert main(args + ["--max-steps", "100"]) == 3
         capsys.readouterr()
-        assert main(args + ["--max-steps", "200", "--seed", "0"]) == 0
+        assert main(args + ["--max-steps", "200", "--seed", "0"]) == 3
     assert f"resumed the chain in {b} at step 100 (seed 0 of its first run)" in capsys.readouterr().out
     from bayes_bw.report.context import _run as run_section
 
@@ -119,7 +129,8 @@ def test_cli_says_it_resumed_and_prints_interrupted_once(data, tmp_path, capsys,
 def test_one_tau_everywhere(data, tmp_path):
     """The run's tau is the whole chain's: what the last check computed, the message, the summary, the files."""
     res = _run(data, seed=3, max_steps=200)
-    truth = integrated_time(res.chain)  # emcee's estimator on every step: the definition
+    # emcee's estimator on every step, in the coordinates the walkers moved in: the definition
+    truth = integrated_time(_walked(res, res.chain))
     np.testing.assert_allclose(res.tau, truth, rtol=1e-12)
     last_it, last_tau = res.tau_history[-1]
     assert last_it == res.n_steps == 200
@@ -132,7 +143,7 @@ def test_one_tau_everywhere(data, tmp_path):
     np.testing.assert_allclose(run.attrs["tau"], truth, rtol=1e-12)
     np.testing.assert_allclose([run.summary["params"][n]["tau"] for n in res.names], truth, rtol=1e-12)
     # the thinning's tau (kept part) is another estimate, recorded apart
-    kept = integrated_time(res.chain[res.burn:])
+    kept = integrated_time(_walked(res, res.chain[res.burn:]))
     np.testing.assert_allclose(run.attrs["tau_kept"], kept, rtol=1e-12)
     assert res.thin == max(1, int(np.max(kept) / 2))
 

@@ -233,11 +233,14 @@ def test_default_floor_follows_the_noise_level(short, data):
     """sigma0 = 0.06 eps_ref rms(z), eps_ref = sqrt(sum (z - z_hat)^2 / sum z_hat^2) at the default two-stage
     estimate (z_hat its simulation on the run's input model), whatever the start: recomputed here."""
     from bayes_bw.estimate import estimate
+    from bayes_bw.sampler import estimate_bounds
 
     lp = short.log_posterior
+    # the default estimate searches the prior's outer box (in the record's units), as the sampler's does
+    bounds = {"bounds": estimate_bounds(lp.prior)} if lp.prior.scaled else {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        est = estimate(data, model=lp.model, excitation=lp.excitation, z0=lp.z0)
+        est = estimate(data, model=lp.model, excitation=lp.excitation, z0=lp.z0, noise=lp.noise.name, **bounds)
     z_hat = lp.model.simulate_batch(est.params.to_array()[None, :], lp.excitation)[0]
     eps_ref = np.sqrt(np.sum((data.z - z_hat) ** 2) / np.sum(z_hat**2))
     rms = np.sqrt(np.mean(data.z**2))

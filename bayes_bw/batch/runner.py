@@ -456,6 +456,51 @@ def _cleanup_staging(out: Path) -> None:
             root.rmdir()
 
 
+def _settings(mode, model, workers, scheduler, client, threads_per_task, sample_options, estimate_options, start,
+              plots, report, posterior, analyses) -> dict:
+    """The batch's checked settings (each error names the argument); they enter every record's fingerprint."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
+    from ..models import get_model
+
+    model = get_model(model).name
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 0):
+        raise ValueError(f"workers must be an integer >= 0, got {workers!r}")
+    if isinstance(threads_per_task, bool) or not isinstance(threads_per_task, int) or threads_per_task < 1:
+        raise ValueError(f"threads_per_task must be an integer >= 1, got {threads_per_task!r}")
+    given = [n for n, v in (("workers", workers), ("scheduler", scheduler), ("client", client)) if v is not None]
+    if len(given) > 1:
+        raise ValueError(f"give at most one of workers, scheduler and client, got {' and '.join(given)}")
+    from .studies import ANALYSES
+
+    analyses = _check_options("analyses", analyses, tuple(ANALYSES))
+    for k, v in analyses.items():
+        if not isinstance(v, dict):
+            raise TypeError(f"analyses[{k!r}] must be a dict of options, got {type(v).__name__}")
+    if mode == "estimate" and analyses:
+        raise ValueError("analyses need a posterior; mode 'estimate' has none")
+    settings = {"mode": mode, "model": model, "sample": _check_options("sample_options", sample_options, SAMPLE_KEYS),
+                "estimate": _check_options("estimate_options", estimate_options, ESTIMATE_KEYS), "start": start,
+                "plots": bool(plots) and bool(posterior), "report": bool(report) and mode == "fit" and bool(posterior),
+                "analyses": analyses}
+    if not posterior:
+        settings["posterior"] = False  # absent when True: fingerprints of earlier batches stay valid
+    return settings
+
+
+def _finished(records, out: Path, fps: dict) -> dict[str, dict]:
+    """Rows of the records whose run directory is complete (a valid marker of the same fingerprint)."""
+    rows: dict[str, dict] = {}
+    for rec in records:
+        done = read_marker(out / rec.name, rec.name, fps[rec.name])
+        if done is not None:
+            done["skipped"] = True
+            rows[rec.name] = done
+    return rows
+
+
 def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present", workers: int | None = None,
               scheduler: str | None = None, client=None, threads_per_task: int = 1,
               sample_options: Mapping | None = None, estimate_options: Mapping | None = None,
@@ -537,34 +582,8 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
     >>> print(res.table())                                                             # doctest: +SKIP
     """
     t0 = time.perf_counter()
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-    if start not in STARTS:
-        raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
-    from ..models import get_model
-
-    model = get_model(model).name
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 0):
-        raise ValueError(f"workers must be an integer >= 0, got {workers!r}")
-    if isinstance(threads_per_task, bool) or not isinstance(threads_per_task, int) or threads_per_task < 1:
-        raise ValueError(f"threads_per_task must be an integer >= 1, got {threads_per_task!r}")
-    given = [n for n, v in (("workers", workers), ("scheduler", scheduler), ("client", client)) if v is not None]
-    if len(given) > 1:
-        raise ValueError(f"give at most one of workers, scheduler and client, got {' and '.join(given)}")
-    from .studies import ANALYSES
-
-    analyses = _check_options("analyses", analyses, tuple(ANALYSES))
-    for k, v in analyses.items():
-        if not isinstance(v, dict):
-            raise TypeError(f"analyses[{k!r}] must be a dict of options, got {type(v).__name__}")
-    if mode == "estimate" and analyses:
-        raise ValueError("analyses need a posterior; mode 'estimate' has none")
-    settings = {"mode": mode, "model": model, "sample": _check_options("sample_options", sample_options, SAMPLE_KEYS),
-                "estimate": _check_options("estimate_options", estimate_options, ESTIMATE_KEYS), "start": start,
-                "plots": bool(plots) and bool(posterior), "report": bool(report) and mode == "fit" and bool(posterior),
-                "analyses": analyses}
-    if not posterior:
-        settings["posterior"] = False  # absent when True: fingerprints of earlier batches stay valid
+    settings = _settings(mode, model, workers, scheduler, client, threads_per_task, sample_options,
+                         estimate_options, start, plots, report, posterior, analyses)
     records = records_from_inputs(inputs)
     if not records:
         raise ValueError("inputs: no records given")
@@ -574,12 +593,7 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
     if out.exists() and not out.is_dir():
         raise ValueError(f"out {str(out)!r} exists and is not a directory")
     fps = {rec.name: fingerprint(rec, settings) for rec in records}
-    rows: dict[str, dict] = {}
-    for rec in records:
-        done = read_marker(out / rec.name, rec.name, fps[rec.name])
-        if done is not None:
-            done["skipped"] = True
-            rows[rec.name] = done
+    rows = _finished(records, out, fps)
     todo = [rec for rec in records if rec.name not in rows]
     n_skipped = len(rows)
     info: dict = {"workers": None, "scheduler": None}

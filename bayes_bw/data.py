@@ -415,6 +415,49 @@ def _check_fundamental(data: Dataset, side: Path) -> None:
         )
 
 
+def _read_sidecar(side: Path) -> dict[str, Any]:
+    """The JSON sidecar's keys (checked), or ``{}`` when there is none."""
+    if not side.is_file():
+        return {}
+    try:
+        meta = json.loads(side.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise DataFileError(f"sidecar {str(side)!r} is not valid JSON: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise DataFileError(f"sidecar {str(side)!r} is not UTF-8 text (byte {exc.start})") from None
+    except RecursionError:
+        raise DataFileError(f"sidecar {str(side)!r} is nested too deeply") from None
+    return _check_sidecar(meta, side)
+
+
+def _csv_text(path: Path) -> str:
+    """The CSV file as text: UTF-8 (a byte-order mark skipped), no NUL bytes; errors name the line."""
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise DataFileError(f"{path.name}: line {line} is not UTF-8 text (byte 0x{raw[exc.start]:02x}); "
+                            "save the file as UTF-8 CSV") from None
+    if "\0" in text:
+        line = text.count("\n", 0, text.index("\0")) + 1
+        raise DataFileError(f"{path.name}: line {line} contains a NUL byte; is this a binary file?")
+    return text
+
+
+def _check_header(header: list[str], path: Path) -> None:
+    allowed = set(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)
+    unknown = [h for h in header if h not in allowed]
+    if unknown:
+        raise DataFileError(
+            f"{path.name}: unknown column {unknown[0]!r:.60}; expected columns "
+            f"t, x, z and optionally {', '.join(OPTIONAL_COLUMNS)}"
+        )
+    dup = {h for h in header if header.count(h) > 1}
+    if dup:
+        raise DataFileError(f"{path.name}: column {sorted(dup)[0]!r} appears twice")
+
+
 def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Dataset | ForceRecord:
     """Read a dataset from a CSV file (and its JSON sidecar, if present).
 
@@ -451,28 +494,9 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
         raise IsADirectoryError(f"data file {str(path)!r} is a directory; give a CSV file with columns t, x, z")
     if not path.is_file():
         raise FileNotFoundError(f"data file not found: {str(path)!r}")
-    meta: dict[str, Any] = {}
     side = sidecar_path(path)
-    if side.is_file():
-        try:
-            meta = json.loads(side.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise DataFileError(f"sidecar {str(side)!r} is not valid JSON: {exc}") from None
-        except UnicodeDecodeError as exc:
-            raise DataFileError(f"sidecar {str(side)!r} is not UTF-8 text (byte {exc.start})") from None
-        except RecursionError:
-            raise DataFileError(f"sidecar {str(side)!r} is nested too deeply") from None
-        meta = _check_sidecar(meta, side)
-    raw = path.read_bytes()
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = raw.count(b"\n", 0, exc.start) + 1
-        raise DataFileError(f"{path.name}: line {line} is not UTF-8 text (byte 0x{raw[exc.start]:02x}); "
-                            "save the file as UTF-8 CSV") from None
-    if "\0" in text:
-        line = text.count("\n", 0, text.index("\0")) + 1
-        raise DataFileError(f"{path.name}: line {line} contains a NUL byte; is this a binary file?")
+    meta = _read_sidecar(side)
+    text = _csv_text(path)
     header = None
     rows: list[list[float]] = []
     bad: list[str] = []
@@ -491,16 +515,7 @@ def read_csv(path, *, k: float | None = None, k_n: float | None = None) -> Datas
             header = [h.strip().lower() for h in rec]
             if is_force_header(header):  # a force-input record: t, u, y
                 return read_force_csv(path)
-            allowed = set(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)
-            unknown = [h for h in header if h not in allowed]
-            if unknown:
-                raise DataFileError(
-                    f"{path.name}: unknown column {unknown[0]!r:.60}; expected columns "
-                    f"t, x, z and optionally {', '.join(OPTIONAL_COLUMNS)}"
-                )
-            dup = {h for h in header if header.count(h) > 1}
-            if dup:
-                raise DataFileError(f"{path.name}: column {sorted(dup)[0]!r} appears twice")
+            _check_header(header, path)
             continue
         if len(rec) != len(header):
             raise DataFileError(f"{path.name}: line {lineno} has {len(rec)} fields, header has {len(header)}")

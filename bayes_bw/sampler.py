@@ -5,6 +5,10 @@ output noise, bounded priors) with an affine-invariant ensemble sampler and
 returns a :class:`PosteriorResult` holding an arviz ``InferenceData`` and the
 diagnostics.
 
+Size: :func:`sample` is about 190 lines, of which about 150 are its numpydoc
+docstring (some 25 keyword arguments, each with its default and its effect);
+its body is some 40 lines of named steps, the functions of this module.
+
 Choices, and the measurements behind them (canonical case: x0 = 1, 3 Hz,
 200 Hz, 10 cycles, Section 3.4 truth, eps = 5 % on x and z; 32 walkers,
 4000 steps started from the posterior, tau = integrated autocorrelation time

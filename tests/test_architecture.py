@@ -6,7 +6,7 @@
   functions count too: a lazy import that climbs a layer is the same coupling,
   only hidden.
 * **Sizes.** No module over :data:`MAX_MODULE_LINES` lines and no function over
-  :data:`MAX_FUNCTION_LINES` lines (docstrings not counted), unless the module's docstring gives the
+  :data:`MAX_FUNCTION_LINES` lines (docstrings counted), unless the module's docstring gives the
   reason under a line starting ``Size:``.
 
 A new module must be given a layer here: an unknown module fails the test, so
@@ -162,13 +162,8 @@ def test_imports_go_down_the_layers(name, path):
 
 
 def _code_lines(node) -> int:
-    """Lines of a function from its ``def`` to its end, its docstring not counted."""
-    lines = node.end_lineno - node.lineno + 1
-    doc = node.body[0] if node.body else None
-    if isinstance(doc, ast.Expr) and isinstance(getattr(doc, "value", None), ast.Constant) \
-            and isinstance(doc.value.value, str):
-        lines -= doc.end_lineno - doc.lineno + 1
-    return lines
+    """Lines of a function from its ``def`` to its end, its docstring included."""
+    return node.end_lineno - node.lineno + 1
 
 
 def _size_reason(path: Path) -> bool:

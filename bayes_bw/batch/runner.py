@@ -501,6 +501,51 @@ def _finished(records, out: Path, fps: dict) -> dict[str, dict]:
     return rows
 
 
+def _records_and_out(inputs, out) -> tuple[list, Path]:
+    """The records of ``inputs`` (each one's options checked) and the output folder (not a file)."""
+    records = records_from_inputs(inputs)
+    if not records:
+        raise ValueError("inputs: no records given")
+    for rec in records:
+        _check_options(f"options of record {rec.name!r}", rec.options, SAMPLE_KEYS)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out {str(out)!r} exists and is not a directory")
+    return records, out
+
+
+def _records_bar(progress, total: int, initial: int):
+    """A progress bar over records (on a terminal unless ``progress`` says otherwise)."""
+    from tqdm.auto import tqdm
+
+    show = progress if progress is not None else sys.stderr.isatty()
+    return tqdm(total=total, initial=initial, desc="records", unit="rec", disable=not show, file=sys.stderr)
+
+
+def _engine(todo: list, threads_per_task: int, workers, scheduler, client, worker_timeout):
+    """``(dask client or None, objects to close, info)``: no dask for ``workers=0`` or nothing to do."""
+    info: dict = {"workers": None, "scheduler": None}
+    if todo and not (workers == 0 and scheduler is None and client is None):
+        dask_client, own = _connect(len(todo), threads_per_task, workers, scheduler, client, worker_timeout, info)
+        return dask_client, own, info
+    if todo:
+        info["workers"] = 0
+    return None, [], info
+
+
+def _result(out: Path, ordered: list, tables, n_skipped: int, info: dict, batch_report: bool) -> BatchResult:
+    p_csv, p_json = tables
+    res = BatchResult(directory=out, rows=ordered, table_csv=p_csv, table_json=p_json,
+                      n_run=sum(not r.get("skipped") for r in ordered), n_skipped=n_skipped,
+                      n_failed=sum(r["status"] == "failed" for r in ordered), workers=info["workers"],
+                      scheduler=info["scheduler"])
+    if batch_report:
+        from .report import write_batch_report
+
+        res.report = write_batch_report(out, ordered)
+    return res
+
+
 def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present", workers: int | None = None,
               scheduler: str | None = None, client=None, threads_per_task: int = 1,
               sample_options: Mapping | None = None, estimate_options: Mapping | None = None,
@@ -584,28 +629,13 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
     t0 = time.perf_counter()
     settings = _settings(mode, model, workers, scheduler, client, threads_per_task, sample_options,
                          estimate_options, start, plots, report, posterior, analyses)
-    records = records_from_inputs(inputs)
-    if not records:
-        raise ValueError("inputs: no records given")
-    for rec in records:
-        _check_options(f"options of record {rec.name!r}", rec.options, SAMPLE_KEYS)
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"out {str(out)!r} exists and is not a directory")
+    records, out = _records_and_out(inputs, out)
     fps = {rec.name: fingerprint(rec, settings) for rec in records}
     rows = _finished(records, out, fps)
     todo = [rec for rec in records if rec.name not in rows]
     n_skipped = len(rows)
-    info: dict = {"workers": None, "scheduler": None}
-    dask_client, own = None, []
-    if todo and not (workers == 0 and scheduler is None and client is None):
-        dask_client, own = _connect(len(todo), threads_per_task, workers, scheduler, client, worker_timeout, info)
-    elif todo:
-        info["workers"] = 0
-    from tqdm.auto import tqdm
-
-    show = progress if progress is not None else sys.stderr.isatty()
-    bar = tqdm(total=len(records), initial=n_skipped, desc="records", unit="rec", disable=not show, file=sys.stderr)
+    dask_client, own, info = _engine(todo, threads_per_task, workers, scheduler, client, worker_timeout)
+    bar = _records_bar(progress, len(records), n_skipped)
 
     def _arrive(row):
         rows[row["name"]] = row
@@ -622,22 +652,15 @@ def run_batch(inputs: Iterable, out, *, mode: str = "fit", model: str = "present
         else:
             for rec in todo:
                 _arrive(run_record(rec, str(out), settings, fps[rec.name], threads_per_task))
-    finally:
+    finally:  # whatever happened, the table holds every record that finished
         bar.close()
         for obj in own:
             with contextlib.suppress(Exception):
                 obj.close()
         ordered = [rows[rec.name] for rec in records if rec.name in rows]
-        p_csv, p_json = write_table(out, ordered)
+        tables = write_table(out, ordered)
     _cleanup_staging(out)
-    res = BatchResult(directory=out, rows=ordered, table_csv=p_csv, table_json=p_json,
-                      n_run=sum(not r.get("skipped") for r in ordered), n_skipped=n_skipped,
-                      n_failed=sum(r["status"] == "failed" for r in ordered), workers=info["workers"],
-                      scheduler=info["scheduler"])
-    if batch_report:
-        from .report import write_batch_report
-
-        res.report = write_batch_report(out, ordered)
+    res = _result(out, ordered, tables, n_skipped, info, batch_report)
     res.wall_s = time.perf_counter() - t0
     return res
 

@@ -19,6 +19,12 @@
   a complete run, the old or the new one; elsewhere it is two renames with
   Ctrl-C deferred in between. An exception or Ctrl-C before the swap removes
   the staging directory and leaves the old run untouched.
+* A process killed outright (``kill -9``, a power cut) cannot clean up: its
+  staging directory stays beside the target. The names carry the writer's
+  process id and host (``.NAME.new-PID@HOST-XXXXXX``), and the next
+  :func:`staged_directory` on the same target removes those whose writer is
+  no longer running on this host (a directory of a live process, of another
+  host, of another user or of another name pattern is left alone).
 
 Files of the old directory that are not run files (:data:`RUN_FILES` is
 given by the caller), e.g. an HDF5 backend kept in the run directory, are
@@ -33,14 +39,16 @@ import contextlib
 import ctypes
 import errno
 import os
+import re
 import shutil
 import signal
+import socket
 import stat
 import tempfile
 import threading
 from pathlib import Path
 
-__all__ = ["check_output_file", "check_output_dir", "staged_directory", "ensure_room"]
+__all__ = ["check_output_file", "check_output_dir", "staged_directory", "ensure_room", "remove_abandoned"]
 
 _RENAME_EXCHANGE = 2
 _AT_FDCWD = -100
@@ -186,12 +194,60 @@ def _carry_over(old: Path, new: Path, run_files) -> tuple[list[str], list[str]]:
     return stale, subdirs
 
 
+def _writer_tag() -> str:
+    """``PID@HOST`` of this process, the host reduced to characters safe in a file name."""
+    host = re.sub(r"[^A-Za-z0-9._]", "_", socket.gethostname())[:64] or "host"
+    return f"{os.getpid()}@{host}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def remove_abandoned(target) -> list[str]:
+    """Remove the staging directories of ``target`` left by writers that are gone; their names.
+
+    Only directories named ``.NAME.new-PID@HOST-XXXXXX`` or ``.NAME.old-...``,
+    owned by this user, written on this host by a process that no longer
+    exists, are removed.
+    """
+    target = Path(target)
+    host = _writer_tag().split("@", 1)[1]
+    name = re.escape(target.name)
+    pattern = re.compile(name.join((r"\.", r"\.(?:new|old)-(\d+)@([A-Za-z0-9._]+)-[A-Za-z0-9_]{6,}")))
+    removed = []
+    try:
+        entries = os.listdir(target.parent)
+    except OSError:
+        return removed
+    for entry in entries:
+        m = pattern.fullmatch(entry)
+        if m is None or m.group(2) != host or _alive(int(m.group(1))):
+            continue
+        path = target.parent / entry
+        try:
+            st = os.lstat(path)
+        except OSError:
+            continue
+        if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid():
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(entry)
+    return sorted(removed)
+
+
 class _Staged:
     """The staging directory of :func:`staged_directory` (``path``) and what the swap removed (``stale``)."""
 
     def __init__(self, target: Path):
         self.target = target
-        self.path = Path(tempfile.mkdtemp(prefix=f".{target.name}.new-", dir=target.parent))
+        self.path = Path(tempfile.mkdtemp(prefix=f".{target.name}.new-{_writer_tag()}-", dir=target.parent))
         os.chmod(self.path, 0o777 & ~_umask())
         self.stale: list[str] = []
         self.swapped = False
@@ -206,7 +262,7 @@ class _Staged:
             if _exchange(self.path, self.target):
                 old = self.path
             else:
-                old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.old-", dir=self.target.parent))
+                old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.old-{_writer_tag()}-", dir=self.target.parent))
                 os.rmdir(old)
                 os.rename(self.target, old)
                 os.rename(self.path, self.target)
@@ -232,6 +288,7 @@ def staged_directory(target, run_files=()):
     """
     target = check_output_dir(target, "output directory")
     target.parent.mkdir(parents=True, exist_ok=True)
+    remove_abandoned(target)
     staged = _Staged(target)
     try:
         yield staged

@@ -380,3 +380,17 @@ def test_cli_batch_bad_input_exit_2_one_line(args, match, tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith("bayes-bw batch: error: "), err
     assert re.search(match, err[0]), err[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_a_finished_record_is_not_reused_by_another_bayes_bw_version(done_batch, monkeypatch):
+    """The fingerprint holds the version: after an upgrade a resumed batch reruns the record."""
+    import bayes_bw.batch.runner as runner
+
+    out0, recs, _ = done_batch
+    rec = recs[0]
+    fp = fingerprint(rec, _settings_of(out0))
+    assert read_marker(out0 / rec.name, rec.name, fp) is not None
+    monkeypatch.setattr(runner, "__version__", runner.__version__ + ".post1")
+    fp_new = fingerprint(rec, _settings_of(out0))
+    assert fp_new != fp
+    assert read_marker(out0 / rec.name, rec.name, fp_new) is None

@@ -309,3 +309,44 @@ def test_simulate_refuses_a_fifo_or_a_symlinked_sidecar(tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()
     assert rc == 2 and len(err) == 1 and "its JSON sidecar" in err[0] and "symbolic link" in err[0], err
     assert target.read_text() == "keep\n" and not (tmp_path / "e.csv").exists()
+
+
+# --------------------------------------------------------------------------
+# a writer killed outright leaves its staging directory; the next save removes it
+# --------------------------------------------------------------------------
+_KILLED_WRITER = r"""
+import sys, time
+from pathlib import Path
+from bayes_bw._staging import staged_directory
+with staged_directory(sys.argv[1], run_files=("a.txt",)) as st:
+    (Path(st.path) / "a.txt").write_text("half-written run")
+    print(st.path, flush=True)
+    time.sleep(60)
+"""
+
+
+def test_staging_directory_of_a_killed_writer_is_removed_by_the_next_save(tmp_path):
+    target = tmp_path / "run"
+    with _staging.staged_directory(target, run_files=("a.txt",)) as st:
+        (Path(st.path) / "a.txt").write_text("first run")
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(target)], stdout=subprocess.PIPE, text=True)
+    staging = Path(proc.stdout.readline().strip())
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    proc.stdout.close()
+    assert staging.is_dir() and staging.name.startswith(f".run.new-{proc.pid}@")
+    assert (target / "a.txt").read_text() == "first run"  # the killed writer never swapped
+
+    host = _staging._writer_tag().split("@", 1)[1]
+    live = tmp_path / f".run.new-{os.getpid()}@{host}-abcdefgh"  # a writer that is still running
+    other_host = tmp_path / f".run.new-{proc.pid}@{host}x-abcdefgh"  # a dead pid, but on another host
+    other_run = tmp_path / f".runs.new-{proc.pid}@{host}-abcdefgh"  # another target's name
+    for d in (live, other_host, other_run):
+        d.mkdir()
+    with _staging.staged_directory(target, run_files=("a.txt",)) as st:
+        (Path(st.path) / "a.txt").write_text("second run")
+    assert not staging.exists()
+    assert live.is_dir() and other_host.is_dir() and other_run.is_dir()
+    assert (target / "a.txt").read_text() == "second run"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".run.")) == sorted(
+        [live.name, other_host.name])

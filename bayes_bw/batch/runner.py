@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .._io import write_text_atomic
+from .._version import __version__
 from .records import Record, records_from_inputs
 from .table import TABLE_CSV, TABLE_JSON, clean_row, table_text, write_table
 
@@ -81,13 +82,17 @@ def _sha256(path: Path) -> str:
 
 
 def fingerprint(record: Record, settings: Mapping) -> str:
-    """SHA-256 of the record's spec (and CSV content) and the batch settings."""
+    """SHA-256 of the record's spec (and CSV content), the batch settings and the bayes_bw version.
+
+    The version is part of it so that a batch resumed after an upgrade reruns
+    its records instead of mixing results of two versions in one table.
+    """
     spec = record.spec()
     if record.kind == "csv":
         path = Path(record.source)
         side = path.with_suffix(".json")
         spec["content"] = [_sha256(path) if path.is_file() else None, _sha256(side) if side.is_file() else None]
-    text = json.dumps({"record": spec, "settings": dict(settings)}, sort_keys=True)
+    text = json.dumps({"record": spec, "settings": dict(settings), "bayes_bw": __version__}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 

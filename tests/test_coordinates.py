@@ -21,6 +21,7 @@ from bayes_bw.likelihood import (
     SampledTarget,
     default_coordinates,
 )
+from bayes_bw.models import get_model
 from bayes_bw.sampler import _start_centre, sample
 
 SCALE = DataScale(x=0.3, v=7.0, z=3.0)  # far from 1, so that every scale enters the transforms
@@ -229,18 +230,25 @@ def test_default_constraints_admit_the_noel_schoukens_set():
 
 
 def test_the_estimator_box_follows_the_units_and_finds_the_noel_schoukens_set():
-    """The sampler's default start: the two-stage estimate within the prior's outer box (record's units)."""
-    from bayes_bw.estimate import estimate
+    """The two-stage estimate searches the prior's outer box in the record's units, by default and as the
+    sampler's start; the model's unscaled box (alpha <= 10) cannot hold this set (alpha = 5e4)."""
+    from bayes_bw.estimate import data_scaled_bounds, estimate
     from bayes_bw.sampler import estimate_bounds
 
     theta, data = _noel_schoukens()
     lp = LogPosterior.from_data(data, "bw")
+    box = data_scaled_bounds(get_model("bw"), data, lp.excitation)
+    sampler_box = estimate_bounds(lp.prior)
+    for name in get_model("bw").param_names:
+        assert box[name] == pytest.approx(sampler_box[name], rel=1e-12)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        unscaled = estimate(data, model="bw")  # the box of model.default_bounds: alpha <= 10
-        est = estimate(data, model="bw", bounds=estimate_bounds(lp.prior))
+        unscaled = estimate(data, model="bw", bounds=get_model("bw").default_bounds)
+        est = estimate(data, model="bw")
+        given = estimate(data, model="bw", bounds=estimate_bounds(lp.prior))
     assert not unscaled.converged and "bound" in unscaled.message
-    assert est.converged
+    assert est.converged and est.start["bounds"] == "data-scaled"
+    np.testing.assert_allclose(est.params.to_array(), given.params.to_array(), rtol=1e-6)
     # 2 % noise on 1000 samples: the estimate is within a few percent of the truth
     np.testing.assert_allclose(est.params.to_array(), list(theta.values()), rtol=0.05)
 

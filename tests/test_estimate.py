@@ -322,9 +322,12 @@ def test_estimate_on_a_bound_is_reported_as_failure():
 def test_a_fit_held_just_inside_a_bound_is_reported_as_failure(seed):
     # 10 % noise, two stages: the equation error's optimum lies at n < 0.5 (its
     # errors-in-variables bias); TRF stops 3e-4 and 4e-3 inside the bound,
-    # where a bare edge test (1e-6 of the range) passes it as converged.
+    # where a bare edge test (1e-6 of the range) passes it as converged. The
+    # box is given (the model's unscaled one): the trust-region path, and so
+    # where it stops, depends on the box.
+    box = get_model("present").default_bounds
     with pytest.warns(ConvergenceWarning, match="held at its bound"):
-        res = estimate(_canonical(0.10, seed=seed), refine=False)
+        res = estimate(_canonical(0.10, seed=seed), refine=False, bounds=box)
     assert not res.converged and "n = 0.50" in res.message and "would go below it" in res.message
     # the same records refined: an interior optimum, accepted
     assert estimate(_canonical(0.10, seed=seed)).converged

@@ -56,7 +56,7 @@ from ..excitation import select_harmonics
 from ..input_model import input_model
 from .bootstrap import INPUT_NOISE_FACTOR, BootstrapResult, bootstrap
 from .equation_error import FORMS, REVERSAL_TOL, EquationError, default_z_window
-from .estimator import MIN_REVERSALS, estimate
+from .estimator import MIN_REVERSALS, data_scaled_bounds, estimate
 from .multistart import TABLE4_GRID, multistart, start_pairs
 from .output_error import OutputError
 from .results import MAX_E_Z, NEAR_BOUND, EstimateResult, MultistartResult
@@ -64,6 +64,7 @@ from .results import _failure_reason as _failure_reason  # not advertised; the t
 
 __all__ = [
     "estimate",
+    "data_scaled_bounds",
     "multistart",
     "bootstrap",
     "EstimateResult",

@@ -8,6 +8,7 @@ It validates the record and the options, builds the input model
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 
@@ -82,10 +83,11 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
         Floor of ``|z_fit|`` in the relative weights, as a fraction of its peak.
     bounds : mapping, None or "none"
         ``name -> (lo, hi)`` for stages 2--3 (trust-region reflective); None
-        uses ``model.default_bounds``; ``"none"`` runs unbounded
-        Levenberg--Marquardt. An estimate outside the bounds or on their
-        edge (those of ``model.default_bounds`` for an unbounded fit) is
-        reported as not converged.
+        uses ``model.default_bounds`` scaled to the record's units
+        (:func:`data_scaled_bounds`, the box of the sampler's default prior);
+        ``"none"`` runs unbounded Levenberg--Marquardt. An estimate outside
+        the bounds or on their edge (those of the data-scaled box for an
+        unbounded fit) is reported as not converged.
     z_window, z_polyorder : int
         Savitzky--Golay differentiator of z for the derivative form (default
         window: :func:`default_z_window`).
@@ -138,6 +140,8 @@ def estimate(data: Dataset, model="present", *, m0: float = 0.4, n0: float = 1.0
                     z0=z0, max_nfev=max_nfev)
     exc = input_model(data) if excitation is None else excitation
     _check_reversals(exc)
+    if bounds is None or paper:
+        opts = _with_data_scaled_box(opts, model, data, exc, bounded=not paper)
     result = _run_stages(_Run(model, data, exc, opts, t_start))
     if not result.converged:
         warnings.warn(f"estimate: {result.message}", ConvergenceWarning, stacklevel=2)
@@ -217,6 +221,32 @@ def _options(model: HysteresisModel, data: Dataset, *, m0, n0, form, refine, pap
                     wfixed=wfixed, weight_floor=weight_floor, bnd=bnd, box=box, z_window=z_window,
                     z_polyorder=z_polyorder, z0=z0, ls_kw={} if max_nfev is None else {"max_nfev": max_nfev},
                     start=start)
+
+
+def data_scaled_bounds(model: HysteresisModel, data: Dataset, exc: Excitation) -> dict:
+    """``name -> (lo, hi)``: the outer box of the default prior in the record's units.
+
+    The box of ``model.default_bounds`` applies to the scale-free parameters
+    (alpha x_rms / z_rms, c v_rms^m / z_rms, beta x_rms z_rms^(n-1), gamma
+    alike; :class:`~bayes_bw.likelihood.Prior` with a
+    :class:`~bayes_bw.likelihood.DataScale`), so a record in N and m is
+    fitted inside the same physical box as one in kN and mm. The sampler's
+    start uses the same box.
+    """
+    from ..likelihood.base import Prior
+    from ..likelihood.coordinates import DataScale
+
+    prior = Prior(model, scale=DataScale.of(exc.x, exc.xdot, data.z))
+    return {name: (float(prior.low[i]), float(prior.high[i])) for i, name in enumerate(prior.param_names)}
+
+
+def _with_data_scaled_box(opts: _Options, model, data, exc, *, bounded: bool) -> _Options:
+    """``opts`` with the data-scaled box as the plausibility box (and as the bounds when ``bounded``)."""
+    box = _bounds_arrays(model, data_scaled_bounds(model, data, exc))
+    start = dict(opts.start)
+    if bounded:
+        start["bounds"] = "data-scaled"
+    return dataclasses.replace(opts, bnd=box if bounded else opts.bnd, box=box, start=start)
 
 
 def _weights_array(weights, n_samples: int) -> np.ndarray | None:

@@ -29,6 +29,7 @@ __all__ = [
     "az",
     "InferenceData",
     "build_inference_data",
+    "build_force_inference_data",
     "summary",
     "to_netcdf",
     "from_netcdf",
@@ -124,6 +125,27 @@ def build_inference_data(*, names, draws, log_prob, acceptance, z_obs, t, x, x_m
             {"z": (("chain", "draw", "time"), ll)},
             coords={"chain": np.arange(ll.shape[0]), "draw": np.asarray(log_likelihood_draws, dtype=int),
                     "time": np.arange(n)})})
+    idata.posterior.attrs.update(_jsonable_attrs(attrs or {}))
+    return idata
+
+
+def build_force_inference_data(*, names, draws, log_prob, acceptance, y_obs, t, u, attrs=None):
+    """The InferenceData of a force-input record: ``observed_data.y``, ``constant_data`` ``t, u``.
+
+    ``names``, ``draws``, ``log_prob``, ``acceptance`` and ``attrs`` as in
+    :func:`build_inference_data`.
+    """
+    draws = np.asarray(draws, dtype=float)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        warnings.filterwarnings("ignore", message="More chains", category=UserWarning)
+        idata = az.from_dict(
+            posterior={name: draws[:, :, i] for i, name in enumerate(names)},
+            sample_stats={"lp": np.asarray(log_prob, dtype=float),
+                          "acceptance_rate": np.asarray(acceptance, dtype=float)},
+            observed_data={"y": np.asarray(y_obs, dtype=float)},
+            constant_data={"t": np.asarray(t, dtype=float), "u": np.asarray(u, dtype=float)},
+            coords={"time": np.arange(len(y_obs))}, dims={"y": ["time"], "t": ["time"], "u": ["time"]})
     idata.posterior.attrs.update(_jsonable_attrs(attrs or {}))
     return idata
 

@@ -416,6 +416,40 @@ def periodic_steady_state(osc, params, u_period, dt, *, tol: float = 1e-10, max_
     raise ValueError(f"no periodic steady state within {max_periods} periods (tolerance {tol:g})")
 
 
+def periodic_steady_state_batch(osc, rows, u_period, dt, *, tol: float = 1e-10, max_periods: int = 64,
+                                **sim_kw) -> np.ndarray:
+    """The periodic steady state of many parameter rows at once, shape ``(P, N)``.
+
+    ``K`` whole periods of the input (K = 4, 8, ...) are simulated from rest
+    in one batched call (:meth:`~bayes_bw.models.Oscillator.simulate_batch`;
+    the tiled input is periodic, so its ``fourier`` interpolation is that of
+    one period) and the last period is kept once it differs from the one
+    before by at most ``tol`` times its range, for every row that stays
+    finite. Rows that blow up are NaN.
+    """
+    tol = as_float("tol", tol, positive=True)
+    max_periods = as_int("max_periods", max_periods, minimum=2)
+    u_period = np.asarray(u_period, dtype=float)
+    rows = np.atleast_2d(np.asarray(rows, dtype=float))
+    n = u_period.size
+    k = min(4, max_periods)
+    while True:
+        ys = osc.simulate_batch(rows, np.tile(u_period, k), dt, **sim_kw)
+        last, prev = ys[:, -n:], ys[:, -2 * n:-n]
+        ok = np.all(np.isfinite(last), axis=1)
+        change = np.max(np.abs(last - prev), axis=1)
+        settled = change <= tol * np.ptp(last, axis=1)
+        if np.all(settled[ok]) or k >= max_periods:
+            break
+        k = min(2 * k, max_periods)
+    if not np.all(settled[ok]):
+        raise ValueError(f"no periodic steady state within {max_periods} periods (tolerance {tol:g}) for "
+                         f"{int(np.sum(ok & ~settled))} of {rows.shape[0]} parameter sets")
+    out = last.copy()
+    out[~ok] = np.nan
+    return out
+
+
 def predict(estimate, u, dt, *, periodic: bool = False, model: str = "oscillator-bw",
             interpolation: str | None = None, upsample: int = DEFAULT_UPSAMPLE, substeps: int = 1,
             tol: float = 1e-10) -> np.ndarray:

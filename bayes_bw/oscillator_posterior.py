@@ -16,21 +16,36 @@ The walkers start from the fit's Gaussian (Laplace) approximation. On the
 benchmark the posterior is nearly Gaussian (standard errors of a few tenths
 of a percent), so the chain mostly checks that approximation; a run costs
 one simulation of the record per walker and step.
+
+Two entry points: :func:`sample_oscillator` runs a fixed number of steps and
+returns the bare chain (:class:`OscillatorChain`); :func:`sample_oscillator_posterior`
+runs until the package's stopping rule (:class:`bayes_bw.diagnostics.StoppingRule`:
+more than 50 tau, tau settled, R-hat and bulk ESS targets) or ``max_steps``,
+drops the burn-in and thins as the hysteresis sampler does, and returns an
+:class:`OscillatorPosterior` whose :meth:`~OscillatorPosterior.save` writes a
+run directory (``bayes-bw fit --model oscillator-bw``). :func:`predictive_band`
+is the 90 % posterior-predictive band of y for any input: the simulated y of
+posterior draws plus the white noise of the likelihood (sd ``noise_sd``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from ._io import dumps_json, write_text_atomic
+from ._staging import ensure_room, staged_directory
 from ._validation import as_int
 from .force_record import ForceRecord
 from .models.oscillator import get_oscillator
 from .oscillator_fit import OscillatorFit
+from .results import HDI_PROB, PosteriorDraws
 
-__all__ = ["OscillatorLogPosterior", "OscillatorChain", "sample_oscillator"]
+__all__ = ["OscillatorLogPosterior", "OscillatorChain", "sample_oscillator", "sample_oscillator_posterior",
+           "OscillatorPosterior", "predictive_band", "OSCILLATOR_RUN_FILES", "N_PREDICTIVE"]
 
 
 class OscillatorLogPosterior:
@@ -62,6 +77,10 @@ class OscillatorLogPosterior:
         self.sim_kw = dict(sim_kw)
         n = record.n_samples
         self._const = -n * math.log(self.noise_sd) - 0.5 * n * math.log(2 * math.pi)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.free)
 
     def full_rows(self, thetas) -> np.ndarray:
         th = np.atleast_2d(thetas)
@@ -113,6 +132,45 @@ class OscillatorChain:
         return float(np.quantile(d, q)), float(np.quantile(d, 1 - q))
 
 
+def _setup(record: ForceRecord, fit: OscillatorFit, walkers, bounds):
+    """The log-posterior of the fit's free parameters and the checked walker count."""
+    if not isinstance(record, ForceRecord):
+        raise TypeError(f"record must be a ForceRecord (columns t, u, y), got {type(record).__name__}")
+    if not isinstance(fit, OscillatorFit):
+        raise TypeError(f"fit must be an OscillatorFit (from fit_oscillator), got {type(fit).__name__}")
+    if fit.covariance is None:
+        raise ValueError("the fit has no covariance (singular Jacobian); cannot start the walkers")
+    walkers = as_int("walkers", walkers, minimum=2)
+    osc = get_oscillator(fit.model)
+    free = tuple(fit.stderr)
+    b = dict(osc.default_bounds)
+    b.update(bounds or {})
+    unknown = [k for k in b if k not in osc.param_names]
+    if unknown:
+        raise ValueError(f"bounds: {unknown[0]!r} is not a parameter of {osc.name} ({', '.join(osc.param_names)})")
+    for k in free:
+        lo, hi = (float(v) for v in b[k])
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"bounds of {k!r} must be finite with low < high, got {b[k]!r}")
+    sim_kw = {k: fit.settings[k] for k in ("interpolation", "upsample", "substeps") if k in fit.settings}
+    logp = OscillatorLogPosterior(record, osc, free, fit.fixed, b, fit.noise_sd, sim_kw)
+    if walkers < 2 * len(free):
+        raise ValueError(f"walkers must be at least twice the {len(free)} free parameters, got {walkers}")
+    return logp, walkers
+
+
+def _laplace_start(fit: OscillatorFit, free, walkers: int, rng, logp) -> np.ndarray:
+    """Walkers drawn from the fit's Gaussian approximation (redrawn, a few times, where the prior is zero)."""
+    mean = np.array([fit.params[k] for k in free])
+    p0 = rng.multivariate_normal(mean, np.asarray(fit.covariance), size=walkers)
+    for _ in range(20):
+        bad = ~np.all((p0 >= logp.lo) & (p0 <= logp.hi), axis=1)
+        if not bad.any():
+            break
+        p0[bad] = rng.multivariate_normal(mean, np.asarray(fit.covariance), size=int(bad.sum()))
+    return np.clip(p0, logp.lo, logp.hi)
+
+
 def sample_oscillator(record: ForceRecord, fit: OscillatorFit, *, walkers: int = 16, steps: int = 500,
                       seed: int = 0, bounds: dict | None = None) -> OscillatorChain:
     """Sample the posterior with emcee, the walkers started from the fit's Laplace approximation.
@@ -132,18 +190,9 @@ def sample_oscillator(record: ForceRecord, fit: OscillatorFit, *, walkers: int =
     """
     import emcee
 
-    if fit.covariance is None:
-        raise ValueError("the fit has no covariance (singular Jacobian); cannot start the walkers")
-    walkers = as_int("walkers", walkers, minimum=2)
     steps = as_int("steps", steps, minimum=1)
-    osc = get_oscillator(fit.model)
-    free = tuple(fit.stderr)
-    b = dict(osc.default_bounds)
-    b.update(bounds or {})
-    sim_kw = {k: fit.settings[k] for k in ("interpolation", "upsample", "substeps") if k in fit.settings}
-    logp = OscillatorLogPosterior(record, osc, free, fit.fixed, b, fit.noise_sd, sim_kw)
-    if walkers < 2 * len(free):
-        raise ValueError(f"walkers must be at least twice the {len(free)} free parameters, got {walkers}")
+    logp, walkers = _setup(record, fit, walkers, bounds)
+    free = logp.free
     rng = np.random.default_rng(seed)
     mean = np.array([fit.params[k] for k in free])
     p0 = rng.multivariate_normal(mean, np.asarray(fit.covariance), size=walkers)
@@ -158,3 +207,333 @@ def sample_oscillator(record: ForceRecord, fit: OscillatorFit, *, walkers: int =
     sampler.run_mcmc(p0, steps, progress=False)
     return OscillatorChain(names=free, chain=sampler.get_chain(), log_prob=sampler.get_log_prob(),
                            acceptance=float(np.mean(sampler.acceptance_fraction)))
+
+
+# --------------------------------------------------------------------------
+# Until the stopping rule: the run directory's posterior
+# --------------------------------------------------------------------------
+#: The files of an oscillator run directory (:meth:`OscillatorPosterior.save`, ``bayes-bw fit``).
+OSCILLATOR_RUN_FILES = ("posterior.nc", "summary.json", "summary.csv", "estimate.json", "corner.png", "trace.png",
+                        "predictive.png", "loop.png", "report.html")
+#: Posterior draws simulated for a predictive band.
+N_PREDICTIVE = 400
+#: Loops drawn (posterior draws) in the loop plot.
+N_LOOP_DRAWS = 20
+
+
+def likelihood_record(noise_sd: float) -> dict:
+    """The likelihood as the report shows it (``name``, ``formula``, ``noise``)."""
+    return {"name": "additive, known sd",
+            "formula": f"y_i = y(t_i; theta) + e_i, e_i ~ N(0, sigma^2) independent, sigma = {noise_sd:.4g} fixed "
+                       "(the period-to-period estimate of the fit); y(t; theta) simulated from rest",
+            "noise": "additive"}
+
+
+def predictive_band(osc, rows, u, dt, noise_sd: float, *, periodic: bool = False, sim_kw: dict | None = None,
+                    seed: int | None = 0, prob: float = 0.9, noise: bool = True):
+    """The posterior-predictive band of y for the input ``u``.
+
+    Parameters
+    ----------
+    osc : Oscillator
+    rows : ndarray, shape (P, k)
+        Full parameter rows (``osc.param_names`` order) of posterior draws.
+    u : ndarray, shape (N,)
+        Input force (with ``periodic``, one period of a periodic input).
+    dt : float
+    noise_sd : float
+        Sd of the additive noise of the likelihood, added to every simulated
+        y (``noise=False``: the band of the noise-free response).
+    periodic : bool
+        Band of the periodic steady state instead of the response from rest.
+    sim_kw : dict
+        ``interpolation``, ``upsample``, ``substeps``.
+    seed : int, optional
+        Seed of the noise draws.
+    prob : float
+        Central mass of the band.
+
+    Returns
+    -------
+    (lo, hi, n_finite) : (ndarray, ndarray, int)
+        The ``(1 - prob)/2`` and ``(1 + prob)/2`` quantiles at every sample,
+        and the number of draws whose simulation stayed finite (the others are
+        left out).
+    """
+    from .oscillator_fit import periodic_steady_state_batch
+
+    if not 0 < prob < 1:
+        raise ValueError(f"prob must be in (0, 1), got {prob!r}")
+    kw = dict(sim_kw or {})
+    rows = np.atleast_2d(np.asarray(rows, dtype=float))
+    if periodic:
+        ys = periodic_steady_state_batch(osc, rows, u, dt, **kw)
+    else:
+        ys = osc.simulate_batch(rows, u, dt, **kw)
+    ys = ys[np.all(np.isfinite(ys), axis=1)]
+    if ys.shape[0] < 10:
+        raise ValueError(f"only {ys.shape[0]} of {rows.shape[0]} posterior draws give a finite response to this "
+                         "input; no predictive band")
+    if noise:
+        ys = ys + float(noise_sd) * np.random.default_rng(seed).standard_normal(ys.shape)
+    lo, hi = np.quantile(ys, [0.5 * (1 - prob), 0.5 * (1 + prob)], axis=0)
+    return lo, hi, int(ys.shape[0])
+
+
+@dataclass(eq=False)
+class OscillatorPosterior(PosteriorDraws):
+    """Result of :func:`sample_oscillator_posterior`.
+
+    Attributes
+    ----------
+    idata : arviz.InferenceData
+        ``posterior`` (burn-in removed, thinned; walkers as chains, in the
+        oscillator's parameter names), ``sample_stats`` (``lp``,
+        ``acceptance_rate``), ``observed_data`` (``y``), ``constant_data``
+        (``t``, ``u``); the run's settings in the attributes of the posterior
+        group.
+    names : tuple of str
+        The sampled (free) parameters.
+    model : Oscillator
+    log_posterior : OscillatorLogPosterior
+    chain, log_prob : ndarray
+        Every step, burn-in included: shapes (n_steps, n_walkers, k) and (n_steps, n_walkers).
+    tau : ndarray
+        Integrated autocorrelation time of each parameter (steps), of the whole chain.
+    burn, thin, n_steps, n_walkers : int
+    acceptance : ndarray, shape (n_walkers,)
+    converged : bool
+        The stopping rule was met.
+    message : str
+    wall_s : float
+    record : ForceRecord
+    fit : OscillatorFit
+        The estimate the walkers started from (``estimate.json``).
+    """
+
+    idata: object
+    names: tuple
+    model: object
+    log_posterior: OscillatorLogPosterior
+    chain: np.ndarray
+    log_prob: np.ndarray
+    tau: np.ndarray
+    burn: int
+    thin: int
+    n_steps: int
+    n_walkers: int
+    acceptance: np.ndarray
+    converged: bool
+    message: str
+    wall_s: float
+    record: ForceRecord
+    fit: OscillatorFit
+    seed: int | None = None
+    tau_history: list = field(default_factory=list)
+    removed_stale: list = field(default_factory=list)
+    #: No Dataset: the plots' truth lines come from the record (:meth:`truth_vector`).
+    data: object = None
+
+    def posterior_mean(self):
+        """Posterior mean of every parameter (the fixed ones at their values), as Parameters."""
+        return self.model.params(self.log_posterior.full_rows(self.flat_samples().mean(axis=0))[0])
+
+    def truth_vector(self) -> np.ndarray | None:
+        """True values of the sampled parameters when the record carries a truth of this model, else None."""
+        truth = self.record.truth if isinstance(self.record.truth, dict) else {}
+        params = truth.get("params")
+        if truth.get("model") != self.model.name or not isinstance(params, dict):
+            return None
+        try:
+            return np.array([float(params[k]) for k in self.names])
+        except (KeyError, TypeError, ValueError):
+            return None
+
+    def summary(self, hdi_prob: float = HDI_PROB):
+        """arviz summary of the sampled parameters with ``tau`` and ``acceptance`` columns."""
+        df = super().summary(hdi_prob)
+        df["acceptance"] = float(np.mean(self.acceptance))
+        return df
+
+    def summary_dict(self, hdi_prob: float = HDI_PROB) -> dict:
+        """The summary as a JSON-serialisable dict (``summary.json``)."""
+        df = self.summary(hdi_prob)
+        keys = ("mean", "sd", "hdi_low", "hdi_high", "ess_bulk", "ess_tail", "r_hat", "mcse_mean", "tau")
+        return {
+            "kind": "oscillator-posterior", "model": self.model.name,
+            "params": {n: {k: float(df.loc[n, k]) for k in keys} for n in self.names},
+            "fixed": dict(self.log_posterior.fixed), "hdi_prob": hdi_prob, "tau": float(np.max(self.tau)),
+            "n_steps": int(self.n_steps), "n_walkers": int(self.n_walkers), "burn": int(self.burn),
+            "thin": int(self.thin), "n_draws": int(self.draws.shape[0] * self.draws.shape[1]),
+            "acceptance": float(np.mean(self.acceptance)), "converged": bool(self.converged),
+            "message": self.message, "wall_s": float(self.wall_s), "noise_sd": float(self.log_posterior.noise_sd),
+            "seed": self.seed, "simulation": dict(self.log_posterior.sim_kw), "data": self.record.name,
+        }
+
+    def parameter_rows(self, n_draws: int | None = N_PREDICTIVE, seed: int | None = 0) -> np.ndarray:
+        """Full parameter rows of a seeded random subset of ``n_draws`` kept draws (all when None)."""
+        flat = self.flat_samples()
+        if n_draws is not None and n_draws < flat.shape[0]:
+            flat = flat[np.random.default_rng(seed).choice(flat.shape[0], n_draws, replace=False)]
+        return self.log_posterior.full_rows(flat)
+
+    def save(self, directory, *, plots: bool = True, hdi_prob: float = HDI_PROB, finish=None) -> dict:
+        """Write the run directory: posterior.nc, summary.json/.csv, estimate.json and the plots.
+
+        Written as :meth:`bayes_bw.results.PosteriorResult.save` writes a run:
+        into a staging directory swapped in at the end (nothing half-written;
+        run files of an earlier run that this one does not write are removed,
+        other files kept). ``finish`` is called with the staging directory
+        before the swap (``bayes-bw fit`` writes report.html so) and may
+        return ``name -> path`` of files it added.
+        """
+        directory = Path(directory)
+        if directory.exists() and not directory.is_dir():
+            raise ValueError(f"output directory {str(directory)!r} exists and is not a directory")
+        with staged_directory(directory, OSCILLATOR_RUN_FILES) as staged:
+            try:
+                out = self._write_files(staged.path, plots=plots, hdi_prob=hdi_prob)
+                if finish is not None:
+                    out.update(finish(staged.path) or {})
+            except OSError as exc:
+                name = Path(exc.filename).name if exc.filename else ""
+                raise OSError(exc.errno, exc.strerror, str(staged.target / name) if name else None) from exc
+        self.removed_stale = list(staged.stale)
+        return {k: staged.target / Path(p).name for k, p in out.items()}
+
+    def _write_files(self, directory: Path, *, plots: bool, hdi_prob: float) -> dict:
+        from . import _arviz
+
+        nc = directory / "posterior.nc"
+        ensure_room(nc, 1.5 * sum(self.idata[g].nbytes for g in self.idata.groups()) + 1e6, nc.name)
+        out = {"posterior": _arviz.to_netcdf(self.idata, nc)}
+        out["summary_json"] = write_text_atomic(directory / "summary.json",
+                                                dumps_json(self.summary_dict(hdi_prob), indent=2) + "\n")
+        df = self.summary(hdi_prob)
+        df.index.name = "param"
+        out["summary_csv"] = write_text_atomic(directory / "summary.csv", df.to_csv(float_format="%.10g"))
+        est = dict(self.fit.to_dict(), data=self.record.name)
+        out["estimate"] = write_text_atomic(directory / "estimate.json", dumps_json(est, indent=2) + "\n")
+        if plots:
+            out.update(self._write_plots(directory))
+        return out
+
+    def _write_plots(self, directory: Path, dpi: int = 110) -> dict:
+        from .plots import corner_plot, force_loop_plot, force_predictive_plot, save_figure, trace_plot
+
+        truths = self.truth_vector()
+        lp = self.log_posterior
+        rec = self.record
+        y_mean = self.model.simulate(self.posterior_mean(), rec.u, rec.dt, **lp.sim_kw).y
+        lo, hi, _ = predictive_band(self.model, self.parameter_rows(), rec.u, rec.dt, lp.noise_sd,
+                                    sim_kw=lp.sim_kw, seed=self.seed)
+        loops = loop_curves(self.model, self.parameter_rows(N_LOOP_DRAWS, seed=1), rec, lp.sim_kw)
+        mean_loop = loop_curves(self.model, lp.full_rows(self.flat_samples().mean(axis=0)), rec, lp.sim_kw)[0]
+        figs = {"corner": ("corner.png", corner_plot(self, truths=truths)),
+                "trace": ("trace.png", trace_plot(self, truths=truths)),
+                "predictive": ("predictive.png", force_predictive_plot(rec.t, rec.y, y_mean, lo, hi,
+                                                                       title=f"{self.model.name}: {rec.name}")),
+                "loop": ("loop.png", force_loop_plot(mean_loop, loops, title=f"{self.model.name}: {rec.name}"))}
+        return {k: save_figure(fig, directory / name, dpi) for k, (name, fig) in figs.items()}
+
+    def __repr__(self) -> str:
+        return (f"OscillatorPosterior(model={self.model.name!r}, n_walkers={self.n_walkers}, "
+                f"n_steps={self.n_steps}, tau={np.max(self.tau):.1f}, converged={self.converged})")
+
+
+def loop_curves(osc, rows, record: ForceRecord, sim_kw: dict) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(y, z)`` of each parameter row: the simulated response and ``z = u - m y'' - c y' - k y`` from it.
+
+    z is reconstructed from the simulated displacement, velocity and
+    acceleration with the row's own mass, damping and stiffness (the force
+    balance of the oscillator), for the loop plot; rows that blow up are left out.
+    """
+    out = []
+    for row in np.atleast_2d(rows):
+        sim = osc.simulate(osc.params(row), record.u, record.dt, **sim_kw)
+        if not sim.finite:
+            continue
+        p = dict(zip(osc.param_names, row))
+        z = record.u - p["mass"] * sim.yddot - p["damping"] * sim.ydot - p["stiffness"] * sim.y
+        out.append((sim.y, z))
+    return out
+
+
+def _run_attrs(logp: OscillatorLogPosterior, fit: OscillatorFit, kept, sampler, log, rule, *, converged: bool,
+               message: str, seed, hdi_prob: float) -> dict:
+    from ._version import __version__
+
+    rec = logp.record
+    return {
+        "kind": "oscillator-posterior", "bayes_bw_version": __version__, "model": logp.osc.name,
+        "names": list(logp.free), "fixed": dict(logp.fixed), "tau": kept.tau, "tau_kept": kept.tau_kept,
+        "tau_history_step": [int(it) for it, _ in log.history],
+        "tau_history": [[float(v) if np.isfinite(v) else None for v in t] for _, t in log.history],
+        "burn": kept.burn, "thin": kept.thin, "n_steps": kept.n_steps, "n_walkers": int(kept.chain.shape[1]),
+        "acceptance": np.asarray(sampler.acceptance_fraction, dtype=float), "converged": converged,
+        "message": message, "wall_s": log.wall_s, "noise_sd": logp.noise_sd, "simulation": dict(logp.sim_kw),
+        "prior": {"bounds": {k: {"low": float(lo), "high": float(hi), "kind": "uniform"}
+                             for k, lo, hi in zip(logp.free, logp.lo, logp.hi)}, "constraints": []},
+        "likelihood": likelihood_record(logp.noise_sd), "start": "estimate", "seed": seed,
+        "hdi_prob": hdi_prob, "data_name": rec.name, "period_samples": rec.period_samples, "truth": rec.truth,
+        "units": rec.units, "stopping_rule": rule.describe(), "fit_success": bool(fit.success),
+    }
+
+
+def sample_oscillator_posterior(record: ForceRecord, fit: OscillatorFit, *, walkers: int = 32,
+                                max_steps: int = 20000, seed: int = 0, bounds: dict | None = None,
+                                check_every: int = 100, n_tau: float = 50.0, tau_rtol: float = 0.05,
+                                max_rhat: float | None = 1.01, min_ess: float | None = 1000.0,
+                                progress=False, hdi_prob: float = HDI_PROB) -> OscillatorPosterior:
+    """Sample the posterior until the stopping rule is met (or ``max_steps``), walkers from the fit's Laplace
+    approximation.
+
+    Parameters
+    ----------
+    record : ForceRecord
+        The record the fit was made on.
+    fit : OscillatorFit
+        With a covariance.
+    walkers : int
+        At least twice the free parameters.
+    max_steps, check_every, n_tau, tau_rtol, max_rhat, min_ess
+        The stopping rule (:class:`bayes_bw.diagnostics.StoppingRule`),
+        checked every ``check_every`` steps.
+    seed : int
+        Seeds the start and emcee.
+    bounds : dict, optional
+        Uniform prior bounds ``name -> (lo, hi)`` (default the model's).
+    progress : bool or None
+        A progress bar (None: when stderr is a terminal).
+
+    Returns
+    -------
+    OscillatorPosterior
+        ``converged`` says whether the rule was met.
+    """
+    from . import _arviz
+    from ._run import default_moves, kept_draws, run_until_rule, seeded_ensemble
+    from .diagnostics import StoppingRule, late_walkers
+
+    rule = StoppingRule.validated(max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
+                                  max_rhat=max_rhat, min_ess=min_ess)
+    logp, walkers = _setup(record, fit, walkers, bounds)
+    seed = as_int("seed", seed, minimum=0)
+    ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
+    p0 = _laplace_start(fit, logp.free, walkers, np.random.default_rng(ss_start), logp)
+    moves = default_moves()
+    sampler = seeded_ensemble(walkers, logp, moves, ss_emcee)
+    log = run_until_rule(sampler, p0, rule, progress=progress)
+    kept = kept_draws(sampler)
+    message = rule.message(log.done, kept.n_steps, kept.tau, late_walkers(kept.log_prob))
+    attrs = _run_attrs(logp, fit, kept, sampler, log, rule, converged=log.done, message=message, seed=seed,
+                       hdi_prob=hdi_prob)
+    attrs["moves"] = [f"{type(m).__name__}:{w:g}" for m, w in moves]
+    idata = _arviz.build_force_inference_data(names=logp.free, draws=kept.draws, log_prob=kept.lp_draws,
+                                              acceptance=kept.acceptance(p0), y_obs=record.y, t=record.t,
+                                              u=record.u, attrs=attrs)
+    return OscillatorPosterior(
+        idata=idata, names=logp.free, model=logp.osc, log_posterior=logp, chain=kept.chain,
+        log_prob=kept.log_prob, tau=kept.tau, burn=kept.burn, thin=kept.thin, n_steps=kept.n_steps,
+        n_walkers=walkers, acceptance=np.asarray(sampler.acceptance_fraction, dtype=float), converged=log.done,
+        message=message, wall_s=log.wall_s, record=record, fit=fit, seed=seed, tau_history=log.history)

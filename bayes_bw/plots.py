@@ -18,7 +18,8 @@ from matplotlib.figure import Figure
 
 from ._io import atomic_path
 
-__all__ = ["corner_plot", "trace_plot", "loop_plot", "save_plots", "truth_vector", "PLOT_FILES", "DisplayFigure"]
+__all__ = ["corner_plot", "trace_plot", "loop_plot", "save_plots", "truth_vector", "PLOT_FILES", "DisplayFigure",
+           "force_predictive_plot", "force_loop_plot", "save_figure"]
 
 #: File names written by :func:`save_plots`.
 PLOT_FILES = {"corner": "corner.png", "trace": "trace.png", "loop": "loop.png"}
@@ -216,6 +217,52 @@ def loop_plot(result, *, prob: float = 0.9, n_draws: int | None = 400, seed: int
     ax.set_title(f"{result.model.name} model: data and posterior predictive", fontsize="small")
     ax.legend(loc="upper left", fontsize="small", frameon=False)
     return fig
+
+
+def force_predictive_plot(t, y, y_mean, lo, hi, *, prob: float = 0.9, title: str = "") -> Figure:
+    """Measured y of a force-input record, the posterior-mean prediction and the ``prob`` predictive band.
+
+    Bottom panel: the residuals ``y - y_mean`` inside the band's half-widths around zero.
+    """
+    fig = DisplayFigure(figsize=(9, 5.2), layout="constrained")
+    ax1, ax2 = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    ax1.fill_between(t, lo, hi, color="#f6c3c3", lw=0, label=f"{prob:.0%} posterior-predictive band")
+    ax1.plot(t, y, ".", ms=1.5, color="0.45", label="measured y")
+    ax1.plot(t, y_mean, color="tab:red", lw=0.8, label="posterior mean")
+    ax1.set_ylabel("displacement y")
+    ax1.legend(loc="upper right", fontsize="small", frameon=False)
+    if title:
+        ax1.set_title(title, fontsize="small")
+    ax2.fill_between(t, lo - y_mean, hi - y_mean, color="#f6c3c3", lw=0)
+    ax2.plot(t, y - y_mean, ".", ms=1.5, color="0.45")
+    ax2.axhline(0, color="k", lw=0.5)
+    ax2.set_ylabel("y - posterior mean")
+    ax2.set_xlabel("t")
+    return fig
+
+
+def force_loop_plot(mean_loop, loops=(), *, title: str = "") -> Figure:
+    """The hysteresis loop z--y of a force-driven oscillator: posterior mean (line) and draws (thin).
+
+    ``mean_loop`` and every entry of ``loops`` are ``(y, z)`` pairs, z
+    reconstructed from the simulated response (``u - m y'' - c y' - k y``).
+    """
+    fig = DisplayFigure(figsize=(6.4, 5.0), layout="constrained")
+    ax = fig.add_subplot()
+    for i, (y, z) in enumerate(loops):
+        ax.plot(y, z, color="tab:blue", lw=0.4, alpha=0.35, label="posterior draws" if i == 0 else None)
+    ax.plot(mean_loop[0], mean_loop[1], color="tab:red", lw=1.0, label="posterior mean")
+    ax.set_xlabel("displacement y")
+    ax.set_ylabel("z = u - m y'' - c y' - k y (simulated)")
+    if title:
+        ax.set_title(title, fontsize="small")
+    ax.legend(loc="upper left", fontsize="small", frameon=False)
+    return fig
+
+
+def save_figure(fig: Figure, path, dpi: int = 110) -> Path:
+    """Write ``fig`` as PNG to ``path`` atomically; return the path."""
+    return _save_atomic(fig, Path(path), dpi)
 
 
 def _save_atomic(fig: Figure, path: Path, dpi: int) -> Path:

@@ -81,10 +81,21 @@ def _add_noise_option(p):
                    "residuals against |z| in the report")
 
 
-def _add_posterior_options(p):
+def _add_posterior_options(p, oscillators: bool = False):
+    from ..models import OSCILLATORS
+
     p.add_argument("-o", "--output", required=True, metavar="RUN_DIR",
                    help="directory for the results, replaced all at once at the end (other files in it are kept)")
-    p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
+    if oscillators:
+        p.add_argument("--model", default="present", choices=sorted(MODELS) + sorted(OSCILLATORS),
+                       help="model (Eq. 6, Eq. 5 or Eq. 2); oscillator-*: a force-driven oscillator on a t, u, y "
+                       "record (posterior under additive noise of the estimate's sd; --eps, --noise, --backend, "
+                       "--warmup, --constraint, --coordinates, --predictive, --m0, --n0 do not apply)")
+        from .oscillator import add_oscillator_fit_options
+
+        add_oscillator_fit_options(p, only=" (oscillator models)")
+    else:
+        p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
     p.add_argument("--seed", type=_SEED, default=0,
                    help="seed of the start ball, the sampler and the predictive (a resumed chain keeps its own)"
                    + _SEED_HELP)
@@ -143,10 +154,11 @@ def _add_fit(sub):
         epilog=FIT_EPILOG, formatter_class=_Formatter,
     )
     p.add_argument("data", nargs="?", metavar="DATA",
-                   help=f"CSV file with columns t, x, z, or a bundled dataset name (default: {DEFAULT_DATASET})")
+                   help=f"CSV file with columns t, x, z, or a bundled dataset name (default: {DEFAULT_DATASET}); "
+                   "a force-input record with columns t, u, y for the oscillator models")
     p.add_argument("--m0", type=_REAL, default=0.4, help="initial m of the two-stage estimator (Table 2)")
     p.add_argument("--n0", type=_REAL, default=1.0, help="initial n of the two-stage estimator (Table 2)")
-    _add_posterior_options(p)
+    _add_posterior_options(p, oscillators=True)
     p.set_defaults(func=_run_fit)
 
 
@@ -209,6 +221,7 @@ def _run_sample(args) -> int:
 
 def _run_fit(args) -> int:
     from ..estimate import estimate
+    from .oscillator import check_record_for_model, is_oscillator_model, reject_options, run_oscillator_fit
 
     _check_chain_size(args)
     _parse_priors(args.prior)  # bad --prior before the estimate, not after
@@ -218,6 +231,11 @@ def _run_fit(args) -> int:
         data = load_dataset(DEFAULT_DATASET)
     else:
         data = _load_data(args.data)
+    check_record_for_model(data, args.model, args.data)
+    if is_oscillator_model(args.model):
+        return run_oscillator_fit(args, data)
+    reject_options(args, {"fix": None, "upsample": None, "max_nfev": None},
+                   f"applies to the oscillator models only, not to {args.model}")
     est = estimate(data, model=args.model, m0=args.m0, n0=args.n0, noise=args.noise)
     if not args.json:
         state = "converged" if est.converged else f"did not converge ({est.message})"

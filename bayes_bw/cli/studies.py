@@ -7,7 +7,7 @@ import time
 
 from .._io import dumps_json
 from .._version import __version__
-from ..models import MODELS
+from ..models import MODELS, OSCILLATORS
 from ._common import (
     _REAL,
     _SEED,
@@ -24,7 +24,18 @@ from ._common import (
     _load_data,
     _one_line,
 )
+from .oscillator import (
+    _run_oscillator_estimate,
+    add_oscillator_fit_options,
+    check_record_for_model,
+    is_oscillator_model,
+    reject_options,
+)
 from .posterior import _add_noise_option
+
+#: Options of ``estimate`` that the oscillator models do not take: dest -> default.
+HYSTERESIS_ESTIMATE_OPTIONS = {"m0": 0.4, "n0": 1.0, "form": "integral", "no_refine": False, "paper": False,
+                               "weights": None, "noise": "eq15", "multistart": False, "bootstrap": 0}
 
 # --------------------------------------------------------------------------
 # estimate
@@ -50,8 +61,13 @@ def _add_estimate(sub):
         "Appendix A Jacobian (Eqs. 10-14), stage 3 least squares of the simulated z against the measured z.",
         epilog=ESTIMATE_EPILOG, formatter_class=_Formatter,
     )
-    p.add_argument("data", metavar="DATA", help="CSV file with columns t, x, z (or a bundled dataset name)")
-    p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
+    p.add_argument("data", metavar="DATA", help="CSV file with columns t, x, z (or a bundled dataset name), or a "
+                   "force-input record with columns t, u, y (the oscillator models)")
+    p.add_argument("--model", default="present", choices=sorted(MODELS) + sorted(OSCILLATORS),
+                   help="model (Eq. 6, Eq. 5 or Eq. 2); oscillator-*: mass yddot + damping ydot + stiffness y + z = u "
+                   "on a t, u, y record (the options of stages 1-3 below do not apply to them)")
+    add_oscillator_fit_options(p, only=" (oscillator models)")
+    p.add_argument("-o", "--output", default=None, help="write the estimate to this JSON file (oscillator models)")
     p.add_argument("--m0", type=_REAL, default=0.4, help="m fixed in stage 1")
     p.add_argument("--n0", type=_REAL, default=1.0, help="n fixed in stage 1")
     p.add_argument("--form", default="integral", choices=["integral", "derivative"],
@@ -82,6 +98,12 @@ def _run_estimate(args) -> int:
     from ..exceptions import ConvergenceWarning, InputNoiseWarning
 
     data = _load_data(args.data)
+    check_record_for_model(data, args.model, args.data)
+    if is_oscillator_model(args.model):
+        reject_options(args, HYSTERESIS_ESTIMATE_OPTIONS, f"does not apply to the oscillator model {args.model}")
+        return _run_oscillator_estimate(args, data)
+    reject_options(args, {"fix": None, "upsample": None, "max_nfev": None, "output": None},
+                   f"applies to the oscillator models only, not to {args.model}")
     kw = dict(form=args.form, refine=not args.no_refine, paper=args.paper, weights=args.weights, noise=args.noise)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)

@@ -155,9 +155,9 @@ def _correlations(run, flat) -> dict:
 
 # -- residual autocorrelation ------------------------------------------------------------------------------------
 def _residuals(run, stats) -> dict:
-    if not stats or "z_mean" not in stats or not np.all(np.isfinite(stats["z_mean"])):
+    if not stats or "residual" not in stats or not np.all(np.isfinite(stats["residual"])):
         return {"unavailable": run.note or "the run's input model cannot be rebuilt, so z cannot be simulated"}
-    r = run.data.z - stats["z_mean"]
+    r = stats["residual"]  # the measured z (an oscillator run: y) minus its prediction at the posterior mean
     acf = autocorrelation(r)
     band = 1.96 / math.sqrt(r.size)
     fig = Figure(figsize=(6.4, 2.6), layout="constrained")
@@ -170,7 +170,8 @@ def _residuals(run, stats) -> dict:
     ax.set_ylabel("autocorrelation")
     ax.set_xticks(lags)
     _style(ax)
-    cap = (f"Sample autocorrelation of the residuals z − ẑ at the posterior mean; grey: ± 1.96/√N = ± "
+    what = stats.get("residual_name", "z − ẑ")
+    cap = (f"Sample autocorrelation of the residuals {what} at the posterior mean; grey: ± 1.96/√N = ± "
            f"{band:.3f}, the 95 % band of independent residuals.")
     return {"unavailable": None, "figure": _fig(fig, "residual autocorrelation", cap),
             "acf": [{"lag": int(k), "value": f"{v:+.3f}".replace("-", "−")} for k, v in zip(lags, acf)],

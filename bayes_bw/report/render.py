@@ -50,7 +50,10 @@ def _environment() -> jinja2.Environment:
 
 def render_report(run: RunRecord) -> str:
     """The report of a loaded run as one HTML string (see :func:`write_report`)."""
-    context = build_context(run, _diagnose(run))
+    from .oscillator import OscillatorRunRecord, build_oscillator_context
+
+    build = build_oscillator_context if isinstance(run, OscillatorRunRecord) else build_context
+    context = build(run, _diagnose(run))
     return _environment().get_template(_TEMPLATE).render(context)
 
 

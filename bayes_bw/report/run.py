@@ -307,6 +307,8 @@ def _read_posterior(directory: Path):
     except (OSError, ValueError, KeyError) as err:
         raise ValueError(f"{str(nc)!r} is not a readable posterior file: {err}") from None
     attrs = {k: _as_scalar(v) for k, v in _arviz.attrs(idata).items()}
+    if attrs.get("kind") == "oscillator-posterior":  # read by report.oscillator
+        return idata, attrs, (), None
     for key in ("names", "model"):
         if key not in attrs:
             raise ValueError(f"{str(nc)!r} lacks the run attribute {key!r}; it was not written by bayes_bw")
@@ -321,6 +323,9 @@ def _read_posterior(directory: Path):
 
 def load_run(run_dir, data=None, *, shown_as=None) -> RunRecord:
     """Read a run directory written by ``bayes-bw sample`` / ``bayes-bw fit``.
+
+    An oscillator run (``bayes-bw fit --model oscillator-*``) is read by
+    :func:`bayes_bw.report.oscillator.load_oscillator_run`.
 
     Parameters
     ----------
@@ -352,7 +357,15 @@ def load_run(run_dir, data=None, *, shown_as=None) -> RunRecord:
     if not directory.is_dir():
         raise ValueError(f"RUN_DIR must be a directory written by `bayes-bw sample` or `bayes-bw fit`, "
                          f"got the file {str(directory)!r}")
-    idata, attrs, names, (t, x, z) = _read_posterior(directory)
+    idata, attrs, names, record = _read_posterior(directory)
+    if record is None:
+        if data is not None:
+            raise ValueError(f"{str(directory)!r} is an oscillator run, which stores its own record; "
+                             "data cannot be given")
+        from .oscillator import load_oscillator_run
+
+        return load_oscillator_run(directory, shown_as=shown_as)
+    t, x, z = record
     try:
         model = get_model(attrs["model"])
     except (TypeError, ValueError) as err:

@@ -28,9 +28,9 @@ examples:
 """
 
 #: Band of ``predict`` / ``validate`` from a run directory.
-BAND_HELP = ("from a run directory, y is the response at the posterior mean and y_lo, y_hi the 5 %% and 95 %% "
-             "quantiles of the posterior predictive: the simulated y of --draws posterior draws plus the "
-             "likelihood's white noise (the run's noise sd), i.e. the band a new measurement falls in")
+BAND_HELP = ("y is the response at the posterior mean and y_lo, y_hi the 5 %% and 95 %% quantiles of the "
+             "posterior predictive: the simulated y of --draws posterior draws plus the likelihood's white noise "
+             "of the run's noise sd, the band a new measurement falls in")
 
 
 def _add_oscillator_commands(sub):
@@ -82,8 +82,8 @@ def _add_oscillator_commands(sub):
         q.add_argument("--seed", type=_SEED, default=0, help="seed of the draws and the noise of the band" + _SEED_HELP)
         if name == "predict":
             q.add_argument("-o", "--output", required=True,
-                           help="output CSV: columns t, y from an estimate; t, y, y_lo, y_hi from a run directory "
-                                "(" + BAND_HELP + ")")
+                           help="output CSV: columns t, y from an estimate; t, y, y_lo, y_hi from a run directory, "
+                                "where " + BAND_HELP)
             q.add_argument("--json", action="store_true", help="print a one-object JSON summary")
             q.set_defaults(func=_run_predict)
         else:

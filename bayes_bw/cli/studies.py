@@ -48,6 +48,7 @@ examples:
   bayes-bw estimate data.csv --paper                  # the paper's two stages only (derivative form)
   bayes-bw estimate harmonic_3hz_5pct                 # a bundled dataset (bayes-bw datasets)
   bayes-bw estimate swept_sine_table6 --bootstrap 20  # uncertainty with the input noise (non-periodic input)
+  bayes-bw estimate est.csv --model oscillator-bw --json   # a force-input record (t, u, y): m, c, k and z's parameters
 
 exit status: 0 converged, 1 the fit did not converge (the reason is printed), 2 bad input.
 """

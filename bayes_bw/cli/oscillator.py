@@ -24,7 +24,7 @@ examples:
   bayes-bw predict est.json test.csv -o pred.csv --periodic          # t, y
   bayes-bw predict run test.csv -o pred.csv --periodic               # t, y, y_lo, y_hi (90 % band)
   bayes-bw validate run test.csv --plot error.png
-  (oscillator-estimate is the same as estimate --model oscillator-*)
+  bayes-bw oscillator-estimate est.csv -o est.json  # the same as estimate --model oscillator-bw
 """
 
 #: Band of ``predict`` / ``validate`` from a run directory.

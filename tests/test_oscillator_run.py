@@ -168,6 +168,24 @@ def test_predict_periodic_band_from_a_run(run, files):
     assert r.model.name == "oscillator-bw"
 
 
+def test_a_new_run_replaces_the_run_files_and_keeps_foreign_ones(run, files, tmp_path, capsys):
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(run[0], out)
+    (out / "notes.txt").write_text("mine")
+    rc = main(["fit", str(files["est"]), "--model", "oscillator-bw", "--fix", FIX, "--upsample", str(R),
+               "--walkers", "8", "--max-steps", "20", "--no-plots", "-o", str(out)])
+    assert rc == 3
+    text = capsys.readouterr().out
+    assert "removed corner.png, trace.png, predictive.png, loop.png of an earlier run" in text
+    names = {p.name for p in out.iterdir()}
+    assert not names & {"corner.png", "trace.png", "predictive.png", "loop.png"}
+    assert {"posterior.nc", "summary.json", "report.html", "notes.txt"} <= names
+    assert json.loads((out / "summary.json").read_text())["n_steps"] == 20
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".run.")]  # no staging directory left
+
+
 def test_stopping_rule_ends_the_chain_when_met():
     """Two free parameters, 8 walkers: tau ~ 9 steps (measured), so 50 tau is reached in ~500 steps of 1500."""
     rec = _record(4, "est")

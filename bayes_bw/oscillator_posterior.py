@@ -426,7 +426,7 @@ class OscillatorPosterior(PosteriorDraws):
         rec = self.record
         y_mean = self.model.simulate(self.posterior_mean(), rec.u, rec.dt, **lp.sim_kw).y
         lo, hi, _ = predictive_band(self.model, self.parameter_rows(), rec.u, rec.dt, lp.noise_sd,
-                                    sim_kw=lp.sim_kw, seed=self.seed)
+                                    sim_kw=lp.sim_kw, seed=0)  # the draws and noise of the report's band
         loops = loop_curves(self.model, self.parameter_rows(N_LOOP_DRAWS, seed=1), rec, lp.sim_kw)
         mean_loop = loop_curves(self.model, lp.full_rows(self.flat_samples().mean(axis=0)), rec, lp.sim_kw)[0]
         figs = {"corner": ("corner.png", corner_plot(self, truths=truths)),

@@ -351,3 +351,15 @@ def test_the_start_ball_in_sampling_coordinates_keeps_c_away_from_zero():
     # log-normal: sd of log c is the linearised 0.4 (to sampling error, 4 se of an sd from 400 draws)
     assert abs(np.std(logc) - 0.4) < 4 * 0.4 / np.sqrt(2 * 400)
     assert pos_u[:, 0].min() > 0.1 * theta[0]
+
+
+@pytest.mark.parametrize("model", ["present", "bw", "coupled"])
+def test_the_estimator_box_is_the_outer_box_of_the_prior_support(model):
+    """``scaled_box`` (the estimator's default) and the prior's outer box are computed separately; they agree."""
+    from bayes_bw.models.units import scaled_box
+
+    mdl = get_model(model)
+    prior = Prior(mdl, scale=SCALE)
+    box = scaled_box(mdl, SCALE)
+    for i, name in enumerate(mdl.param_names):
+        assert box[name] == pytest.approx((prior.low[i], prior.high[i]), rel=1e-12), name

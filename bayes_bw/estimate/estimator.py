@@ -20,6 +20,7 @@ from ..exceptions import ConvergenceWarning
 from ..excitation import Excitation
 from ..input_model import input_model
 from ..models import HysteresisModel, get_model
+from ..models.units import DataScale, scaled_box
 from ._lsq import _bounds_arrays
 from ._run import _Options, _Run
 from .equation_error import FORMS, run_stage1, run_stage2, two_stage_result
@@ -233,11 +234,7 @@ def data_scaled_bounds(model: HysteresisModel, data: Dataset, exc: Excitation) -
     fitted inside the same physical box as one in kN and mm. The sampler's
     start uses the same box.
     """
-    from ..likelihood.base import Prior
-    from ..likelihood.coordinates import DataScale
-
-    prior = Prior(model, scale=DataScale.of(exc.x, exc.xdot, data.z))
-    return {name: (float(prior.low[i]), float(prior.high[i])) for i, name in enumerate(prior.param_names)}
+    return scaled_box(model, DataScale.of(exc.x, exc.xdot, data.z))
 
 
 def _with_data_scaled_box(opts: _Options, model, data, exc, *, bounded: bool) -> _Options:

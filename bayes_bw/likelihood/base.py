@@ -38,6 +38,7 @@ import numpy as np
 from .._validation import as_float
 from ..data import Dataset, read_csv
 from ..models import get_model
+from ..models.units import PRIOR_UNITS
 from .noise import NoiseModel
 
 __all__ = ["BoundedPrior", "Prior", "CONSTRAINTS", "CONSTRAINT_SETS", "DEFAULT_CONSTRAINTS", "PRIOR_UNITS",
@@ -133,17 +134,6 @@ CONSTRAINT_SETS: dict[str, tuple[str, ...]] = {
 }
 DEFAULT_CONSTRAINTS = "bounded"
 
-#: Units of the default prior of each parameter, for records in other units:
-#: ``log f = a * log z_rms + b * log x_rms``, with ``b`` growing by ``slope`` per
-#: unit of ``partner`` (time stays in seconds). The default box applies to
-#: ``theta / f``: alpha in z/x, c in z s^m / x^m, beta and gamma in 1/(x z^(n-1)).
-PRIOR_UNITS: dict[str, tuple[float, float, str | None, float, float]] = {
-    # name: (a, b, partner, a per partner unit, b per partner unit)
-    "alpha": (1.0, -1.0, None, 0.0, 0.0),
-    "c": (1.0, 0.0, "m", 0.0, -1.0),
-    "beta": (1.0, -1.0, "n", -1.0, 0.0),
-    "gamma": (1.0, -1.0, "n", -1.0, 0.0),
-}
 
 
 def _as_prior(name: str, spec) -> BoundedPrior:

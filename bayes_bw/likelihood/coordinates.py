@@ -50,43 +50,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..models.units import DataScale
+
 __all__ = ["DataScale", "Transform", "Coordinates", "SampledTarget", "default_coordinates", "COORDINATE_CHOICES"]
 
 #: Names accepted by ``coordinates=`` of :func:`bayes_bw.sampler.sample` and :func:`bayes_bw.joint.sample_joint`.
 COORDINATE_CHOICES = ("scale-free", "log", "paper")
-
-
-@dataclass(frozen=True)
-class DataScale:
-    """The scales of a record: rms of the displacement, of the input velocity and of the force.
-
-    Examples
-    --------
-    >>> s = DataScale(x=2.0, v=10.0, z=4.0)
-    >>> s.to_dict()
-    {'x': 2.0, 'v': 10.0, 'z': 4.0}
-    """
-
-    x: float = 1.0
-    v: float = 1.0
-    z: float = 1.0
-
-    def __post_init__(self):
-        for k in ("x", "v", "z"):
-            val = float(getattr(self, k))
-            if not (math.isfinite(val) and val > 0):
-                raise ValueError(f"DataScale.{k} must be finite and > 0 (the rms of the record's {k}), got {val!r}")
-            object.__setattr__(self, k, val)
-
-    @classmethod
-    def of(cls, x, xdot, z) -> DataScale:
-        """The rms of ``x``, ``xdot`` and ``z`` (arrays of one record)."""
-        def rms(a):
-            return float(np.sqrt(np.mean(np.square(np.asarray(a, dtype=float)))))
-        return cls(x=rms(x), v=rms(xdot), z=rms(z))
-
-    def to_dict(self) -> dict:
-        return {"x": self.x, "v": self.v, "z": self.z}
 
 
 @dataclass(frozen=True)

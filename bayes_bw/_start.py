@@ -245,3 +245,83 @@ def _finite_prior_draws(lp: LogPosterior, n_walkers: int, rng: np.random.Generat
     raise ValueError("fewer than n_walkers prior draws have a finite log-posterior; narrow the priors")
 
 
+
+
+# --------------------------------------------------------------------------
+# The start of an errors-in-variables chain
+# --------------------------------------------------------------------------
+#: The errors-in-variables start ball is ``N(maximum, (LAPLACE_BALL_SCALE)^2 cov)`` with ``cov`` the
+#: Laplace covariance: half the posterior sd, so that the walkers start inside the bulk.
+LAPLACE_BALL_SCALE = 0.5
+
+
+def laplace_ball(lp, point: np.ndarray, cov: np.ndarray, n_walkers: int, rng: np.random.Generator,
+                 coordinates: Coordinates | None = None) -> np.ndarray | None:
+    """Walkers drawn from ``N(point, 0.25 cov)`` (in the sampling coordinates through the Jacobian at
+    ``point``), each with a finite log-posterior; None when ``cov`` is not positive definite or the ball
+    is mostly outside the support."""
+    point = np.asarray(point, dtype=float)
+    cov = np.asarray(cov, dtype=float)
+    if cov.shape != (point.size, point.size) or not np.all(np.isfinite(cov)):
+        return None
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    if not np.all(w > 0):
+        return None
+    root = LAPLACE_BALL_SCALE * v * np.sqrt(w)
+    u_root = _root_in(coordinates, point, root) if coordinates is not None and not coordinates.is_identity \
+        else None
+    pos = np.empty((n_walkers, point.size))
+    filled = 0
+    for _ in range(100):
+        z = rng.standard_normal((n_walkers - filled, point.size))
+        if u_root is not None:
+            cand = coordinates.from_sampling(coordinates.to_sampling(point[None])[0] + z @ u_root.T)
+        else:
+            cand = point + z @ root.T
+        filled = _take_finite(lp, pos, filled, cand)
+        if filled == n_walkers:
+            return pos
+    return None
+
+
+def eiv_start(lp, start, est, n_walkers: int, rng: np.random.Generator,
+              coordinates: Coordinates | None = None) -> tuple[np.ndarray, str, dict]:
+    """``(positions, source, info)`` of an errors-in-variables chain (``lp`` an ``EIVPosterior``).
+
+    With the default start (None) or an estimate result the walkers start in
+    a ball around the filter's maximum (Powell from the filter's starting
+    estimate, :meth:`~bayes_bw.likelihood.eiv.EIVLikelihood.maximize`) scaled
+    by half its Laplace covariance (:func:`~bayes_bw.likelihood.eiv.laplace`);
+    when that covariance is not positive definite, in the ball that
+    :func:`initial_positions` draws around the maximum as a point. Any other
+    start (a point, walkers, ``"prior"``) is used as :func:`initial_positions` uses it.
+    """
+    import time
+
+    from .likelihood.eiv import laplace
+
+    if not (start is None or (hasattr(start, "params") and hasattr(start, "converged"))):
+        pos, source = initial_positions(lp, start, n_walkers, rng, coordinates=coordinates)
+        return pos, source, {}
+    t0 = time.perf_counter()
+    m = lp.filter.maximize()
+    point = np.asarray(m["point"], dtype=float)
+    info = {"from": [float(v) for v in lp.filter.start], "maximum": [float(v) for v in point],
+            "log_likelihood": m["log_likelihood"], "nfev": m["nfev"], "success": m["success"]}
+    if not np.isfinite(lp(point)):
+        warnings.warn("the errors-in-variables maximum is outside the support; starting around the two-stage "
+                      "estimate", ConvergenceWarning, stacklevel=3)
+        pos, source = initial_positions(lp, est, n_walkers, rng, coordinates=coordinates)
+        return pos, source, info
+    with np.errstate(all="ignore"):
+        try:
+            cov = laplace(lp, point)
+        except np.linalg.LinAlgError:
+            cov = None
+    pos = laplace_ball(lp, point, cov, n_walkers, rng, coordinates) if cov is not None else None
+    source = "eiv-maximum"
+    if pos is None:
+        info["laplace"] = "not positive definite: a 1 % ball around the maximum"
+        pos, _ = initial_positions(lp, point, n_walkers, rng, coordinates=coordinates)
+    info["seconds"] = time.perf_counter() - t0
+    return pos, source, info

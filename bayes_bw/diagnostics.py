@@ -31,6 +31,10 @@ The checks and their thresholds:
 * **Chain length**: at least :data:`MIN_TAU_MULTIPLE` (50) autocorrelation
   times (the rule of thumb of emcee's documentation for a trustworthy tau).
 * **Sampler stopping rule** and **two-stage estimate**: as recorded by the run.
+* **Input noise** (conditional likelihood): the noise on x against the sampled
+  eps, when the input model does not average it (:func:`_input_noise_check`).
+* **x and z predictions** (errors-in-variables likelihood): the filter's
+  one-step-ahead predictive band of x and of z, the rule below (:func:`_innovation_check`).
 * **Predictive coverage**: at least :data:`MIN_PREDICTIVE_COVERAGE` (80 %) of
   the measured z inside the 90 % posterior-predictive band. For a correct
   model the fraction is about 0.9 with sd ``sqrt(0.09 / N)`` (0.012 for
@@ -54,7 +58,7 @@ import numpy as np
 from . import _arviz
 from ._format import pc, plain, short
 from ._validation import as_float, as_int
-from .input_model import relative_input_noise
+from .input_model import INPUT_NOISE_FLOOR, relative_input_noise
 
 __all__ = [
     "integrated_time",
@@ -344,9 +348,8 @@ MIN_PREDICTIVE_COVERAGE = 0.8
 #: the sampled eps, under the conditional likelihood and an input model that does not average over
 #: cycles, is reported: the noise reaches the likelihood as an error in the simulated z.
 INPUT_NOISE_FRACTION = 0.25
-#: ... and above this absolute level (the fourth differences of a noise-free record sampled at 20+
-#: points per cycle leak at most ~0.1-0.5 % of the signal, see ``relative_input_noise``).
-INPUT_NOISE_FLOOR = 0.005
+#: ... and above :data:`~bayes_bw.input_model.INPUT_NOISE_FLOOR` (0.005), the level below which the
+#: noise on x is negligible (the likelihood choice of the sampler uses the same level).
 
 
 @dataclass
@@ -641,6 +644,46 @@ def _input_noise_check(run) -> Diagnostic | None:
         "the errors-in-variables likelihood (bayes_bw.likelihood.eiv).", ["eps"])
 
 
+def _innovation_check(run) -> Diagnostic | None:
+    """The errors-in-variables run's posterior-predictive check of x and z (one step ahead).
+
+    The filter predicts each ``(x~_k, z~_k)`` from the samples before it; at
+    the posterior mean the normalised innovations (innovation over its
+    predicted sd) are about independent standard normal when the model, the
+    input prior and the Eq. 15 noise on x and z describe the record, so
+    about 90 % of them lie within +-1.645, with sd ``sqrt(0.09 / N)`` (0.009
+    for N = 1000). The rule is that of the z predictive check: at least
+    :data:`MIN_PREDICTIVE_COVERAGE` (80 %) for x and for z.
+    """
+    raw = run.attrs.get("innovations")
+    if isinstance(raw, str):
+        try:
+            raw = json.loads(raw)
+        except json.JSONDecodeError:
+            return None
+    if not isinstance(raw, dict) or not all(isinstance(raw.get(k), dict) for k in ("x", "z")):
+        return None
+    try:
+        cov = {k: float(raw[k]["coverage"]) for k in ("x", "z")}
+        ms = {k: float(raw[k]["mean_square"]) for k in ("x", "z")}
+        n = int(raw["z"]["n"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    threshold = (f"≥ {pc(MIN_PREDICTIVE_COVERAGE)} of the x- and of the z-predictions inside their 90 % one-step "
+                 "band (about 90 % expected)")
+    value = (f"x {pc(cov['x'], 1)}, z {pc(cov['z'], 1)} inside of {n}; mean square of the normalised innovations "
+             f"x {plain(ms['x'], 3)}, z {plain(ms['z'], 3)} (1 expected)")
+    bad = [k for k in ("x", "z") if not cov[k] >= MIN_PREDICTIVE_COVERAGE]
+    if not bad:
+        return Diagnostic("x and z predictions", True, value, threshold,
+                          "The filter's one-step-ahead predictions of the measured x and z (at the posterior mean) "
+                          "miss about as often as the Eq. 15 noise and the input prior predict.")
+    return Diagnostic(
+        "x and z predictions", False, value, threshold,
+        f"The filter's one-step-ahead predictions of {' and '.join(bad)} miss too often: the model, the input "
+        "prior or the Eq. 15 noise on x and z does not describe this record.", ["eps"])
+
+
 def diagnose(run) -> list[Diagnostic]:
     """Check a run: ESS, R-hat, stuck walkers, prior bounds, chain length, stopping rule, two-stage
     estimate and posterior-predictive coverage (see the module notes for the rules).
@@ -662,7 +705,8 @@ def diagnose(run) -> list[Diagnostic]:
     """
     out = [_ess_check(run), _rhat_check(run), _walker_check(run), _bound_check(run), _length_check(run),
            _stopping_check(run)]
-    for extra in (_estimate_check(run), _predictive_check(run.predictive_stats()), _input_noise_check(run)):
+    for extra in (_estimate_check(run), _predictive_check(run.predictive_stats()), _input_noise_check(run),
+                  _innovation_check(run)):
         if extra is not None:
             out.append(extra)
     return out

@@ -2,9 +2,11 @@
 
 :func:`sample_eiv` runs the ensemble with the moves, the convergence check and
 the burn-in/thinning rule of :func:`bayes_bw.sampler.sample`, on an
-:class:`~bayes_bw.likelihood.eiv.EIVLikelihood`. It is the errors-in-variables
-counterpart of ``sample`` until the sampler takes any likelihood of the
-:class:`~bayes_bw.likelihood.Likelihood` interface directly.
+:class:`~bayes_bw.likelihood.eiv.EIVLikelihood` given as it is (any filter
+settings), for the benchmarks of ``docs/eiv.md``. A run with its run directory,
+backend, resume and report is ``bayes_bw.sampler.sample(data, likelihood="eiv")``,
+which starts the same way (the filter's maximum, the ball ``N(maximum, cov / 4)``
+of :func:`bayes_bw._start.laplace_ball`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import emcee
 import numpy as np
 
 from ._run import default_moves
+from ._start import laplace_ball
 from .diagnostics import arrival, check_convergence, integrated_time, kept_part
 from .likelihood.eiv import EIVLikelihood, laplace
 
@@ -72,23 +75,11 @@ def sample_eiv(likelihood, *, start=None, cov=None, n_walkers: int = 32, seed: i
     if cov is None:
         cov = laplace(lik, start)
     rng = np.random.default_rng(seed)
-    try:
-        chol = np.linalg.cholesky(0.25 * (cov + cov.T) / 2)
-    except np.linalg.LinAlgError:
-        chol = np.diag(0.5 * np.sqrt(np.abs(np.diag(cov))))
-    p0 = np.empty((n_walkers, lik.ndim))
-    k = 0
-    for _ in range(100):
-        if k == n_walkers:
-            break
-        cand = start + (chol @ rng.standard_normal((lik.ndim, 4 * n_walkers))).T
-        ok = np.isfinite(lik(cand))
-        take = cand[ok][: n_walkers - k]
-        p0[k : k + len(take)] = take
-        k += len(take)
-    if k < n_walkers:
+    p0 = laplace_ball(lik, start, cov, n_walkers, rng)  # N(start, cov / 4), the sampler's errors-in-variables start
+    if p0 is None:
         raise ValueError(f"start: fewer than {n_walkers} points of the start ball around {start.tolist()} have a "
-                         "finite log-posterior; give a start inside the support (and a smaller cov)")
+                         "finite log-posterior (or cov is not positive definite); give a start inside the support "
+                         "(and a smaller cov)")
     saved = np.random.get_state()  # noqa: NPY002 -- emcee reads the legacy global generator
     try:
         np.random.seed(int(rng.integers(2**31)))  # noqa: NPY002

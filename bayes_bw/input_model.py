@@ -23,8 +23,8 @@ from .excitation import Excitation, detect_fundamental, fourier_fit, measured
 if TYPE_CHECKING:  # the records it reads; data itself builds on this module
     from .data import Dataset
 
-__all__ = ["input_model", "rebuild_input_model", "relative_input_noise", "periodicity_check", "PERIODIC_R2",
-           "PERIODIC_MIN_CYCLES", "METHODS"]
+__all__ = ["input_model", "rebuild_input_model", "relative_input_noise", "INPUT_NOISE_FLOOR", "periodicity_check",
+           "PERIODIC_R2", "PERIODIC_MIN_CYCLES", "METHODS"]
 
 #: The values of ``method`` of :func:`input_model`.
 METHODS = ("auto", "fourier", "savgol", "spline")
@@ -168,6 +168,12 @@ def rebuild_input_model(data: Dataset, info: dict) -> Excitation:
         raise ValueError(f"the input model could not be rebuilt ({err})") from None
     exc.info.update({k: v for k, v in info.items() if k not in exc.info})
     return exc
+
+
+#: Eq. 15 level of the noise on x (:func:`relative_input_noise`) below which x counts as noise-free:
+#: the fourth differences of a noise-free record sampled at 20+ points per cycle leak at most
+#: ~0.1-0.5 % of the signal.
+INPUT_NOISE_FLOOR = 0.005
 
 
 def relative_input_noise(x, smooth) -> float:

@@ -216,6 +216,7 @@ class PosteriorResult(PosteriorDraws):
             "resumed_from": self.resumed_from,
             "input_model": dict(self.log_posterior.excitation.info),
             "likelihood": self.likelihood,
+            "likelihood_choice": _arviz.attrs(self.idata).get("likelihood_choice"),
         }
 
     def predictive(self, n_draws: int | None = 400, seed: int | None = 0, noise: bool = True) -> np.ndarray:

@@ -123,6 +123,8 @@ from .likelihood import (
     default_coordinates,
     default_sigma0,
 )
+from .likelihood.eiv_target import EIVPosterior
+from .likelihood.selection import LikelihoodChoice, check_likelihood, choose_likelihood
 from .models import HysteresisModel, Parameters, get_model
 from .results import HDI_PROB, RUN_FILES, PosteriorResult, _json_default, _write_text  # noqa: F401
 
@@ -240,12 +242,31 @@ class _Start:
     resumed_from: int | None = None  # the stored chain's length when this run resumed it
     seed: Any = "given"  # the chain's seed: "given" (this call's) or the stored one of a resumed chain
     note: str = ""  # why the walkers started from the prior (the violated bound or constraint), if they did
+    eiv_start: dict = dataclasses.field(default_factory=dict)  # the errors-in-variables maximum, when used
 
 
-def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_floor: bool, coordinates) -> _Start:
+def _check_stored_likelihood(stored: dict, choice: LikelihoodChoice, backend) -> None:
+    """A stored chain is continued only under the likelihood it was run with."""
+    had = stored.get("likelihood", "conditional")  # chains stored before the choice existed are conditional
+    if had != choice.name:
+        raise ValueError(f"backend {str(backend)!r} holds a chain of the {had} likelihood, but this run uses the "
+                         f"{choice.name} likelihood ({choice.line()}); pass likelihood={had!r} to resume it, "
+                         "or choose another backend file")
+
+
+def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_floor: bool, coordinates,
+            data: Dataset | None = None, choice: LikelihoodChoice | None = None) -> _Start:
     """Continue the chain stored in ``backend`` (with the floor it was run with, unless one is given)."""
     if default_floor:
         lp = lp.with_sigma0(float(stored.get("sigma0", lp.sigma0)))
+    if choice is not None and choice.name == "eiv":  # the same filter: the stored q, floors and q's origin
+        q_info = stored.get("q_info") if isinstance(stored.get("q_info"), dict) else {}
+        at = q_info.get("at")
+        if at is None or "q" not in stored or "sigma0_x" not in stored:
+            raise ValueError(f"backend {str(backend)!r} holds an errors-in-variables chain without its filter "
+                             "settings (q, sigma0_x); delete it or choose another file")
+        lp = EIVPosterior.build(lp, data, start=np.asarray(at, dtype=float), q=float(stored["q"]), q_info=q_info,
+                                sigma0_x=float(stored["sigma0_x"]))
     be, _ = open_backend(backend, SampledTarget(lp, _coordinates_of(lp, coordinates)), n_walkers)
     seed = read_seed(be)
     return _Start(lp=lp, backend=be, positions=None, source="backend", resumed=True,
@@ -253,7 +274,7 @@ def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_flo
 
 
 def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_floor: bool, backend,
-           n_walkers: int, seed_seq, coordinates, seed=None) -> _Start:
+           n_walkers: int, seed_seq, coordinates, seed=None, choice: LikelihoodChoice | None = None) -> _Start:
     """A new chain: the two-stage estimate (default start), the default floor, the start ball, the backend."""
     from .estimate import estimate
 
@@ -280,6 +301,11 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
             eps_ref = _eps_reference(lp, start)
         if eps_ref is not None:
             lp = lp.with_sigma0(default_sigma0(lp.z, eps_ref))
+    else:
+        eps_ref = lp.prior.eps_fixed
+    if choice is not None and choice.name == "eiv":
+        return _begin_eiv(lp, data, start, est, eps_ref, backend=backend, n_walkers=n_walkers, seed_seq=seed_seq,
+                          coordinates=coordinates, seed=seed)
     target = SampledTarget(lp, _coordinates_of(lp, coordinates))
     be = open_backend(backend, target, n_walkers)[0] if backend is not None else None
     p0, source = initial_positions(lp, start, n_walkers, np.random.default_rng(seed_seq),
@@ -288,6 +314,31 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
         record_start(be, target.to_sampling(p0), source, seed)
     note = _start_centre(lp, start)[1] if source == "prior" and not isinstance(start, (str, np.ndarray)) else ""
     return _Start(lp=lp, backend=be, positions=p0, source=source, estimate=est, note=note)
+
+
+def _begin_eiv(lp: LogPosterior, data: Dataset, start, est, eps_ref, *, backend, n_walkers: int, seed_seq,
+               coordinates, seed) -> _Start:
+    """A new errors-in-variables chain: the filter (q by maximum marginal likelihood at the two-stage
+    estimate), then its maximum and the Laplace ball (:func:`bayes_bw._start.eiv_start`)."""
+    from ._start import eiv_start
+
+    ref = est if est is not None else start
+    if ref is None or isinstance(ref, str) or (isinstance(ref, np.ndarray) and ref.ndim == 2):
+        raise ValueError("likelihood='eiv' fits the filter's q at a starting estimate: give start=None (the "
+                         "two-stage estimate), an estimate result or a point, not walker positions or 'prior'")
+    if hasattr(ref, "converged") and (not ref.converged or ref.params is None):
+        raise ValueError(f"likelihood='eiv': the two-stage estimate did not converge ({ref.message}); give a "
+                         "starting point (start=)")
+    if isinstance(ref, Parameters):
+        ref = ref.to_dict()
+    elp = EIVPosterior.build(lp, data, start=ref, eps_ref=eps_ref)
+    target = SampledTarget(elp, _coordinates_of(elp, coordinates))
+    be = open_backend(backend, target, n_walkers)[0] if backend is not None else None
+    p0, source, info = eiv_start(elp, start, est, n_walkers, np.random.default_rng(seed_seq),
+                                 coordinates=target.coordinates)
+    if be is not None:
+        record_start(be, target.to_sampling(p0), source, seed)
+    return _Start(lp=elp, backend=be, positions=p0, source=source, estimate=est, eiv_start=info)
 
 
 def estimate_bounds(prior) -> dict:
@@ -327,7 +378,8 @@ def _earlier_checks(chain: np.ndarray, rule: StoppingRule, upto: int) -> list:
 
 def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, converged: bool, message: str,
                log: RunLog, setup_s: float, source: str, seed, moves, hdi_prob: float,
-               coordinates: Coordinates, note: str = "", resumed_from: int | None = None) -> dict:
+               coordinates: Coordinates, note: str = "", resumed_from: int | None = None,
+               choice: LikelihoodChoice | None = None, eiv_start: dict | None = None) -> dict:
     """The posterior group's attributes: what was run, how, and how it ended."""
     from ._version import __version__
 
@@ -366,7 +418,19 @@ def _run_attrs(lp: LogPosterior, data: Dataset, kept: KeptDraws, sampler, *, con
         "moves": [f"{type(m).__name__}:{w:g}" for m, w in moves_with_weights(moves)],
         "hdi_prob": hdi_prob,
         "data_name": data.name,
+        "likelihood_choice": choice.to_dict() if choice is not None else None,
+        **_eiv_attrs(lp, kept, eiv_start),
     }
+
+
+def _eiv_attrs(lp, kept: KeptDraws, eiv_start: dict | None) -> dict:
+    """An errors-in-variables run's filter settings, its start and the x- and z-innovations at the posterior mean."""
+    if not isinstance(lp, EIVPosterior):
+        return {}
+    mean = np.mean(kept.flat, axis=0)
+    return {"eiv": {"q": lp.filter.q, "q_info": lp.filter.q_info, "sigma0_x": lp.filter.sigma0_x,
+                    "start": eiv_start or {}},
+            "innovations": {**lp.innovation_stats(mean), "at": "posterior mean"}}
 
 
 #: The stored pointwise log-likelihood is rounded to a multiple of this (2^-14, exact in float32 for
@@ -439,7 +503,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
            min_ess: float | None = 1000.0, backend=None, progress: bool | None = None,
            log_likelihood: bool = False, posterior_predictive: bool = False,
            hdi_prob: float = HDI_PROB, coordinates="scale-free", prior_scale="data", noise="eq15",
-           warmup: float = 0.0) -> PosteriorResult:
+           warmup: float = 0.0, likelihood: str = "auto") -> PosteriorResult:
     """Sample the posterior of the model parameters and the noise level.
 
     Parameters
@@ -536,6 +600,19 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     prior_scale : "data", DataScale or None
         Scales the default priors follow (:class:`~bayes_bw.likelihood.Prior`):
         the record's (default), or None for the default box as it is.
+    likelihood : {"auto", "conditional", "eiv"}
+        ``"conditional"``: conditioned on the input model built from the
+        measured x (:class:`~bayes_bw.likelihood.LogPosterior`); ``"eiv"``:
+        errors in variables, the true input latent
+        (:class:`~bayes_bw.likelihood.eiv_target.EIVPosterior`; walkers start
+        around the filter's maximum in half its Laplace covariance; present
+        and Bouc--Wen models, Eq. 15 noise, no warm-up); ``"auto"`` (default):
+        conditional when the input is known (a measured xdot column, noise-free
+        x, a periodic record), eiv on a non-periodic record with noise on x,
+        conditional with the reason when the filter does not support the
+        settings (:func:`~bayes_bw.likelihood.selection.choose_likelihood`).
+        Stored with the run (attribute ``likelihood_choice``); a chain is
+        resumed only under the same likelihood.
 
     Returns
     -------
@@ -577,20 +654,25 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     n_walkers, rule, hdi_prob, seed = _validate_options(
         n_walkers, hdi_prob, seed, max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
         max_rhat=max_rhat, min_ess=min_ess)
+    check_likelihood(likelihood)
     _check_truth(data, model)
     lp = _build_log_posterior(data, model, n_walkers, priors=priors, constraints=constraints, eps=eps,
                               sigma0=sigma0, excitation=excitation, z0=z0, prior_scale=prior_scale, noise=noise,
                               warmup=warmup)
     _coordinates_of(lp, coordinates)  # a bad choice fails before the estimate
+    choice = choose_likelihood(likelihood, data, model, lp.excitation, noise=noise, warmup=warmup,
+                               excitation_given=excitation is not None)
     moves = default_moves() if moves is None else moves
     ss_start, ss_emcee, ss_pred = np.random.SeedSequence(seed).spawn(3)
     default_floor = sigma0 is None and eps is None
     stored = stored_problem(backend) if backend is not None else None
     if stored is not None:
-        begun = _resume(lp, backend, stored, n_walkers, default_floor, coordinates)
+        _check_stored_likelihood(stored, choice, backend)
+        begun = _resume(lp, backend, stored, n_walkers, default_floor, coordinates, data=data, choice=choice)
     else:
         begun = _begin(lp, data, start, estimate_options=estimate_options, default_floor=default_floor,
-                       backend=backend, n_walkers=n_walkers, seed_seq=ss_start, coordinates=coordinates, seed=seed)
+                       backend=backend, n_walkers=n_walkers, seed_seq=ss_start, coordinates=coordinates, seed=seed,
+                       choice=choice)
     lp = begun.lp
     if begun.resumed and begun.seed != "given" and begun.seed != seed:
         # the chain (and its random state) is the first run's: so are its seed and its predictive draws
@@ -616,7 +698,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
     attrs = _run_attrs(lp, data, kept, sampler, converged=log.done, message=message, log=log, setup_s=setup_s,
                        source=source, seed=seed, moves=moves, hdi_prob=hdi_prob, coordinates=target.coordinates,
-                       note=begun.note, resumed_from=begun.resumed_from)
+                       note=begun.note, resumed_from=begun.resumed_from, choice=choice, eiv_start=begun.eiv_start)
     return _build_result(lp, data, begun, sampler, kept, log, start_pos=start_pos, source=source, message=message,
                          seed=seed, pred_seq=ss_pred, log_likelihood=log_likelihood,
                          posterior_predictive=posterior_predictive, attrs=attrs)

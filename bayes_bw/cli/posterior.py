@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 
 from .._io import dumps_json
@@ -34,6 +35,7 @@ examples:
   bayes-bw sample data.csv -o run                  # posterior.nc, summary.json/.csv, corner/trace/loop.png
   bayes-bw sample data.csv -o run --eps 0.05       # noise level known: fix it
   bayes-bw sample data.csv -o run --noise additive # constant-sd sensor noise instead of Eq. 15's relative noise
+  bayes-bw sample sweep.csv -o run --likelihood eiv # noise on x of a non-periodic record: the input is latent
   bayes-bw sample data.csv -o run --prior n=1:6 --backend run/chain.h5   # resumable after Ctrl-C
 
 exit status: 0 converged, 3 the chain stopped at --max-steps without meeting the stopping rule (files written,
@@ -110,6 +112,11 @@ def _add_posterior_options(p):
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: on a terminal only)")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of a table")
     _add_noise_option(p)
+    p.add_argument("--likelihood", default="auto", choices=["auto", "conditional", "eiv"],
+                   help="conditional = given the input model built from the measured x; eiv = errors in "
+                   "variables, the true input latent (present and bw models, eq15 noise); auto = conditional when "
+                   "the input is known (measured xdot column, noise-free x, periodic record), eiv on a "
+                   "non-periodic record with noise on x")
     p.add_argument("--warmup", type=_float_type(0.0, None), default=0.0, metavar="SECONDS",
                    help="simulate the first SECONDS of the record but leave them out of the likelihood (an "
                    "unknown initial hysteretic state; 0: the state starts at z0 = 0 and every sample counts)")
@@ -170,7 +177,7 @@ def _posterior_run(args, data, start) -> int:
     constraints = "none" if args.no_constraints else args.constraint
     res = sample(data, args.model, priors=priors or None, constraints=constraints, coordinates=args.coordinates,
                  eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
-                 noise=args.noise, warmup=args.warmup, backend=args.backend,
+                 noise=args.noise, warmup=args.warmup, backend=args.backend, likelihood=args.likelihood,
                  progress=False if args.no_progress else None, posterior_predictive=args.predictive)
     report_rc = []
     finish = (lambda staging: _fit_report(args, data, staging, out, report_rc)) if args.command == "fit" else None
@@ -182,6 +189,11 @@ def _posterior_run(args, data, start) -> int:
         return rc or max(report_rc, default=0)
     print(f"bayes_bw {__version__} -- posterior of the {res.model.name} model, {data.n_samples} samples "
           f"({data.name or 'data'})")
+    choice = res.idata.posterior.attrs.get("likelihood_choice")
+    if isinstance(choice, str):
+        from ..likelihood.selection import LikelihoodChoice
+
+        print(f"  likelihood: {LikelihoodChoice(**json.loads(choice)).line()}")
     if res.resumed:
         print(f"  resumed the chain in {args.backend} at step {res.resumed_from} (seed {res.seed} of its first run)")
     print(f"  {res.message}")

@@ -251,13 +251,18 @@ class EIVLikelihood:
                  eps: float | None = None, q="ml", start=None, sigma0: float | None = None,
                  sigma0_x: float | None = None, z0: float = 0.0, prediction_rule: str = "cubature",
                  update_rule: str = "cubature", initial_state=None, q_profile: str = "constant",
-                 input_prior: str = "resonator", iterations: int = 0):
+                 input_prior: str = "resonator", iterations: int = 0, prior: Prior | None = None):
         self.data = data = as_dataset(data)
         self.model = model = get_model(model)
         if model.code == _kernels.COUPLED:
             raise ValueError("model 'coupled' (Eq. 5) is not supported by the errors-in-variables "
                              "likelihood; use 'present' or 'bw'")
-        self.prior = Prior(model, priors=priors, constraints=constraints, eps=eps)
+        if prior is None:
+            prior = Prior(model, priors=priors, constraints=constraints, eps=eps)
+        elif not isinstance(prior, Prior) or prior.model != model or prior.noise_model != "eq15":
+            raise ValueError(f"prior must be an Eq. 15 bayes_bw.likelihood.Prior of model {model.name!r}, "
+                             f"got {prior!r}")
+        self.prior = prior
         self._k = len(model.param_names)
         self.z0 = as_float("z0", z0)
         self.iterations = as_int("iterations", iterations, minimum=0)

@@ -21,7 +21,7 @@ from .._format import NA, count, label, num, pc, pct, plain, short, size, val
 from ..diagnostics import MAX_RHAT, MIN_ESS
 from .details import build_details
 from .figures import data_figure, data_uri, draws_trace_figure, fit_figure, png_bytes, residual_scale_figure
-from .run import N_PREDICTIVE, RunRecord
+from .run import MAX_LIKELIHOOD_TEXT, N_PREDICTIVE, RunRecord
 
 __all__ = ["build_context"]
 
@@ -185,6 +185,18 @@ def _summary_row(name: str, r: dict, bound) -> list[dict]:
     ]
 
 
+def _choice_text(raw) -> str | None:
+    """How the run's likelihood was chosen (attribute ``likelihood_choice``), one sentence; None if not recorded."""
+    if not isinstance(raw, dict):
+        return None
+    vals = [raw.get(k) for k in ("name", "requested", "reason")]
+    if not all(isinstance(v, str) and v.strip() and len(v) <= MAX_LIKELIHOOD_TEXT for v in vals):
+        return None
+    name, requested, reason = (v.strip() for v in vals)
+    how = "chosen automatically (likelihood='auto')" if requested == "auto" else f"requested (likelihood={requested!r})"
+    return f"The {name} likelihood was {how}: {reason}."
+
+
 def _summary(run: RunRecord) -> dict:
     s = run.summary
     hdi = float(s.get("hdi_prob", 0.9))
@@ -204,7 +216,8 @@ def _summary(run: RunRecord) -> dict:
            "size (rank-normalised, walkers as chains); τ: integrated autocorrelation time. Means and intervals "
            "are shown to the second significant digit of the sd; values failing a check are in colour.")
     likelihood, why = run.likelihood()
-    return {"likelihood": likelihood, "likelihood_missing": why, "sigma0": num(a.get("sigma0"), 3),
+    return {"likelihood": likelihood, "likelihood_missing": why, "choice": _choice_text(a.get("likelihood_choice")),
+            "sigma0": num(a.get("sigma0"), 3),
             "eps_fixed": short(a["eps_fixed"]) if a.get("eps_fixed") is not None else None,
             "table": _table(head, rows, cap)}
 

@@ -5,9 +5,9 @@ output noise, bounded priors) with an affine-invariant ensemble sampler and
 returns a :class:`PosteriorResult` holding an arviz ``InferenceData`` and the
 diagnostics.
 
-Size: :func:`sample` is about 190 lines, of which about 150 are its numpydoc
+Size: :func:`sample` is about 210 lines, of which about 165 are its numpydoc
 docstring (some 25 keyword arguments, each with its default and its effect);
-its body is some 40 lines of named steps, the functions of this module.
+its body is some 45 lines of named steps, the functions of this module.
 
 Choices, and the measurements behind them (canonical case: x0 = 1, 3 Hz,
 200 Hz, 10 cycles, Section 3.4 truth, eps = 5 % on x and z; 32 walkers,
@@ -55,8 +55,18 @@ in steps, largest over the seven coordinates):
   continues it: an interrupted and resumed run reproduces the uninterrupted
   chain exactly.
 
+* **Likelihood** (``likelihood=``): conditional on the input model, or
+  errors-in-variables (:class:`~bayes_bw.likelihood.eiv_target.EIVPosterior`,
+  the input latent), chosen by
+  :func:`~bayes_bw.likelihood.selection.choose_likelihood`; both run through
+  the same steps below. An errors-in-variables chain starts in the ball
+  ``N(maximum, cov / 4)`` around the filter's maximum (Powell from the
+  two-stage estimate) with its Laplace covariance, so that its burn-in is as
+  short as the conditional chain's; its filter settings (``q``, the floors)
+  are stored with the backend and reused on resume.
+
 Layout: :func:`sample` is a sequence of named steps -- validate the options,
-build the log-posterior (:mod:`bayes_bw.likelihood`), choose the start (the
+build the log-posterior (:mod:`bayes_bw.likelihood`) and choose the likelihood, choose the start (the
 two-stage estimate, the variance floor, :func:`initial_positions`) or resume
 the HDF5 backend (:mod:`bayes_bw._backend`), run until the stopping rule
 (:mod:`bayes_bw._run`, :mod:`bayes_bw.diagnostics`), burn-in and thinning,

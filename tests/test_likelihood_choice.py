@@ -11,8 +11,10 @@
   z, the posterior mean under the errors-in-variables likelihood is closer to
   the synthetic data's true beta and n than under the conditional likelihood.
 
-Cost: the module's two short chains (16 walkers x 200 steps on 1000 samples)
-take about 25 s at load 5 on 2 cores, shared by the tests of the run.
+Cost (2 cores at load 11, so about 3x the idle times): the two short chains of
+the sweep (16 walkers x 200 steps, 1000 samples) 24 s, shared by the tests of
+the run; each bundled record's conditional chain 15-25 s (most of it the
+two-stage estimate of 4000 samples and, for one record, the report).
 """
 
 from __future__ import annotations
@@ -178,9 +180,11 @@ def test_conditional_run_records_its_choice(runs):
 @pytest.mark.parametrize("name, flagged", [("swept_sine_table6", True), ("rail_unevenness", True),
                                            ("harmonic_3hz_5pct", False)])
 def test_report_flags_a_conditional_run_with_noise_on_x(name, flagged, tmp_path):
-    """A short conditional chain on each bundled record, saved and read back as the report does:
-    the input-noise check fails on the two non-periodic records (2 % on x), so the report cannot say
-    "Every check passed"; the periodic record (negative control) passes it."""
+    """A short conditional chain on each bundled record (default start), saved and read back as the
+    report does: the input-noise check fails on the two non-periodic records (2 % on x; the check
+    compares the noise on x, 0.0196 by its fourth differences, with a quarter of the sampled eps), so
+    the report cannot say "Every check passed"; the periodic record (negative control) passes it. The
+    HTML is written for one record only (the report's figures cost most of a test's time)."""
     from bayes_bw.report import diagnose, load_run, write_report
 
     data = load_dataset(name)
@@ -191,8 +195,8 @@ def test_report_flags_a_conditional_run_with_noise_on_x(name, flagged, tmp_path)
     run = load_run(tmp_path / "run")
     check = {d.check: d for d in diagnose(run)}["input noise"]
     assert check.ok is not flagged, check.value
-    html = write_report(run).read_text()
-    if flagged:
+    if name == "swept_sine_table6":
+        html = write_report(run).read_text()
         assert "Every check passed" not in html and "does not propagate" in html
 
 
@@ -206,11 +210,13 @@ def test_cli_bad_likelihood_is_one_line_exit_2(cmd, tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith(f"bayes-bw {cmd}: error: argument --likelihood: invalid choice")
 
 
-def test_cli_eiv_with_the_coupled_model_names_the_argument(tmp_path, capsys):
-    rc = main(["sample", "harmonic_3hz_5pct", "-o", str(tmp_path / "run"), "--likelihood", "eiv", "--model",
+@pytest.mark.parametrize("cmd", ["sample", "fit"])
+def test_cli_eiv_with_the_coupled_model_names_the_argument(cmd, tmp_path, capsys):
+    rc = main([cmd, "harmonic_3hz_5pct", "-o", str(tmp_path / "run"), "--likelihood", "eiv", "--model",
                "coupled", "--no-progress"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and "model='coupled'" in err[0]
+    assert rc == 2 and len(err) == 1 and err[0].startswith(f"bayes-bw {cmd}: error: ")
+    assert "model='coupled'" in err[0]
 
 
 def test_cli_prints_the_choice(tmp_path, capsys):

@@ -224,6 +224,12 @@ def _run_fit(args) -> int:
 
     _check_chain_size(args)
     _parse_priors(args.prior)  # bad --prior before the estimate, not after
+    if args.likelihood == "eiv":  # settings the filter does not support, before the estimate
+        from ..likelihood.selection import eiv_unsupported
+
+        why = eiv_unsupported(args.model, noise=args.noise, warmup=args.warmup)
+        if why:
+            raise UsageError(f"--likelihood eiv cannot be used: {why}; use --likelihood conditional")
     if args.data is None:
         from ..datasets import DEFAULT_DATASET, load_dataset
 

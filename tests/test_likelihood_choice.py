@@ -140,7 +140,7 @@ def test_resume_refuses_the_other_likelihood(runs):
 
 def test_eiv_posterior_mean_is_closer_to_the_truth_in_beta_and_n(runs):
     """Independent truth: the synthetic record's parameters. Conditional: beta -15 %, n -5 % (the
-    spline's velocity error); eiv: beta -6 %, n -2 % (seed 0, measured)."""
+    spline's velocity error; -17.5 and -13.1 sd); eiv: beta -6.5 %, n -1.9 % (-2.0 sd each) (seed 0, measured)."""
     _, cond, _, eiv, _ = runs
     err_c = np.abs(cond.flat_samples().mean(axis=0) / TRUTH - 1)
     err_e = np.abs(eiv.flat_samples().mean(axis=0) / TRUTH - 1)

@@ -34,7 +34,11 @@ The checks and their thresholds:
 * **Input noise** (conditional likelihood): the noise on x against the sampled
   eps, when the input model does not average it (:func:`_input_noise_check`).
 * **x and z predictions** (errors-in-variables likelihood): the filter's
-  one-step-ahead predictive band of x and of z, the rule below (:func:`_innovation_check`).
+  one-step-ahead predictive band of x and of z, the rule below (:func:`_innovation_check`);
+  it replaces the predictive coverage of z for such a run, whose z simulated
+  along the input model from the noisy x leaves out the input's uncertainty
+  (measured on ``swept_sine_table6``: 74.7 % inside at the eiv posterior, whose
+  filter predictions were 90.5 % (x) and 90.7 % (z) inside).
 * **Predictive coverage**: at least :data:`MIN_PREDICTIVE_COVERAGE` (80 %) of
   the measured z inside the 90 % posterior-predictive band. For a correct
   model the fraction is about 0.9 with sd ``sqrt(0.09 / N)`` (0.012 for
@@ -705,8 +709,11 @@ def diagnose(run) -> list[Diagnostic]:
     """
     out = [_ess_check(run), _rhat_check(run), _walker_check(run), _bound_check(run), _length_check(run),
            _stopping_check(run)]
-    for extra in (_estimate_check(run), _predictive_check(run.predictive_stats()), _input_noise_check(run),
-                  _innovation_check(run)):
+    # An errors-in-variables run's z predictive along the input model built from the noisy x leaves out
+    # the input's uncertainty that the run's likelihood carries: its predictive check is the filter's.
+    eiv = _recorded_likelihood_name(run.attrs) == "eiv"
+    predictive = None if eiv else _predictive_check(run.predictive_stats())
+    for extra in (_estimate_check(run), predictive, _input_noise_check(run), _innovation_check(run)):
         if extra is not None:
             out.append(extra)
     return out

@@ -160,6 +160,7 @@ def test_saved_eiv_run_keeps_its_choice_and_the_report_shows_it(runs):
     assert json.loads((tmp / "run" / "summary.json").read_text())["likelihood_choice"]["name"] == "eiv"
     checks = {d.check: d for d in diagnose(run)}
     assert "input noise" not in checks  # the conditional likelihood's check
+    assert "predictive coverage" not in checks  # z along the input model: replaced by the filter's predictions
     pred = checks["x and z predictions"]
     # about 90 % inside at the posterior mean; measured x 91.7 %, z 89.2 % (N = 1000, sd 0.9 %)
     assert pred.ok, pred.value
@@ -172,6 +173,22 @@ def test_conditional_run_records_its_choice(runs):
     _, cond, _, _, _ = runs
     attrs = json.loads(cond.idata.posterior.attrs["likelihood_choice"])
     assert attrs["name"] == "conditional" and "innovations" not in cond.idata.posterior.attrs
+
+
+@pytest.mark.parametrize("cov_x, cov_z, ok", [(0.905, 0.907, True), (0.62, 0.90, False), (0.90, 0.79, False)])
+def test_prediction_check_fails_when_x_or_z_is_predicted_badly(cov_x, cov_z, ok):
+    """The rule: at least 80 % of each within the 90 % band (sd of the fraction 0.5 % at N = 4000,
+    so 80 % is 20 sd below the 90 % of a correct filter)."""
+    from types import SimpleNamespace
+
+    from bayes_bw.diagnostics import _innovation_check
+
+    inn = {k: {"coverage": c, "mean_square": 1.0, "n": 4000} for k, c in (("x", cov_x), ("z", cov_z))}
+    d = _innovation_check(SimpleNamespace(attrs={"innovations": json.dumps(inn)}))
+    assert d.ok is ok
+    if not ok:
+        assert ("x" if cov_x < 0.8 else "z") in d.message.split("predictions of ")[1].split(" miss")[0]
+    assert _innovation_check(SimpleNamespace(attrs={})) is None  # a conditional run has no such check
 
 
 # --------------------------------------------------------------------------

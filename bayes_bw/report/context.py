@@ -273,8 +273,12 @@ def _loop_items(run: RunRecord, stats: dict) -> list[dict]:
     if run.estimate and run.estimate.get("E_z") is not None:
         items.append(_kv("two-stage estimate", f"{pct(run.estimate['E_z'])} — for comparison"))
     if "coverage" in stats:
+        eiv = (run.likelihood()[0] or {}).get("name") == "eiv"
+        note = ("; the model z along the input model built from the noisy x, without the input's uncertainty "
+                "that the errors-in-variables likelihood carries: its check is the x and z predictions under "
+                "Diagnostics") if eiv else ""
         items.append(_kv("predictive coverage", f"{pc(stats['coverage'], 1)} of the {stats['n']} measured z inside "
-                                                f"the 90 % band ({stats['n_pred']} posterior draws)"))
+                                                f"the 90 % band ({stats['n_pred']} posterior draws){note}"))
     return items
 
 

@@ -65,7 +65,8 @@ STARTS = ("estimate", "clip")
 _MAX_MARKER = 1 << 20
 #: sample() keyword arguments a batch may set (JSON values).
 SAMPLE_KEYS = ("priors", "constraints", "eps", "sigma0", "z0", "n_walkers", "seed", "max_steps", "check_every",
-               "n_tau", "tau_rtol", "max_rhat", "min_ess", "log_likelihood", "posterior_predictive", "hdi_prob")
+               "n_tau", "tau_rtol", "max_rhat", "min_ess", "log_likelihood", "posterior_predictive", "hdi_prob",
+               "likelihood")
 ESTIMATE_KEYS = ("m0", "n0", "form", "refine", "paper", "weights")
 
 

@@ -12,6 +12,7 @@ of :func:`bayes_bw._start.laplace_ball`).
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import emcee
@@ -20,6 +21,7 @@ import numpy as np
 from ._run import default_moves
 from ._start import laplace_ball
 from .diagnostics import arrival, check_convergence, integrated_time, kept_part
+from .likelihood.base import as_dataset
 from .likelihood.eiv import EIVLikelihood, laplace
 
 __all__ = ["sample_eiv", "EIVPosteriorRun"]
@@ -68,7 +70,15 @@ def sample_eiv(likelihood, *, start=None, cov=None, n_walkers: int = 32, seed: i
     The moves (:func:`bayes_bw.sampler.default_moves`), the convergence check
     and the burn-in/thinning rule are those of the conditional posterior.
     """
-    lik = likelihood if isinstance(likelihood, EIVLikelihood) else EIVLikelihood(likelihood)
+    if isinstance(likelihood, EIVLikelihood):
+        lik = likelihood
+    else:  # a record: the two-stage estimate starts the likelihood (its q and floors)
+        from .estimate import estimate
+
+        data = as_dataset(likelihood)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            lik = EIVLikelihood(data, start=estimate(data))
     if start is None:
         start = lik.maximize()["point"]
     start = np.asarray(start, dtype=float)

@@ -149,3 +149,10 @@ def test_sample_eiv_runs_the_ensemble_inside_the_support():
     assert np.all(lik.prior.in_support(run.chain.reshape(-1, 7)))
     # every walker moved (DE moves from a ball of 1 % around the truth are accepted often)
     assert np.all(np.any(run.chain[1:] != run.chain[:1], axis=(0, 2)))
+
+
+def test_the_likelihood_needs_a_start_and_names_it():
+    """The start is the caller's (the estimator sits beside the likelihoods, not below them)."""
+    data = synthetic("present", CANONICAL_TRUTH, swept_sine(1, 8, 2), noise=0.02, seed=0)
+    with pytest.raises(ValueError, match="^start: .*starting estimate"):
+        EIVLikelihood(data, q=5e4)

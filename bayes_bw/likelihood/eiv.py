@@ -56,7 +56,6 @@ import hashlib
 import json
 import math
 import time
-import warnings
 from collections.abc import Mapping
 
 import numpy as np
@@ -212,9 +211,11 @@ class EIVLikelihood:
     q : float or "ml"
         Intensity of the white noise driving ``d(xddot)/dt`` (units of x^2 / s^5).
         ``"ml"`` (default): maximum marginal likelihood at ``start``.
-    start : EstimateResult, mapping or array, optional
-        Starting estimate for ``q`` and for the noise floors. Default: the
-        two-stage estimate :func:`bayes_bw.estimate.estimate` of the record.
+    start : EstimateResult, mapping or array
+        Starting estimate for ``q`` and for the noise floors, e.g. the
+        two-stage estimate :func:`bayes_bw.estimate.estimate` of the record
+        (:func:`bayes_bw.sampler.sample` and
+        :func:`bayes_bw.eiv_posterior.sample_eiv` compute it when not given).
     sigma0, sigma0_x : float, optional
         Variance floors of the z and x observations. Default
         ``SIGMA0_NOISE_REL eps_ref rms(.)`` with ``eps_ref`` the noise level of
@@ -329,11 +330,8 @@ class EIVLikelihood:
     def _start_point(self, start) -> np.ndarray:
         """Coordinates (``ndim``,) of the starting estimate."""
         if start is None:
-            from .estimate import estimate
-
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                start = estimate(self.data, model=self.model, z0=self.z0)
+            raise ValueError("start: the errors-in-variables likelihood needs a starting estimate (for q and the "
+                             "noise floors), e.g. start=bayes_bw.estimate.estimate(data); got None")
         if hasattr(start, "params") and hasattr(start, "sigma"):  # an EstimateResult
             if start.params is None:
                 raise ValueError(f"the starting estimate failed: {start.message}")

@@ -62,6 +62,7 @@ __all__ = [
     "first_in_bulk",
     "arrival",
     "late_walkers",
+    "stranded_walkers",
     "kept_part",
     "check_convergence",
     "step_acceptance",
@@ -147,6 +148,22 @@ def arrival(log_prob: np.ndarray) -> int:
 def late_walkers(log_prob: np.ndarray) -> list[int]:
     """Walkers that reach the bulk only in the second half of the chain, or never."""
     return [int(w) for w in np.flatnonzero(first_in_bulk(log_prob) > log_prob.shape[0] // 2)]
+
+
+def stranded_walkers(log_prob: np.ndarray, gap: float) -> tuple[list[int], float]:
+    """Walkers left in a local mode far below the best one, and how far below.
+
+    Each walker's level is its median log-probability over the second half of
+    ``log_prob`` (steps, walkers); a walker is stranded when its level lies
+    more than ``gap`` below the highest walker's. Returns the stranded walkers
+    and the largest gap (highest level minus lowest; 0 for one walker).
+    Within one roughly Gaussian mode of d dimensions the levels spread by
+    about sqrt(d / 2) (half a chi-square), so a gap of tens of units separates
+    modes, not walkers of one mode.
+    """
+    level = np.median(log_prob[log_prob.shape[0] // 2:], axis=0)
+    top = float(np.max(level))
+    return [int(w) for w in np.flatnonzero(level < top - gap)], top - float(np.min(level))
 
 
 def kept_part(chain: np.ndarray, tau_all: np.ndarray, arrival: int = 0) -> tuple[int, np.ndarray, int]:

@@ -37,7 +37,7 @@ from . import _arviz
 from ._run import KeptDraws, RunLog, default_moves, in_parameters, kept_draws, run_until_rule, seeded_ensemble
 from ._validation import MAX_SEED, as_int
 from .data import relative_error_Ez
-from .diagnostics import StoppingRule, late_walkers
+from .diagnostics import StoppingRule, late_walkers, stranded_walkers
 from .exceptions import ConvergenceWarning
 from .likelihood import (
     DEFAULT_CONSTRAINTS,
@@ -52,7 +52,13 @@ from .likelihood import (
 from .models import get_model
 from .results import PosteriorDraws
 
-__all__ = ["JointLogPosterior", "JointPosteriorResult", "sample_joint"]
+__all__ = ["JointLogPosterior", "JointPosteriorResult", "PreBurn", "sample_joint", "RESEED_GAP"]
+
+#: Log-posterior units below the best walker beyond which the pre-burn re-seeds a walker
+#: (:func:`sample_joint`, module notes there).
+RESEED_GAP = 50.0
+#: Rounds of the pre-burn at most.
+RESEED_ROUNDS = 4
 
 
 class JointLogPosterior(LogDensity):
@@ -166,6 +172,8 @@ class JointPosteriorResult(PosteriorDraws):
     estimates : list
         The per-record two-stage estimates (the start).
     record_slices : list of slice
+    pre_burn : PreBurn
+        What the pre-burn before the chain did (walkers re-seeded out of low modes).
     """
 
     idata: Any
@@ -183,6 +191,7 @@ class JointPosteriorResult(PosteriorDraws):
     estimates: list = field(default_factory=list)
     record_slices: list = field(default_factory=list)
     datasets: list = field(default_factory=list)
+    pre_burn: Any = None
 
     @property
     def labels(self) -> tuple:
@@ -233,6 +242,93 @@ def _joint_least_squares(jl: JointLogPosterior, starts) -> np.ndarray | None:
     return fit.x if np.all(np.isfinite(fit.x)) else None
 
 
+@dataclass
+class PreBurn:
+    """The pre-burn of :func:`sample_joint`: rounds of ``steps_per_round`` steps, discarded.
+
+    ``reseeded[r]`` walkers were moved after round r, out of local modes whose
+    median log-posterior lay more than ``gap`` below the best walker's;
+    ``spread[r]`` is the highest minus the lowest walker level of round r
+    (:func:`bayes_bw.diagnostics.stranded_walkers`), ``low_levels[r]`` the
+    levels of the moved walkers relative to the best (negative numbers).
+    """
+
+    steps_per_round: int = 0
+    gap: float | None = None
+    reseeded: list = field(default_factory=list)
+    spread: list = field(default_factory=list)
+    low_levels: list = field(default_factory=list)
+
+    @property
+    def steps(self) -> int:
+        return self.steps_per_round * len(self.spread)
+
+    @property
+    def n_reseeded(self) -> int:
+        return int(sum(self.reseeded))
+
+    def to_dict(self) -> dict:
+        return {"steps": self.steps, "steps_per_round": self.steps_per_round, "gap": self.gap,
+                "reseeded": [int(v) for v in self.reseeded], "spread": [float(v) for v in self.spread],
+                "low_levels": [[float(x) for x in v] for v in self.low_levels]}
+
+    def sentence(self) -> str:
+        """One sentence for the run's message ('' when no walker was moved)."""
+        if not self.n_reseeded:
+            return ""
+        lows = [x for v in self.low_levels for x in v]
+        return (f"pre-burn ({self.steps} steps, discarded) moved {self.n_reseeded} walker(s) out of local modes "
+                f"{-max(lows):.0f} to {-min(lows):.0f} log-posterior units below the best walker (gap > "
+                f"{self.gap:g}): the posterior has separate modes; the chain samples the highest one found")
+
+
+def _pre_burn(target, u: np.ndarray, moves, seed_seq: np.random.SeedSequence, *, steps: int, gap: float | None,
+              rounds: int = RESEED_ROUNDS) -> tuple[np.ndarray, PreBurn]:
+    """Rounds of ``steps`` steps; after each, walkers stranded more than ``gap`` below the best are re-seeded.
+
+    A stranded walker is moved next to a random walker of the rest, by a tenth of
+    the difference of two others (a differential-evolution jitter, so the moved
+    walkers stay inside the receiving mode and independent of each other). The
+    rounds stop at the first one that strands no walker.
+    """
+    info = PreBurn(steps_per_round=int(steps), gap=gap)
+    if gap is None or steps < 2:
+        return u, info
+    ss_rounds = seed_seq.spawn(rounds + 1)
+    rng = np.random.default_rng(ss_rounds[-1])
+    for r in range(rounds):
+        sampler = seeded_ensemble(u.shape[0], target, moves, ss_rounds[r])
+        u = np.array(sampler.run_mcmc(emcee.State(u), steps, progress=False).coords)
+        lp = sampler.get_log_prob()
+        bad, spread = stranded_walkers(lp, gap)
+        info.spread.append(spread)
+        good = np.setdiff1d(np.arange(u.shape[0]), bad)
+        if not bad or good.size < 3:
+            info.reseeded.append(0)
+            info.low_levels.append([])
+            break
+        level = np.median(lp[lp.shape[0] // 2:], axis=0)
+        info.low_levels.append([float(level[w] - level.max()) for w in bad])
+        info.reseeded.append(len(bad))
+        u = _reseed(target, u, bad, good, rng)
+    return u, info
+
+
+def _reseed(target, u: np.ndarray, bad, good: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``u`` with each walker of ``bad`` moved next to one of ``good`` (finite log-posterior)."""
+    u = u.copy()
+    for w in bad:
+        for _ in range(100):
+            donor, a, b = rng.choice(good, 3, replace=False)
+            cand = u[donor] + 0.1 * (u[a] - u[b])
+            if np.isfinite(target(cand[None, :])[0]):
+                u[w] = cand
+                break
+        else:
+            raise RuntimeError("could not re-seed a stranded walker with a finite log-posterior")
+    return u
+
+
 def _label(data, i: int) -> str:
     name = getattr(data, "name", "") or ""
     return name if name else str(i + 1)
@@ -244,7 +340,8 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
                  n_walkers: int | None = None, moves=None, seed: int | None = 0, max_steps: int = 20000,
                  check_every: int = 100, n_tau: float = 50.0, tau_rtol: float = 0.05,
                  max_rhat: float | None = 1.01, min_ess: float | None = 1000.0,
-                 log_likelihood: bool = True, coordinates="scale-free") -> JointPosteriorResult:
+                 log_likelihood: bool = True, coordinates="scale-free",
+                 reseed_gap: float | None = RESEED_GAP) -> JointPosteriorResult:
     """Sample the joint posterior of several records (shared theta, one eps each).
 
     Parameters
@@ -267,6 +364,10 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     coordinates : {"scale-free", "log", "paper"} or Coordinates
         Where the walkers move, as in :func:`bayes_bw.sampler.sample` (the
         scales are those of the first record; every ``eps_d`` in log).
+    reseed_gap : float or None
+        The pre-burn re-seeds walkers whose log-posterior stays more than this
+        below the best walker's (default :data:`RESEED_GAP` = 50); None: no
+        pre-burn.
 
     Returns
     -------
@@ -283,6 +384,26 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     log-posterior, each ``eps_d`` at its moment estimate there. The stopping
     rule, burn-in and thinning are those of :func:`bayes_bw.sampler.sample`
     (module notes there).
+
+    Under a misfit the joint posterior has separate local modes: each a
+    compromise theta with a different record's ``eps_d`` inflated (measured on
+    the Table 5 records: modes at log-posterior 1022, about 620 and 489, with
+    walkers of one start ending in all of them). The ensemble moves cannot
+    carry a walker from one to another, so a walker that settles in a low mode
+    stays there and R-hat never reaches 1.01. Before the chain, a *pre-burn*
+    of at most :data:`RESEED_ROUNDS` rounds of ``min(5 check_every,
+    max_steps // 10)`` steps re-seeds every walker whose median log-posterior
+    over the second half of a round lies more than ``reseed_gap`` below the
+    best walker's next to the others (:func:`_pre_burn`); it stops at the first
+    round that strands no walker, and the chain (whose steps ``max_steps``
+    counts) starts where it ended. A mode whose typical log-posterior lies
+    50 units below holds a fraction of about ``exp(-50)`` of the mass of the
+    best one, times the ratio of their volumes (it would need every one of 9
+    coordinates about 250 times wider to matter), so the re-seeding drops no
+    mass worth reporting; modes closer than the gap are kept and show as an
+    unconverged chain. The message and ``pre_burn`` say how many walkers were
+    moved and how far below they were. The chain samples the highest mode the
+    walkers found, not a mode proven global.
 
     Under a misfit the multiplicative noise of Eq. 15 is dominated by the
     samples next to the zero crossings of z, and one record's ``eps_d`` can
@@ -307,20 +428,25 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     jl, ests = _build_joint_log_posterior(data, model, labels, priors=priors, constraints=constraints,
                                           estimate_options=estimate_options)
     n_walkers = _check_n_walkers(n_walkers, jl.ndim)
-    ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
+    ss_start, ss_emcee, ss_pre = np.random.SeedSequence(seed).spawn(3)
     target = SampledTarget(jl, _joint_coordinates(jl, coordinates))
     rule = dataclasses.replace(rule, view=lambda c: target.from_sampling(c.reshape(-1, c.shape[-1])).reshape(c.shape))
     pos = _start_ball(jl, _start_centre(jl, ests), n_walkers, np.random.default_rng(ss_start))
-    sampler = seeded_ensemble(n_walkers, target, default_moves() if moves is None else moves, ss_emcee)
+    moves = default_moves() if moves is None else moves
+    u0, pre = _pre_burn(target, target.to_sampling(pos), moves, ss_pre,
+                        steps=min(5 * rule.check_every, rule.max_steps // 10), gap=reseed_gap)
+    sampler = seeded_ensemble(n_walkers, target, moves, ss_emcee)
     setup_s = time.perf_counter() - t_start
-    log = run_until_rule(sampler, emcee.State(target.to_sampling(pos)), rule)
+    log = run_until_rule(sampler, emcee.State(u0), rule)
     kept = kept_draws(sampler)
     message = rule.message(log.done, kept.n_steps, kept.tau_all, late_walkers(kept.log_prob))
+    if pre.sentence():
+        message = f"{message}; {pre.sentence()}"
     kept = in_parameters(kept, target)
     if not log.done:
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
     return _joint_result(jl, data, ests, kept, log, message=message, seed=seed, setup_s=setup_s,
-                         log_likelihood=log_likelihood, coordinates=target.coordinates)
+                         log_likelihood=log_likelihood, coordinates=target.coordinates, pre=pre)
 
 
 def _joint_coordinates(jl: JointLogPosterior, coordinates) -> Coordinates:
@@ -412,7 +538,8 @@ def _start_ball(jl: JointLogPosterior, centre: np.ndarray, n_walkers: int, rng: 
 
 
 def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws, log: RunLog, *, message: str,
-                  seed, setup_s: float, log_likelihood: bool, coordinates: Coordinates) -> JointPosteriorResult:
+                  seed, setup_s: float, log_likelihood: bool, coordinates: Coordinates,
+                  pre: PreBurn) -> JointPosteriorResult:
     """The InferenceData (records concatenated) and the result."""
     n_walkers = kept.chain.shape[1]
     edges = np.r_[0, np.cumsum([c.n_samples for c in jl.components])]
@@ -424,7 +551,7 @@ def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws
              "thin": kept.thin, "n_steps": kept.n_steps, "n_walkers": n_walkers, "converged": log.done,
              "message": message, "seed": seed, "wall_s": log.wall_s, "setup_s": setup_s,
              "likelihood": jl.components[0].name, "coordinates": coordinates.to_dict(),
-             "sampling_names": list(coordinates.names)}
+             "sampling_names": list(coordinates.names), "pre_burn": pre.to_dict()}
     idata = _arviz.build_inference_data(
         names=jl.names, draws=kept.draws, log_prob=kept.lp_draws, acceptance=np.full(kept.lp_draws.shape, np.nan),
         z_obs=np.concatenate([c.z for c in jl.components]), t=np.concatenate([d.t for d in data]),
@@ -433,4 +560,4 @@ def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws
     return JointPosteriorResult(idata=idata, names=jl.names, log_posterior=jl, chain=kept.chain, tau=kept.tau,
                                 burn=kept.burn, thin=kept.thin, n_steps=kept.n_steps, n_walkers=n_walkers,
                                 converged=log.done, message=message, wall_s=log.wall_s, estimates=ests,
-                                record_slices=slices, datasets=data)
+                                record_slices=slices, datasets=data, pre_burn=pre)

@@ -111,3 +111,76 @@ def test_sample_joint_recovers_each_noise_level(records):
     ll = res.idata.log_likelihood["z"].values
     assert ll.shape[-1] == sum(r.n_samples for r in records)
     assert res.record_slices[1] == slice(records[0].n_samples, ll.shape[-1])
+
+
+class _TwoModes:
+    """A 2-D target: unit Gaussians at x = -15 and x = +15, the one at -15 ``drop`` log-units lower.
+
+    (Between them the log-density falls to about -112 - drop / 2: for drop < 450 both are local modes.)
+    """
+
+    ndim = 2
+
+    def __init__(self, drop: float):
+        self.drop = drop
+
+    def __call__(self, u):
+        u = np.atleast_2d(u)
+        right = -0.5 * ((u[:, 0] - 15) ** 2 + u[:, 1] ** 2)
+        left = -0.5 * ((u[:, 0] + 15) ** 2 + u[:, 1] ** 2) - self.drop
+        return np.logaddexp(right, left)
+
+
+def _split_start(n_walkers: int, rng) -> np.ndarray:
+    # a quarter of the walkers in the left mode, the rest in the right one
+    u = rng.standard_normal((n_walkers, 2))
+    u[:, 0] += np.where(np.arange(n_walkers) < n_walkers // 4, -15.0, 15.0)
+    return u
+
+
+def test_stranded_walkers_levels():
+    from bayes_bw.diagnostics import stranded_walkers
+
+    lp = np.zeros((10, 4))
+    lp[:, 2] = -80.0
+    lp[:5, 3] = -500.0  # far below in the first half only: its level (second half) is 0
+    bad, spread = stranded_walkers(lp, 50.0)
+    assert bad == [2] and spread == 80.0
+    assert stranded_walkers(lp, 100.0) == ([], 80.0)
+
+
+def test_pre_burn_moves_walkers_out_of_a_low_mode():
+    # Small Metropolis steps (sd 0.3) never cross between modes 30 sd apart, so walkers
+    # started in the mode 200 log-units lower stay there unless the pre-burn re-seeds them.
+    # (DE moves would jump along the difference of two walkers in different modes; in the
+    # 9-dimensional, curved modes of a joint fit they measurably do not.)
+    from emcee.moves import GaussianMove
+
+    from bayes_bw.joint import RESEED_GAP, _pre_burn
+
+    rng = np.random.default_rng(3)
+    u0 = _split_start(32, rng)
+    target = _TwoModes(drop=200.0)
+    u, pre = _pre_burn(target, u0, [GaussianMove(0.09)], np.random.SeedSequence(1), steps=200, gap=RESEED_GAP)
+    assert pre.reseeded[0] == 8 and pre.reseeded[-1] == 0
+    assert np.all(u[:, 0] > 0)
+    assert all(-210 < x < -190 for x in pre.low_levels[0])  # the drop, up to the walkers' spread
+    assert "moved 8 walker(s)" in pre.sentence()
+    assert len(np.unique(u[:, 0])) == 32  # the moved walkers are not copies
+    # no pre-burn without a gap: the walkers of the low mode stay
+    u_none, pre_none = _pre_burn(target, u0, [GaussianMove(0.09)], np.random.SeedSequence(1), steps=200, gap=None)
+    assert pre_none.steps == 0 and np.array_equal(u_none, u0)
+
+
+def test_pre_burn_keeps_modes_of_equal_height():
+    # Two modes of equal mass: both are real posterior mass, nothing is re-seeded.
+    from emcee.moves import GaussianMove
+
+    from bayes_bw.joint import RESEED_GAP, _pre_burn
+
+    rng = np.random.default_rng(4)
+    u0 = _split_start(32, rng)
+    u, pre = _pre_burn(_TwoModes(drop=0.0), u0, [GaussianMove(0.09)], np.random.SeedSequence(2), steps=200,
+                       gap=RESEED_GAP)
+    assert pre.reseeded == [0] and pre.sentence() == ""
+    assert np.sum(u[:, 0] < 0) == 8

@@ -11,20 +11,25 @@ ESS >= 300, no R-hat condition, at most ``--max-steps`` steps); for every
 coordinate the central 50 % and 90 % intervals of the kept draws are checked
 for the truth.
 
-The acceptance band is derived as in ``tests/test_calibration.py``: a cell's
+The acceptance band is that of ``tests/test_calibration_table6.py`` (which
+samples the same records, seeds ``SEED0 + i``, in CI at R = 60): a cell's
 count is Binomial(R, p) for calibrated intervals; 7 x 2 = 14 cells share a
-family-wise false-alarm rate of 0.02 (Bonferroni: 1.43e-3 per cell, two-sided),
+family-wise false-alarm rate of 0.01 (Bonferroni: 7.1e-4 per cell, two-sided),
 ``lo = binom.ppf(a / 2, R, p)``, ``hi = binom.isf(a / 2, R, p)``. At R = 40
-the band is [28, 40] for 90 % and [10, 30] for 50 %.
+the band is [28, 40] for 90 % and [10, 30] for 50 %; at R = 60 [45, 60] and
+[17, 43]. (Runs before 2026-12-15T06:30Z used a family-wise rate of 0.02.)
+``--noise-on z`` leaves x exact, which separates what the input model's
+error (noise on x) does to the intervals from what the sampler does.
 
-This is a benchmark, not a test: R = 40 chains of the Table 6 case take
-longer than the test suite's budget. The result (one JSON line per run) is
+The result (one JSON line per run) is
 appended to ``benchmarks/results/coverage_table6.jsonl``.
 
 Usage::
 
     python benchmarks/coverage_table6.py            # R = 40
     python benchmarks/coverage_table6.py --reps 60
+    python benchmarks/coverage_table6.py --reps 60 --noise-on z   # x exact
+    python benchmarks/coverage_table6.py --reps 60 --seed0 7100   # other records
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
 LEVELS = (0.5, 0.9)
 EPS = 0.03
 SEED0 = 6100
-ALPHA_FAMILY = 0.02
+ALPHA_FAMILY = 0.01
 RUN = dict(n_walkers=32, check_every=100, n_tau=30.0, tau_rtol=0.05, max_rhat=None, min_ess=300.0,
            progress=False, log_likelihood=False)
 RESULTS = Path(__file__).resolve().parent / "results" / "coverage_table6.jsonl"
@@ -65,12 +70,15 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=40)
     ap.add_argument("--max-steps", type=int, default=3000)
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--seed0", type=int, default=SEED0, help="record i has noise seed SEED0 + i")
+    ap.add_argument("--noise-on", choices=["both", "z"], default="both",
+                    help="where the Eq. 15 noise is added (z: the input x exact, to separate the input model's part)")
     args = ap.parse_args(argv)
     true = np.array([TABLE6[k] for k in NAMES[:6]] + [EPS])
     hits = np.zeros((args.reps, len(NAMES), len(LEVELS)), dtype=bool)
     steps, conv, ess, wall = [], [], [], []
     for i in range(args.reps):
-        data = synthetic("present", TABLE6, harmonic(2.0, 3.0), noise=EPS, seed=SEED0 + i, noise_on="both")
+        data = synthetic("present", TABLE6, harmonic(2.0, 3.0), noise=EPS, seed=args.seed0 + i, noise_on=args.noise_on)
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
@@ -97,8 +105,9 @@ def main(argv=None) -> int:
                                         "inside": dict(zip(NAMES, inside))}
         print(f"{int(level * 100)} %: band [{lo}, {hi}]  " + " ".join(f"{n}={k}" for n, k in zip(NAMES, counts)))
     print(f"all cells inside the band: {ok}")
-    rec = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "reps": args.reps, "seed0": SEED0,
-           "eps": EPS, "truth": TABLE6, "max_steps": args.max_steps, "run": RUN, "cells": cells,
+    rec = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "reps": args.reps, "seed0": args.seed0,
+           "eps": EPS, "noise_on": args.noise_on, "alpha_family": ALPHA_FAMILY, "truth": TABLE6,
+           "max_steps": args.max_steps, "run": RUN, "cells": cells,
            "all_inside": bool(ok), "steps": steps, "converged": conv, "ess_min": ess, "wall_s": wall,
            "load": os.getloadavg()}
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,254 @@
+"""Calibration on the paper's Table 6 parameter set: coverage of the truth over replicated records.
+
+The setting: the present model with the Table 6 set (c = 0.0055, m = 0.77,
+alpha = 0.9614, beta = 1.1226, gamma = -0.6724, n = 2.8639), a periodic input
+``harmonic(2.0, 3.0)`` (x0 = 2, 3 Hz, 10 cycles at 200 Hz, 667 samples) and
+3 % Eq. 15 noise on both x and z. This is the case whose (c, m) posterior is a
+curved ridge in c, where the sampler used to stop unconverged and the 90 %
+intervals of c, m and alpha missed the truth 3-4 times in 8 records; the
+sampler now moves in the scale-free coordinates (log c among them). ``R``
+records (noise seeds ``SEED0 + i``, sampler seeds i) are each sampled from
+the default start (the two-stage estimate), and for every coordinate
+(c, m, alpha, beta, gamma, n, eps) we count the central 50 % and 90 %
+intervals (posterior quantiles 0.25/0.75 and 0.05/0.95 of the kept draws)
+that contain the truth.
+
+Acceptance band
+---------------
+For calibrated intervals the count of one cell (coordinate x level) is
+Binomial(R, p), p = 0.5 or 0.9 (the records are independent). The 7 x 2 = 14
+cells share a family-wise false-alarm rate ``ALPHA_FAMILY`` = 0.01:
+Bonferroni gives a per-cell two-sided level a = 0.01 / 14 = 7.14e-4 and the
+band ``[lo, hi]`` with ``lo = binom.ppf(a / 2, R, p)`` (P(X < lo) < a / 2)
+and ``hi = binom.isf(a / 2, R, p)`` (P(X > hi) <= a / 2). At R = 60 this is
+[45, 60] for 90 % and [17, 43] for 50 %. Because the counts are discrete the
+exact per-cell rates are 2.0e-4 (90 %) and 3.9e-4 (50 %), so a correct
+sampler fails this test with probability at most 1 - (1 - 2.0e-4)^7
+(1 - 3.9e-4)^7 = 0.42 % (under independence of the cells; Bonferroni's bound,
+which holds whatever their dependence, is 0.83 %). :func:`test_band_power`
+recomputes these numbers.
+
+Power (one cell, from ``binom.cdf(lo - 1, R, p_true)``): a true 90 %-interval
+coverage of 75 % is flagged with probability 0.43, of 70 % with 0.76 and of
+60 % with 0.99; a true 50 %-interval coverage of 25 % with 0.68. So the test
+catches intervals too narrow by a factor of about 1.5 or more (a 90 %
+interval that holds 70 % of the mass is 0.63 times as wide as it should be);
+it does not resolve a shortfall of a few per cent
+(``benchmarks/coverage_table6.py`` with more records is the finer tool).
+
+Chain length: the relaxed stopping rule
+---------------------------------------
+The records are sampled with the relaxed rule of ``tests/test_calibration.py``
+(``n_tau = 30``, bulk ESS >= 300, no R-hat condition, at most
+``MAX_STEPS`` = 3000 steps) instead of the default (50 tau, ESS >= 1000,
+R-hat <= 1.01). Measured on this setting (4 records, one numba thread,
+the same run): the default rule took 1900-2800 steps and 6.0-7.3 s of CPU per
+record, the relaxed rule 800-1000 steps and 1.9-2.4 s. At the default rule the
+budget of about 150 s on two cores holds about 40 records in all, which
+leaves R = 30 for the main setting (its 90 % band [20, 30] flags a true
+coverage of 70 % with probability 0.27 only) and too few for a negative
+control. Coverage needs unbiased intervals, not precise ones: with an ESS of
+300 an estimated 5 % quantile carries a Monte Carlo error of
+sqrt(0.05 * 0.95 / 300) = 0.013 in probability mass, which spreads the
+per-record coverage, while the expected coverage moves by O(1 / ESS) only
+(for empirical quantiles of n independent draws the expected mass inside is
+about 0.9 (n - 1) / (n + 1) = 0.894 at n = 300), far inside the band, whose
+lower edge is 45 / 60 = 0.75. Runs that stop at ``MAX_STEPS`` without meeting
+the relaxed rule are kept (dropping them would select on the data) and counted
+in the printed table.
+
+Negative control
+----------------
+``R_NEG`` = 30 of the same records are sampled again with the noise level
+fixed at a third of its true value (``eps = EPS / 3``). The likelihood is
+then nine times too sharp and the intervals about a third as wide, so the
+expected 90 % coverage is about P(|Z| < 1.645 / 3) = 0.42 (less narrowing
+near the zero crossings of z, where the variance floor holds, keeps it
+somewhat higher). The control's band (6 parameters x 2 levels, a =
+0.01 / 12, R = 30) starts at 20 at 90 %; a cell at a true coverage of 0.42
+falls below it with probability 0.995, so asserting that *every* parameter's
+90 % count falls below its band fails a working test with probability at
+most 6 x 0.005 = 3 %. (A third rather than the half used on the canonical
+case: at half, the per-cell power at R = 30 is only 0.75.)
+
+Cost
+----
+One batch of R + R_NEG = 90 records (:func:`bayes_bw.batch.run_batch`, one
+local dask worker per core, one numba thread each, only each record's
+summary kept); ``BAYES_BW_CALIBRATION_WORKERS`` and
+``BAYES_BW_CALIBRATION_DIR`` act as in ``tests/test_calibration.py``. The
+measured wall time is in ``docs/calibration.md``.
+"""
+
+import os
+
+import numpy as np
+import pytest
+from scipy.stats import binom, norm
+
+from bayes_bw.batch import run_batch, synthetic_records
+
+pytestmark = pytest.mark.calibration
+
+NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
+LEVELS = (0.5, 0.9)
+#: Paper Table 6 (present model).
+TABLE6 = dict(c=0.0055, m=0.7700, alpha=0.9614, beta=1.1226, gamma=-0.6724, n=2.8639)
+#: x0 = 2, 3 Hz (10 cycles at 200 Hz, the default of a harmonic excitation).
+EXCITATION = {"kind": "harmonic", "amplitude": 2.0, "frequency": 3.0}
+#: Eq. 15 noise level (on x and z).
+EPS = 0.03
+#: Records of the main setting and of the negative control.
+R = 60
+R_NEG = 30
+#: Family-wise false-alarm rate of one setting (Bonferroni over its cells).
+ALPHA_FAMILY = 0.01
+#: Record seeds are SEED0 + i (those of ``benchmarks/coverage_table6.py``); sampler seeds are i.
+SEED0 = 6100
+MAX_STEPS = 3000
+#: Relaxed stopping rule (see the module notes).
+RUN = dict(n_walkers=32, max_steps=MAX_STEPS, check_every=100, n_tau=30.0, tau_rtol=0.05,
+           max_rhat=None, min_ess=300.0, log_likelihood=False)
+
+
+def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:
+    """Acceptance band ``[lo, hi]`` of a Binomial(n_rep, p) count at two-sided level ``alpha_cell``."""
+    return int(binom.ppf(alpha_cell / 2, n_rep, p)), int(binom.isf(alpha_cell / 2, n_rep, p))
+
+
+def alpha_cell(n_cells: int) -> float:
+    return ALPHA_FAMILY / n_cells
+
+
+def outside_band(hits: np.ndarray) -> np.ndarray:
+    """Boolean (ndim, levels): the count lies outside its band (-1 below, +1 above, 0 inside)."""
+    n_rep, ndim, _ = hits.shape
+    a = alpha_cell(ndim * len(LEVELS))
+    out = np.zeros((ndim, len(LEVELS)), dtype=int)
+    for j, level in enumerate(LEVELS):
+        lo, hi = band(n_rep, level, a)
+        k = hits[:, :, j].sum(axis=0)
+        out[:, j] = np.where(k < lo, -1, np.where(k > hi, 1, 0))
+    return out
+
+
+def coverage_table(hits: np.ndarray, names, title: str) -> str:
+    n_rep = hits.shape[0]
+    a = alpha_cell(len(names) * len(LEVELS))
+    lines = [f"{title}: R = {n_rep}, per-cell alpha = {a:.3g}"]
+    for j, level in enumerate(LEVELS):
+        lo, hi = band(n_rep, level, a)
+        cells = " ".join(f"{n}={hits[:, i, j].sum()}" for i, n in enumerate(names))
+        lines.append(f"  {int(level * 100)} %: band [{lo}, {hi}]  {cells}")
+    return "\n".join(lines)
+
+
+def collect(rows, names) -> tuple[np.ndarray, dict]:
+    """Hits (n_rep, ndim, levels) and diagnostics of the batch rows of one setting."""
+    failed = [(r["name"], r["reason"]) for r in rows if r["status"] == "failed"]
+    assert not failed, failed
+    hits = np.zeros((len(rows), len(names), len(LEVELS)), dtype=bool)
+    for i, r in enumerate(rows):
+        cov = r["analysis"]["coverage"]
+        assert tuple(cov["names"]) == names
+        for j, level in enumerate(LEVELS):
+            hits[i, :, j] = [cov["hits"][f"{level:g}"][k] for k in names]
+    info = dict(names=names, ess_min=np.array([r["ess_bulk_min"] for r in rows]),
+                converged=np.array([r["status"] == "converged" for r in rows]),
+                wall_s=np.array([r["wall_s"] for r in rows]))
+    return hits, info
+
+
+@pytest.fixture(scope="module")
+def replicates(tmp_path_factory):
+    """Both settings in one batch; ``"table6"`` and ``"eps_third"`` -> ``(hits, info)``."""
+    out = os.environ.get("BAYES_BW_CALIBRATION_DIR") or tmp_path_factory.mktemp("calibration_table6")
+    workers = os.environ.get("BAYES_BW_CALIBRATION_WORKERS")
+    groups = {
+        "table6": synthetic_records("table6_3hz", TABLE6, EXCITATION, noise=EPS, seeds=range(SEED0, SEED0 + R)),
+        "eps_third": synthetic_records("table6_3hz_eps_third", TABLE6, EXCITATION, noise=EPS,
+                                       seeds=range(SEED0, SEED0 + R_NEG), options={"eps": EPS / 3}),
+    }
+    res = run_batch([rec for recs in groups.values() for rec in recs], out, mode="sample", sample_options=RUN,
+                    workers=None if workers is None else int(workers), plots=False, report=False, posterior=False,
+                    batch_report=False, progress=False, analyses={"coverage": {"levels": list(LEVELS)}})
+    rows = {r["name"]: r for r in res.rows}
+    return {key: collect([rows[rec.name] for rec in recs], NAMES if key == "table6" else NAMES[:6])
+            for key, recs in groups.items()}
+
+
+def test_band_power():
+    """The bands, false-alarm rates and power statements of the module docstring."""
+    a = alpha_cell(14)
+    lo90, hi90 = band(R, 0.9, a)
+    lo50, hi50 = band(R, 0.5, a)
+    assert (lo90, hi90) == (45, 60) and (lo50, hi50) == (17, 43)
+    p90 = binom.cdf(lo90 - 1, R, 0.9) + binom.sf(hi90, R, 0.9)
+    p50 = binom.cdf(lo50 - 1, R, 0.5) + binom.sf(hi50, R, 0.5)
+    assert p90 <= a and p50 <= a
+    np.testing.assert_allclose([p90, p50], [2.0e-4, 3.9e-4], rtol=0.03)
+    np.testing.assert_allclose(1 - (1 - p90) ** 7 * (1 - p50) ** 7, 0.0042, atol=0.0001)
+    assert 7 * (p90 + p50) <= ALPHA_FAMILY
+    for p_true, power in ((0.75, 0.43), (0.70, 0.76), (0.60, 0.99)):
+        np.testing.assert_allclose(binom.cdf(lo90 - 1, R, p_true), power, atol=0.006)
+    np.testing.assert_allclose(binom.cdf(lo50 - 1, R, 0.25) + binom.sf(hi50, R, 0.25), 0.68, atol=0.006)
+    # At the default stopping rule only R = 30 fits the budget: 90 % band [20, 30], power 0.27 at 70 %.
+    lo30, _ = band(30, 0.9, a)
+    assert lo30 == 20
+    np.testing.assert_allclose(binom.cdf(lo30 - 1, 30, 0.70), 0.27, atol=0.006)
+    # The negative control: intervals a third as wide, band of 6 x 2 cells at R_NEG.
+    q_neg = 2 * norm.cdf(norm.ppf(0.95) / 3) - 1
+    np.testing.assert_allclose(q_neg, 0.42, atol=0.005)
+    lo_neg, _ = band(R_NEG, 0.9, alpha_cell(12))
+    assert lo_neg == 20
+    assert 6 * binom.sf(lo_neg - 1, R_NEG, q_neg) <= 0.03
+    # At half the noise level the control would be flagged per cell with probability 0.75 only.
+    q_half = 2 * norm.cdf(norm.ppf(0.95) / 2) - 1
+    np.testing.assert_allclose(binom.cdf(lo_neg - 1, R_NEG, q_half), 0.75, atol=0.006)
+
+
+#: Cells measured outside the band on these records (see :func:`test_coverage_table6_beta_gamma_50`).
+KNOWN_LOW = ("beta@50%", "gamma@50%")
+
+
+def _cells_outside(replicates) -> list[str]:
+    hits, info = replicates["table6"]
+    out = outside_band(hits)
+    return [f"{info['names'][i]}@{int(LEVELS[j] * 100)}%" for i, j in zip(*np.nonzero(out))]
+
+
+def test_coverage_table6(replicates):
+    """Central 50 % / 90 % intervals on the Table 6 set contain the truth at the nominal rate (binomial band).
+
+    Every cell but the two of :data:`KNOWN_LOW` (checked, as a known failure, by the next test) must lie
+    in its band; the band is the family-wise one of all 14 cells, so leaving two out only lowers the
+    false-alarm rate.
+    """
+    hits, info = replicates["table6"]
+    print()
+    print(coverage_table(hits, info["names"], "Table 6, 3 Hz, x0 = 2, 3 %"))
+    print(f"  min bulk ESS: median {np.median(info['ess_min']):.0f}, min {info['ess_min'].min():.0f}; "
+          f"relaxed rule met in {int(info['converged'].sum())}/{R}; sampling wall {info['wall_s'].sum():.0f} s")
+    bad = [c for c in _cells_outside(replicates) if c not in KNOWN_LOW]
+    assert not bad, f"coverage outside the binomial band for {bad}\n" + coverage_table(hits, info["names"], "Table 6")
+
+
+@pytest.mark.xfail(strict=True, reason="on the Table 6 set the 50 % intervals of beta and gamma cover the truth "
+                   "too rarely: 15 and 16 of 60 (band [17, 43]) with noise on x and z, 18 and 16 with x exact; "
+                   "docs/calibration.md, section 4")
+def test_coverage_table6_beta_gamma_50(replicates):
+    """The 50 % intervals of beta and gamma inside their band: a known failure (strict, so a fix shows)."""
+    bad = [c for c in _cells_outside(replicates) if c in KNOWN_LOW]
+    assert not bad, f"coverage outside the binomial band for {bad}"
+
+
+def test_negative_control_eps_third_is_flagged(replicates):
+    """Fixing eps at a third of its true value must show as under-coverage of every parameter at 90 %."""
+    hits, info = replicates["eps_third"]
+    print()
+    print(coverage_table(hits, info["names"], "Table 6, eps fixed at eps_true / 3"))
+    out = outside_band(hits)
+    j90 = LEVELS.index(0.9)
+    missed = [n for n, o in zip(info["names"], out[:, j90]) if o != -1]
+    assert not missed, f"90 % under-coverage not flagged for {missed}\n" + coverage_table(
+        hits, info["names"], "eps_true / 3")

@@ -56,7 +56,7 @@ __all__ = ["JointLogPosterior", "JointPosteriorResult", "PreBurn", "sample_joint
 
 #: Log-posterior units below the best walker beyond which the pre-burn re-seeds a walker
 #: (:func:`sample_joint`, module notes there).
-RESEED_GAP = 50.0
+RESEED_GAP = 20.0
 #: Rounds of the pre-burn at most.
 RESEED_ROUNDS = 4
 
@@ -286,10 +286,19 @@ def _pre_burn(target, u: np.ndarray, moves, seed_seq: np.random.SeedSequence, *,
               rounds: int = RESEED_ROUNDS) -> tuple[np.ndarray, PreBurn]:
     """Rounds of ``steps`` steps; after each, walkers stranded more than ``gap`` below the best are re-seeded.
 
-    A stranded walker is moved next to a random walker of the rest, by a tenth of
-    the difference of two others (a differential-evolution jitter, so the moved
-    walkers stay inside the receiving mode and independent of each other). The
-    rounds stop at the first one that strands no walker.
+    A stranded walker (:func:`bayes_bw.diagnostics.stranded_walkers`) is moved
+    next to a random walker of the rest (:func:`_reseed`). The rounds stop at
+    the first one that strands no walker, at most ``rounds``.
+
+    Why a gap of 20 (:data:`RESEED_GAP`): walkers of one mode in equilibrium
+    have the same median log-posterior to within a few units (for a Gaussian
+    mode of d dimensions, the maximum minus half the median of a chi-square
+    with d degrees of freedom: 4.2 below at d = 9), so a walker 20 below is in
+    another mode or still climbing. A mode whose typical log-posterior lies 20
+    below holds about ``exp(-20)`` of the mass of the best one times the ratio
+    of their volumes: to matter it would need each of 9 coordinates about 9
+    times wider (``exp(20 / 9)``). Modes closer than the gap keep their
+    walkers and show as an unconverged chain.
     """
     info = PreBurn(steps_per_round=int(steps), gap=gap)
     if gap is None or steps < 2:
@@ -315,12 +324,20 @@ def _pre_burn(target, u: np.ndarray, moves, seed_seq: np.random.SeedSequence, *,
 
 
 def _reseed(target, u: np.ndarray, bad, good: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """``u`` with each walker of ``bad`` moved next to one of ``good`` (finite log-posterior)."""
+    """``u`` with each walker of ``bad`` moved next to one of ``good`` (finite log-posterior).
+
+    The jitter is a tenth of the difference of two good walkers plus a Gaussian of
+    1e-3 of the good walkers' sd in every coordinate: the difference alone would keep
+    the moved walkers in the affine span of the good ones, a degenerate ensemble
+    when those are fewer than ndim + 1.
+    """
     u = u.copy()
+    sd = np.std(u[good], axis=0)
+    sd = np.where(sd > 0, sd, 1e-8 * (1 + np.abs(np.mean(u[good], axis=0))))
     for w in bad:
         for _ in range(100):
             donor, a, b = rng.choice(good, 3, replace=False)
-            cand = u[donor] + 0.1 * (u[a] - u[b])
+            cand = u[donor] + 0.1 * (u[a] - u[b]) + 1e-3 * sd * rng.standard_normal(u.shape[1])
             if np.isfinite(target(cand[None, :])[0]):
                 u[w] = cand
                 break
@@ -366,7 +383,7 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
         scales are those of the first record; every ``eps_d`` in log).
     reseed_gap : float or None
         The pre-burn re-seeds walkers whose log-posterior stays more than this
-        below the best walker's (default :data:`RESEED_GAP` = 50); None: no
+        below the best walker's (default :data:`RESEED_GAP` = 20); None: no
         pre-burn.
 
     Returns
@@ -378,32 +395,25 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     Each record gets the input model of the two-stage estimator
     (:func:`bayes_bw.input_model.input_model`) and the default variance floor
     (:func:`bayes_bw.likelihood.default_sigma0`) at the noise level of its own
-    two-stage estimate. The walkers start in a 1 % ball around the per-record
-    estimate -- or around the theta minimising ``sum_d E_z,d^2`` (bounded least
-    squares started at the best estimate) -- with the highest joint
-    log-posterior, each ``eps_d`` at its moment estimate there. The stopping
+    two-stage estimate. The walkers start in a 1 % ball around the highest of
+    several local maxima of the joint log-posterior (:func:`_start_centre`):
+    found uphill from each per-record estimate, from the theta minimising
+    ``sum_d E_z,d^2`` (bounded least squares started at the best estimate) and
+    from that theta with m set to each of :data:`N_M_STARTS` values over the
+    prior's m range, each ``eps_d`` at its moment estimate. The stopping
     rule, burn-in and thinning are those of :func:`bayes_bw.sampler.sample`
     (module notes there).
 
-    Under a misfit the joint posterior has separate local modes: each a
-    compromise theta with a different record's ``eps_d`` inflated (measured on
-    the Table 5 records: modes at log-posterior 1022, about 620 and 489, with
-    walkers of one start ending in all of them). The ensemble moves cannot
-    carry a walker from one to another, so a walker that settles in a low mode
-    stays there and R-hat never reaches 1.01. Before the chain, a *pre-burn*
-    of at most :data:`RESEED_ROUNDS` rounds of ``min(5 check_every,
-    max_steps // 10)`` steps re-seeds every walker whose median log-posterior
-    over the second half of a round lies more than ``reseed_gap`` below the
-    best walker's next to the others (:func:`_pre_burn`); it stops at the first
-    round that strands no walker, and the chain (whose steps ``max_steps``
-    counts) starts where it ended. A mode whose typical log-posterior lies
-    50 units below holds a fraction of about ``exp(-50)`` of the mass of the
-    best one, times the ratio of their volumes (it would need every one of 9
-    coordinates about 250 times wider to matter), so the re-seeding drops no
-    mass worth reporting; modes closer than the gap are kept and show as an
-    unconverged chain. The message and ``pre_burn`` say how many walkers were
-    moved and how far below they were. The chain samples the highest mode the
-    walkers found, not a mode proven global.
+    Under a misfit the joint posterior has separate local modes (each a
+    compromise theta with a different record's ``eps_d`` inflated; on the
+    Table 5 records hundreds of log-units apart, see the README) that the
+    ensemble moves rarely cross. So the walkers start spread over all the
+    local maxima above (walker i at the i-th, cyclically), and a *pre-burn*
+    (:func:`_pre_burn`: rounds of ``min(5 check_every, max_steps // 10)``
+    steps, discarded; ``max_steps`` counts the chain only) re-seeds walkers
+    left more than ``reseed_gap`` log-units below the best one. The message
+    and ``pre_burn`` say how many moved and from how far below. The chain
+    samples the highest mode found, not a mode proven global.
 
     Under a misfit the multiplicative noise of Eq. 15 is dominated by the
     samples next to the zero crossings of z, and one record's ``eps_d`` can
@@ -431,7 +441,7 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     ss_start, ss_emcee, ss_pre = np.random.SeedSequence(seed).spawn(3)
     target = SampledTarget(jl, _joint_coordinates(jl, coordinates))
     rule = dataclasses.replace(rule, view=lambda c: target.from_sampling(c.reshape(-1, c.shape[-1])).reshape(c.shape))
-    pos = _start_ball(jl, _start_centre(jl, ests), n_walkers, np.random.default_rng(ss_start))
+    pos = _start_ball(jl, _start_centres(jl, ests, target), n_walkers, np.random.default_rng(ss_start))
     moves = default_moves() if moves is None else moves
     u0, pre = _pre_burn(target, target.to_sampling(pos), moves, ss_pre,
                         steps=min(5 * rule.check_every, rule.max_steps // 10), gap=reseed_gap)
@@ -511,30 +521,87 @@ def _with_noise_levels(jl: JointLogPosterior, theta: np.ndarray) -> np.ndarray |
     return np.r_[theta, eps]
 
 
-def _start_centre(jl: JointLogPosterior, ests: list) -> np.ndarray:
-    """The per-record estimate (or their joint least-squares fit) with the highest joint log-posterior."""
+#: Initial m of the joint start's multistart: this many values, geometric over the prior's m range up to 1.
+N_M_STARTS = 6
+
+
+def _start_centres(jl: JointLogPosterior, ests: list, target=None) -> list[np.ndarray]:
+    """Starting points of the walkers: local maxima of the joint log-posterior, highest first.
+
+    Candidates: every converged per-record estimate, their joint least-squares
+    fit (:func:`_joint_least_squares`) and that fit with m replaced by each of
+    :data:`N_M_STARTS` values over the prior's m range (a multistart over m,
+    as the sensitivity study does for one record); each with every ``eps_d``
+    at its moment estimate. With ``target`` (the sampled density), each
+    candidate is moved uphill on it (:func:`_uphill`). Points that end within
+    1e-6 (relative) of a higher one are dropped.
+    """
     thetas = [e.params.to_array() for e in ests if e.converged and e.params is not None]
     if jl.n_records > 1 and thetas:
-        thetas.append(_joint_least_squares(jl, thetas))
+        ls = _joint_least_squares(jl, thetas)
+        if ls is not None:
+            thetas.append(ls)
+            m_lo, m_hi = jl.prior.bounds["m"].low, jl.prior.bounds["m"].high
+            for m0 in np.geomspace(max(m_lo, 1e-3), min(m_hi, 1.0), N_M_STARTS):
+                th = ls.copy()
+                th[list(jl.param_names).index("m")] = m0
+                thetas.append(th)
     cands = [_with_noise_levels(jl, th) for th in thetas if th is not None]
     cands = [c for c in cands if c is not None and np.isfinite(jl(c))]
     if not cands:
         raise ValueError("no per-record two-stage estimate gives a finite joint log-posterior; the records may "
                          "not share a parameter set, or the priors exclude the estimates")
-    return max(cands, key=jl)
+    if target is not None:
+        cands = [_uphill(target, c) for c in cands]
+    out: list[np.ndarray] = []
+    for c in sorted(cands, key=lambda c: -float(np.ravel(jl(c))[0])):
+        if not any(np.allclose(c, o, rtol=1e-6, atol=0) for o in out):
+            out.append(c)
+    return out
 
 
-def _start_ball(jl: JointLogPosterior, centre: np.ndarray, n_walkers: int, rng: np.random.Generator) -> np.ndarray:
-    """Walkers in a 1 % ball around ``centre``, every one with a finite log-posterior."""
-    pos = np.empty((0, jl.ndim))
+def _uphill(target, x0: np.ndarray, maxiter: int = 200) -> np.ndarray:
+    """``x0`` (parameters) moved to a nearby local maximum of ``target`` (L-BFGS-B in the sampling coordinates).
+
+    The gradient is by central differences, all 2 ndim points in one vectorised
+    call; a side with a -inf log-density (a prior bound) is replaced by the
+    one-sided difference. Returns ``x0`` when the search does not improve it.
+    """
+    from scipy.optimize import minimize
+
+    u0 = target.to_sampling(x0[None, :])[0]
+    n, h = u0.size, 1e-5
+    steps = h * np.vstack([np.eye(n), -np.eye(n)])
+
+    def cost(u):
+        v = -target(np.vstack([u, u + steps]))
+        if not np.isfinite(v[0]):
+            return 1e300, np.zeros(n)
+        fwd, bwd = (v[1:n + 1] - v[0]) / h, (v[0] - v[n + 1:]) / h
+        g = np.where(np.isfinite(fwd) & np.isfinite(bwd), (fwd + bwd) / 2, np.where(np.isfinite(fwd), fwd, bwd))
+        return float(v[0]), np.where(np.isfinite(g), g, 0.0)
+
+    with np.errstate(all="ignore"):
+        fit = minimize(cost, u0, jac=True, method="L-BFGS-B", options={"maxiter": maxiter})
+    if not (np.all(np.isfinite(fit.x)) and fit.fun < cost(u0)[0]):
+        return x0
+    x = target.from_sampling(fit.x[None, :])[0]
+    return x if np.all(np.isfinite(x)) else x0
+
+
+def _start_ball(jl: JointLogPosterior, centres, n_walkers: int, rng: np.random.Generator) -> np.ndarray:
+    """Walker i in a 1 % ball around ``centres[i % len(centres)]``, every one with a finite log-posterior."""
+    centres = np.atleast_2d(np.asarray(centres, dtype=float))
+    own = centres[np.arange(n_walkers) % centres.shape[0]]
+    pos = np.full((n_walkers, jl.ndim), np.nan)
     for _ in range(200):
-        cand = centre * (1 + 0.01 * rng.standard_normal((n_walkers, jl.ndim)))
-        pos = np.vstack([pos, cand[np.isfinite(jl(cand))]])
-        if pos.shape[0] >= n_walkers:
-            break
-    if pos.shape[0] < n_walkers:
-        raise ValueError("could not place the walkers around the starting point (log-posterior -inf)")
-    return pos[:n_walkers]
+        todo = np.flatnonzero(np.isnan(pos[:, 0]))
+        if not todo.size:
+            return pos
+        cand = own[todo] * (1 + 0.01 * rng.standard_normal((todo.size, jl.ndim)))
+        ok = np.isfinite(jl(cand))
+        pos[todo[ok]] = cand[ok]
+    raise ValueError("could not place the walkers around the starting point (log-posterior -inf)")
 
 
 def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws, log: RunLog, *, message: str,

@@ -277,9 +277,10 @@ class PreBurn:
         if not self.n_reseeded:
             return ""
         lows = [x for v in self.low_levels for x in v]
-        return (f"pre-burn ({self.steps} steps, discarded) moved {self.n_reseeded} walker(s) out of local modes "
+        return (f"pre-burn ({self.steps} steps, discarded) moved {self.n_reseeded} walker(s) that stayed "
                 f"{-max(lows):.0f} to {-min(lows):.0f} log-posterior units below the best walker (gap > "
-                f"{self.gap:g}): the posterior has separate modes; the chain samples the highest one found")
+                f"{self.gap:g}; in lower local modes, or still climbing from a start far out); the chain samples "
+                f"the highest mode found")
 
 
 def _pre_burn(target, u: np.ndarray, moves, seed_seq: np.random.SeedSequence, *, steps: int, gap: float | None,

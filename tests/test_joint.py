@@ -165,7 +165,7 @@ def test_pre_burn_moves_walkers_out_of_a_low_mode():
     assert pre.reseeded[0] == 8 and pre.reseeded[-1] == 0
     assert np.all(u[:, 0] > 0)
     assert all(-210 < x < -190 for x in pre.low_levels[0])  # the drop, up to the walkers' spread
-    assert "moved 8 walker(s)" in pre.sentence()
+    assert "moved 8 walker(s) that stayed" in pre.sentence()
     assert len(np.unique(u[:, 0])) == 32  # the moved walkers are not copies
     # no pre-burn without a gap: the walkers of the low mode stay
     u_none, pre_none = _pre_burn(target, u0, [GaussianMove(0.09)], np.random.SeedSequence(1), steps=200, gap=None)

@@ -385,7 +385,7 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     reseed_gap : float or None
         The pre-burn re-seeds walkers whose log-posterior stays more than this
         below the best walker's (default :data:`RESEED_GAP` = 20); None: no
-        pre-burn.
+        pre-burn, and all walkers start around the highest local maximum found.
 
     Returns
     -------
@@ -442,7 +442,10 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     ss_start, ss_emcee, ss_pre = np.random.SeedSequence(seed).spawn(3)
     target = SampledTarget(jl, _joint_coordinates(jl, coordinates))
     rule = dataclasses.replace(rule, view=lambda c: target.from_sampling(c.reshape(-1, c.shape[-1])).reshape(c.shape))
-    pos = _start_ball(jl, _start_centres(jl, ests, target), n_walkers, np.random.default_rng(ss_start))
+    centres = _start_centres(jl, ests, target)
+    if reseed_gap is None:  # without the pre-burn, walkers at a poor local maximum would stay there
+        centres = centres[:1]
+    pos = _start_ball(jl, centres, n_walkers, np.random.default_rng(ss_start))
     moves = default_moves() if moves is None else moves
     u0, pre = _pre_burn(target, target.to_sampling(pos), moves, ss_pre,
                         steps=min(5 * rule.check_every, rule.max_steps // 10), gap=reseed_gap)

@@ -34,6 +34,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import sys
@@ -43,8 +44,14 @@ from pathlib import Path
 
 import numpy as np
 
+import bayes_bw
 from bayes_bw import load_dataset
-from bayes_bw.joint import RESEED_GAP, sample_joint
+from bayes_bw.joint import sample_joint
+
+try:
+    from bayes_bw.joint import RESEED_GAP
+except ImportError:  # a tree before the pre-burn: only "before" is meaningful
+    RESEED_GAP = None
 
 RECORDS = {"canonical": [f"harmonic_{f}hz_5pct" for f in (3, 5, 7)], "table5": [f"table5_{f}hz" for f in (3, 5, 7)]}
 VARIANTS = {"before": None, "after": RESEED_GAP}
@@ -58,21 +65,26 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=6000)
     ap.add_argument("--variants", nargs="+", default=["after"], choices=list(VARIANTS))
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
+    ap.add_argument("--tag", default="", help="stored with each line (e.g. the commit of the package measured)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
     for which in args.records:
         recs = [load_dataset(n) for n in RECORDS[which]]
         for coords, variant, seed in [(c, v, s) for c in args.coordinates for v in args.variants for s in args.seeds]:
             t0 = time.perf_counter()
+            has_gap = "reseed_gap" in inspect.signature(sample_joint).parameters
+            opts = {"reseed_gap": VARIANTS[variant]} if has_gap else {}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 r = sample_joint(recs, seed=seed, max_steps=args.max_steps, min_ess=400, coordinates=coords,
-                                 log_likelihood=False, reseed_gap=VARIANTS[variant])
+                                 log_likelihood=False, **opts)
             s = r.summary()
             level = np.median(np.asarray(r.idata.sample_stats["lp"]), axis=1)  # per walker, kept draws
             rec = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "records": RECORDS[which],
                    "coordinates": coords, "variant": variant, "seed": seed, "load": os.getloadavg(),
-                   "pre_burn": r.pre_burn.to_dict(), "n_steps": int(r.n_steps), "converged": bool(r.converged),
+                   "tag": args.tag, "package": str(Path(bayes_bw.__file__).parent),
+                   "pre_burn": r.pre_burn.to_dict() if getattr(r, "pre_burn", None) is not None else None,
+                   "n_steps": int(r.n_steps), "converged": bool(r.converged),
                    "tau": dict(zip(r.names, map(float, r.tau))), "rhat_max": float(s["r_hat"].max()),
                    "ess_min": float(s["ess_bulk"].min()), "wall_s": time.perf_counter() - t0,
                    "mean": dict(zip(r.names, map(float, s["mean"]))), "sd": dict(zip(r.names, map(float, s["sd"]))),

@@ -108,6 +108,11 @@ def test_sample_joint_recovers_each_noise_level(records):
         assert abs(df.loc[name, "mean"] - eps) < 4 * sd + 4 * mc, (name, df.loc[name, "mean"], eps)
     ez = res.E_z()
     assert set(ez) == set(res.labels)
+    # the pre-burn ran (600 // 10 = 60 steps a round) and is recorded with the run
+    assert res.pre_burn.steps_per_round == 60 and res.pre_burn.steps >= 60
+    from bayes_bw._arviz import attrs
+
+    assert attrs(res.idata)["pre_burn"]["steps"] == res.pre_burn.steps
     ll = res.idata.log_likelihood["z"].values
     assert ll.shape[-1] == sum(r.n_samples for r in records)
     assert res.record_slices[1] == slice(records[0].n_samples, ll.shape[-1])

@@ -85,8 +85,13 @@ Cost
 One batch of R + R_NEG = 90 records (:func:`bayes_bw.batch.run_batch`, one
 local dask worker per core, one numba thread each, only each record's
 summary kept); ``BAYES_BW_CALIBRATION_WORKERS`` and
-``BAYES_BW_CALIBRATION_DIR`` act as in ``tests/test_calibration.py``. The
-measured wall time is in ``docs/calibration.md``.
+``BAYES_BW_CALIBRATION_DIR`` act as in ``tests/test_calibration.py``.
+Measured per record: 1.9-2.4 s of CPU for the relaxed-rule chain alone
+(:func:`bayes_bw.sampler.sample`, 4 records), 3.4 s in the batch (303 s of
+CPU for the 90, estimate, coverage and worker overhead included), both at a
+load average of 7-20 from other jobs, which inflates CPU time. On two idle
+cores that is about 150 s of wall time (90 x 3.4 s / 2) plus the cluster's
+start; idle, it has not been measured (docs/calibration.md, section 4).
 """
 
 import os

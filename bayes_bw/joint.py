@@ -37,7 +37,7 @@ from . import _arviz
 from ._run import KeptDraws, RunLog, default_moves, in_parameters, kept_draws, run_until_rule, seeded_ensemble
 from ._validation import MAX_SEED, as_int
 from .data import relative_error_Ez
-from .diagnostics import StoppingRule, late_walkers
+from .diagnostics import StoppingRule, late_walkers, stranded_walkers
 from .exceptions import ConvergenceWarning
 from .likelihood import (
     DEFAULT_CONSTRAINTS,
@@ -52,7 +52,13 @@ from .likelihood import (
 from .models import get_model
 from .results import PosteriorDraws
 
-__all__ = ["JointLogPosterior", "JointPosteriorResult", "sample_joint"]
+__all__ = ["JointLogPosterior", "JointPosteriorResult", "PreBurn", "sample_joint", "RESEED_GAP"]
+
+#: Log-posterior units below the best walker beyond which the pre-burn re-seeds a walker
+#: (:func:`sample_joint`, module notes there).
+RESEED_GAP = 20.0
+#: Rounds of the pre-burn at most.
+RESEED_ROUNDS = 4
 
 
 class JointLogPosterior(LogDensity):
@@ -166,6 +172,8 @@ class JointPosteriorResult(PosteriorDraws):
     estimates : list
         The per-record two-stage estimates (the start).
     record_slices : list of slice
+    pre_burn : PreBurn
+        What the pre-burn before the chain did (walkers re-seeded out of low modes).
     """
 
     idata: Any
@@ -183,6 +191,7 @@ class JointPosteriorResult(PosteriorDraws):
     estimates: list = field(default_factory=list)
     record_slices: list = field(default_factory=list)
     datasets: list = field(default_factory=list)
+    pre_burn: Any = None
 
     @property
     def labels(self) -> tuple:
@@ -233,6 +242,111 @@ def _joint_least_squares(jl: JointLogPosterior, starts) -> np.ndarray | None:
     return fit.x if np.all(np.isfinite(fit.x)) else None
 
 
+@dataclass
+class PreBurn:
+    """The pre-burn of :func:`sample_joint`: rounds of ``steps_per_round`` steps, discarded.
+
+    ``reseeded[r]`` walkers were moved after round r, out of local modes whose
+    median log-posterior lay more than ``gap`` below the best walker's;
+    ``spread[r]`` is the highest minus the lowest walker level of round r
+    (:func:`bayes_bw.diagnostics.stranded_walkers`), ``low_levels[r]`` the
+    levels of the moved walkers relative to the best (negative numbers).
+    """
+
+    steps_per_round: int = 0
+    gap: float | None = None
+    reseeded: list = field(default_factory=list)
+    spread: list = field(default_factory=list)
+    low_levels: list = field(default_factory=list)
+
+    @property
+    def steps(self) -> int:
+        return self.steps_per_round * len(self.spread)
+
+    @property
+    def n_reseeded(self) -> int:
+        return int(sum(self.reseeded))
+
+    def to_dict(self) -> dict:
+        return {"steps": self.steps, "steps_per_round": self.steps_per_round, "gap": self.gap,
+                "reseeded": [int(v) for v in self.reseeded], "spread": [float(v) for v in self.spread],
+                "low_levels": [[float(x) for x in v] for v in self.low_levels]}
+
+    def sentence(self) -> str:
+        """One sentence for the run's message ('' when no walker was moved)."""
+        if not self.n_reseeded:
+            return ""
+        lows = [x for v in self.low_levels for x in v]
+        return (f"pre-burn ({self.steps} steps, discarded) moved {self.n_reseeded} walker(s) that stayed "
+                f"{-max(lows):.0f} to {-min(lows):.0f} log-posterior units below the best walker (gap > "
+                f"{self.gap:g}; in lower local modes, or still climbing from a start far out); the chain samples "
+                f"the highest mode found")
+
+
+def _pre_burn(target, u: np.ndarray, moves, seed_seq: np.random.SeedSequence, *, steps: int, gap: float | None,
+              rounds: int = RESEED_ROUNDS) -> tuple[np.ndarray, PreBurn]:
+    """Rounds of ``steps`` steps; after each, walkers stranded more than ``gap`` below the best are re-seeded.
+
+    A stranded walker (:func:`bayes_bw.diagnostics.stranded_walkers`) is moved
+    next to a random walker of the rest (:func:`_reseed`). The rounds stop at
+    the first one that strands no walker, at most ``rounds``.
+
+    Why a gap of 20 (:data:`RESEED_GAP`): walkers of one mode in equilibrium
+    have the same median log-posterior to within a few units (for a Gaussian
+    mode of d dimensions, the maximum minus half the median of a chi-square
+    with d degrees of freedom: 4.2 below at d = 9), so a walker 20 below is in
+    another mode or still climbing. A mode whose typical log-posterior lies 20
+    below holds about ``exp(-20)`` of the mass of the best one times the ratio
+    of their volumes: to matter it would need each of 9 coordinates about 9
+    times wider (``exp(20 / 9)``). Modes closer than the gap keep their
+    walkers and show as an unconverged chain.
+    """
+    info = PreBurn(steps_per_round=int(steps), gap=gap)
+    if gap is None or steps < 2:
+        return u, info
+    ss_rounds = seed_seq.spawn(rounds + 1)
+    rng = np.random.default_rng(ss_rounds[-1])
+    for r in range(rounds):
+        sampler = seeded_ensemble(u.shape[0], target, moves, ss_rounds[r])
+        u = np.array(sampler.run_mcmc(emcee.State(u), steps, progress=False).coords)
+        lp = sampler.get_log_prob()
+        bad, spread = stranded_walkers(lp, gap)
+        info.spread.append(spread)
+        good = np.setdiff1d(np.arange(u.shape[0]), bad)
+        if not bad or good.size < 3:
+            info.reseeded.append(0)
+            info.low_levels.append([])
+            break
+        level = np.median(lp[lp.shape[0] // 2:], axis=0)
+        info.low_levels.append([float(level[w] - level.max()) for w in bad])
+        info.reseeded.append(len(bad))
+        u = _reseed(target, u, bad, good, rng)
+    return u, info
+
+
+def _reseed(target, u: np.ndarray, bad, good: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``u`` with each walker of ``bad`` moved next to one of ``good`` (finite log-posterior).
+
+    The jitter is a tenth of the difference of two good walkers plus a Gaussian of
+    1e-3 of the good walkers' sd in every coordinate: the difference alone would keep
+    the moved walkers in the affine span of the good ones, a degenerate ensemble
+    when those are fewer than ndim + 1.
+    """
+    u = u.copy()
+    sd = np.std(u[good], axis=0)
+    sd = np.where(sd > 0, sd, 1e-8 * (1 + np.abs(np.mean(u[good], axis=0))))
+    for w in bad:
+        for _ in range(100):
+            donor, a, b = rng.choice(good, 3, replace=False)
+            cand = u[donor] + 0.1 * (u[a] - u[b]) + 1e-3 * sd * rng.standard_normal(u.shape[1])
+            if np.isfinite(target(cand[None, :])[0]):
+                u[w] = cand
+                break
+        else:
+            raise RuntimeError("could not re-seed a stranded walker with a finite log-posterior")
+    return u
+
+
 def _label(data, i: int) -> str:
     name = getattr(data, "name", "") or ""
     return name if name else str(i + 1)
@@ -244,7 +358,8 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
                  n_walkers: int | None = None, moves=None, seed: int | None = 0, max_steps: int = 20000,
                  check_every: int = 100, n_tau: float = 50.0, tau_rtol: float = 0.05,
                  max_rhat: float | None = 1.01, min_ess: float | None = 1000.0,
-                 log_likelihood: bool = True, coordinates="scale-free") -> JointPosteriorResult:
+                 log_likelihood: bool = True, coordinates="scale-free",
+                 reseed_gap: float | None = RESEED_GAP) -> JointPosteriorResult:
     """Sample the joint posterior of several records (shared theta, one eps each).
 
     Parameters
@@ -267,6 +382,10 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     coordinates : {"scale-free", "log", "paper"} or Coordinates
         Where the walkers move, as in :func:`bayes_bw.sampler.sample` (the
         scales are those of the first record; every ``eps_d`` in log).
+    reseed_gap : float or None
+        The pre-burn re-seeds walkers whose log-posterior stays more than this
+        below the best walker's (default :data:`RESEED_GAP` = 20); None: no
+        pre-burn, and all walkers start around the highest local maximum found.
 
     Returns
     -------
@@ -277,12 +396,25 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     Each record gets the input model of the two-stage estimator
     (:func:`bayes_bw.input_model.input_model`) and the default variance floor
     (:func:`bayes_bw.likelihood.default_sigma0`) at the noise level of its own
-    two-stage estimate. The walkers start in a 1 % ball around the per-record
-    estimate -- or around the theta minimising ``sum_d E_z,d^2`` (bounded least
-    squares started at the best estimate) -- with the highest joint
-    log-posterior, each ``eps_d`` at its moment estimate there. The stopping
+    two-stage estimate. The walkers start in a 1 % ball around the highest of
+    several local maxima of the joint log-posterior (:func:`_start_centre`):
+    found uphill from each per-record estimate, from the theta minimising
+    ``sum_d E_z,d^2`` (bounded least squares started at the best estimate) and
+    from that theta with m set to each of :data:`N_M_STARTS` values over the
+    prior's m range, each ``eps_d`` at its moment estimate. The stopping
     rule, burn-in and thinning are those of :func:`bayes_bw.sampler.sample`
     (module notes there).
+
+    Under a misfit the joint posterior has separate local modes (each a
+    compromise theta with a different record's ``eps_d`` inflated; on the
+    Table 5 records hundreds of log-units apart, see the README) that the
+    ensemble moves rarely cross. So the walkers start spread over all the
+    local maxima above (walker i at the i-th, cyclically), and a *pre-burn*
+    (:func:`_pre_burn`: rounds of ``min(5 check_every, max_steps // 10)``
+    steps, discarded; ``max_steps`` counts the chain only) re-seeds walkers
+    left more than ``reseed_gap`` log-units below the best one. The message
+    and ``pre_burn`` say how many moved and from how far below. The chain
+    samples the highest mode found, not a mode proven global.
 
     Under a misfit the multiplicative noise of Eq. 15 is dominated by the
     samples next to the zero crossings of z, and one record's ``eps_d`` can
@@ -307,20 +439,28 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     jl, ests = _build_joint_log_posterior(data, model, labels, priors=priors, constraints=constraints,
                                           estimate_options=estimate_options)
     n_walkers = _check_n_walkers(n_walkers, jl.ndim)
-    ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
+    ss_start, ss_emcee, ss_pre = np.random.SeedSequence(seed).spawn(3)
     target = SampledTarget(jl, _joint_coordinates(jl, coordinates))
     rule = dataclasses.replace(rule, view=lambda c: target.from_sampling(c.reshape(-1, c.shape[-1])).reshape(c.shape))
-    pos = _start_ball(jl, _start_centre(jl, ests), n_walkers, np.random.default_rng(ss_start))
-    sampler = seeded_ensemble(n_walkers, target, default_moves() if moves is None else moves, ss_emcee)
+    centres = _start_centres(jl, ests, target)
+    if reseed_gap is None:  # without the pre-burn, walkers at a poor local maximum would stay there
+        centres = centres[:1]
+    pos = _start_ball(jl, centres, n_walkers, np.random.default_rng(ss_start))
+    moves = default_moves() if moves is None else moves
+    u0, pre = _pre_burn(target, target.to_sampling(pos), moves, ss_pre,
+                        steps=min(5 * rule.check_every, rule.max_steps // 10), gap=reseed_gap)
+    sampler = seeded_ensemble(n_walkers, target, moves, ss_emcee)
     setup_s = time.perf_counter() - t_start
-    log = run_until_rule(sampler, emcee.State(target.to_sampling(pos)), rule)
+    log = run_until_rule(sampler, emcee.State(u0), rule)
     kept = kept_draws(sampler)
     message = rule.message(log.done, kept.n_steps, kept.tau_all, late_walkers(kept.log_prob))
+    if pre.sentence():
+        message = f"{message}; {pre.sentence()}"
     kept = in_parameters(kept, target)
     if not log.done:
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
     return _joint_result(jl, data, ests, kept, log, message=message, seed=seed, setup_s=setup_s,
-                         log_likelihood=log_likelihood, coordinates=target.coordinates)
+                         log_likelihood=log_likelihood, coordinates=target.coordinates, pre=pre)
 
 
 def _joint_coordinates(jl: JointLogPosterior, coordinates) -> Coordinates:
@@ -385,34 +525,92 @@ def _with_noise_levels(jl: JointLogPosterior, theta: np.ndarray) -> np.ndarray |
     return np.r_[theta, eps]
 
 
-def _start_centre(jl: JointLogPosterior, ests: list) -> np.ndarray:
-    """The per-record estimate (or their joint least-squares fit) with the highest joint log-posterior."""
+#: Initial m of the joint start's multistart: this many values, geometric over the prior's m range up to 1.
+N_M_STARTS = 6
+
+
+def _start_centres(jl: JointLogPosterior, ests: list, target=None) -> list[np.ndarray]:
+    """Starting points of the walkers: local maxima of the joint log-posterior, highest first.
+
+    Candidates: every converged per-record estimate, their joint least-squares
+    fit (:func:`_joint_least_squares`) and that fit with m replaced by each of
+    :data:`N_M_STARTS` values over the prior's m range (a multistart over m,
+    as the sensitivity study does for one record); each with every ``eps_d``
+    at its moment estimate. With ``target`` (the sampled density), each
+    candidate is moved uphill on it (:func:`_uphill`). Points that end within
+    1e-6 (relative) of a higher one are dropped.
+    """
     thetas = [e.params.to_array() for e in ests if e.converged and e.params is not None]
     if jl.n_records > 1 and thetas:
-        thetas.append(_joint_least_squares(jl, thetas))
+        ls = _joint_least_squares(jl, thetas)
+        if ls is not None:
+            thetas.append(ls)
+            m_lo, m_hi = jl.prior.bounds["m"].low, jl.prior.bounds["m"].high
+            for m0 in np.geomspace(max(m_lo, 1e-3), min(m_hi, 1.0), N_M_STARTS):
+                th = ls.copy()
+                th[list(jl.param_names).index("m")] = m0
+                thetas.append(th)
     cands = [_with_noise_levels(jl, th) for th in thetas if th is not None]
     cands = [c for c in cands if c is not None and np.isfinite(jl(c))]
     if not cands:
         raise ValueError("no per-record two-stage estimate gives a finite joint log-posterior; the records may "
                          "not share a parameter set, or the priors exclude the estimates")
-    return max(cands, key=jl)
+    if target is not None:
+        cands = [_uphill(target, c) for c in cands]
+    out: list[np.ndarray] = []
+    for c in sorted(cands, key=lambda c: -float(np.ravel(jl(c))[0])):
+        if not any(np.allclose(c, o, rtol=1e-6, atol=0) for o in out):
+            out.append(c)
+    return out
 
 
-def _start_ball(jl: JointLogPosterior, centre: np.ndarray, n_walkers: int, rng: np.random.Generator) -> np.ndarray:
-    """Walkers in a 1 % ball around ``centre``, every one with a finite log-posterior."""
-    pos = np.empty((0, jl.ndim))
+def _uphill(target, x0: np.ndarray, maxiter: int = 200) -> np.ndarray:
+    """``x0`` (parameters) moved to a nearby local maximum of ``target`` (L-BFGS-B in the sampling coordinates).
+
+    The gradient is by central differences, all 2 ndim points in one vectorised
+    call; a side with a -inf log-density (a prior bound) is replaced by the
+    one-sided difference. Returns ``x0`` when the search does not improve it.
+    """
+    from scipy.optimize import minimize
+
+    u0 = target.to_sampling(x0[None, :])[0]
+    n, h = u0.size, 1e-5
+    steps = h * np.vstack([np.eye(n), -np.eye(n)])
+
+    def cost(u):
+        v = -target(np.vstack([u, u + steps]))
+        if not np.isfinite(v[0]):
+            return 1e300, np.zeros(n)
+        fwd, bwd = (v[1:n + 1] - v[0]) / h, (v[0] - v[n + 1:]) / h
+        g = np.where(np.isfinite(fwd) & np.isfinite(bwd), (fwd + bwd) / 2, np.where(np.isfinite(fwd), fwd, bwd))
+        return float(v[0]), np.where(np.isfinite(g), g, 0.0)
+
+    with np.errstate(all="ignore"):
+        fit = minimize(cost, u0, jac=True, method="L-BFGS-B", options={"maxiter": maxiter})
+    if not (np.all(np.isfinite(fit.x)) and fit.fun < cost(u0)[0]):
+        return x0
+    x = target.from_sampling(fit.x[None, :])[0]
+    return x if np.all(np.isfinite(x)) else x0
+
+
+def _start_ball(jl: JointLogPosterior, centres, n_walkers: int, rng: np.random.Generator) -> np.ndarray:
+    """Walker i in a 1 % ball around ``centres[i % len(centres)]``, every one with a finite log-posterior."""
+    centres = np.atleast_2d(np.asarray(centres, dtype=float))
+    own = centres[np.arange(n_walkers) % centres.shape[0]]
+    pos = np.full((n_walkers, jl.ndim), np.nan)
     for _ in range(200):
-        cand = centre * (1 + 0.01 * rng.standard_normal((n_walkers, jl.ndim)))
-        pos = np.vstack([pos, cand[np.isfinite(jl(cand))]])
-        if pos.shape[0] >= n_walkers:
-            break
-    if pos.shape[0] < n_walkers:
-        raise ValueError("could not place the walkers around the starting point (log-posterior -inf)")
-    return pos[:n_walkers]
+        todo = np.flatnonzero(np.isnan(pos[:, 0]))
+        if not todo.size:
+            return pos
+        cand = own[todo] * (1 + 0.01 * rng.standard_normal((todo.size, jl.ndim)))
+        ok = np.isfinite(jl(cand))
+        pos[todo[ok]] = cand[ok]
+    raise ValueError("could not place the walkers around the starting point (log-posterior -inf)")
 
 
 def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws, log: RunLog, *, message: str,
-                  seed, setup_s: float, log_likelihood: bool, coordinates: Coordinates) -> JointPosteriorResult:
+                  seed, setup_s: float, log_likelihood: bool, coordinates: Coordinates,
+                  pre: PreBurn) -> JointPosteriorResult:
     """The InferenceData (records concatenated) and the result."""
     n_walkers = kept.chain.shape[1]
     edges = np.r_[0, np.cumsum([c.n_samples for c in jl.components])]
@@ -424,7 +622,7 @@ def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws
              "thin": kept.thin, "n_steps": kept.n_steps, "n_walkers": n_walkers, "converged": log.done,
              "message": message, "seed": seed, "wall_s": log.wall_s, "setup_s": setup_s,
              "likelihood": jl.components[0].name, "coordinates": coordinates.to_dict(),
-             "sampling_names": list(coordinates.names)}
+             "sampling_names": list(coordinates.names), "pre_burn": pre.to_dict()}
     idata = _arviz.build_inference_data(
         names=jl.names, draws=kept.draws, log_prob=kept.lp_draws, acceptance=np.full(kept.lp_draws.shape, np.nan),
         z_obs=np.concatenate([c.z for c in jl.components]), t=np.concatenate([d.t for d in data]),
@@ -433,4 +631,4 @@ def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws
     return JointPosteriorResult(idata=idata, names=jl.names, log_posterior=jl, chain=kept.chain, tau=kept.tau,
                                 burn=kept.burn, thin=kept.thin, n_steps=kept.n_steps, n_walkers=n_walkers,
                                 converged=log.done, message=message, wall_s=log.wall_s, estimates=ests,
-                                record_slices=slices, datasets=data)
+                                record_slices=slices, datasets=data, pre_burn=pre)

@@ -5,17 +5,23 @@ Record: swept sine 1--8 Hz over 20 s at 200 Hz, Section 3.4 truth, Eq. 15
 noise (default 2 %), ``synthetic(..., seed=s)`` -- the record of docs/eiv.md.
 For each seed and each choice of the resonator's local frequency ``omega(t)``:
 
-* ``spline``: the default, ``sqrt(<xddot^2> / <xdot^2>)`` of the smoothing
+* ``phase``: the rate of the phase of the smoothing input model's analytic
+  signal (:func:`bayes_bw.likelihood.eiv.phase_frequency`, the default of
+  :class:`~bayes_bw.likelihood.eiv.EIVLikelihood`);
+* ``spline``: the former default, ``sqrt(<xddot^2> / <xdot^2>)`` of the smoothing
   input model over a 0.5 s Hann window (:func:`bayes_bw.likelihood.eiv.local_frequency`);
 * ``true_lf``: the same formula on the true input's derivatives;
 * ``true``: the sweep's instantaneous angular frequency ``2 pi f(t)`` (oracle);
 * ``cycles``: ``sqrt(<xdot^2> / var(x))`` of the smoothing input model over a
-  boxcar window of ``--cycles`` local periods (iterated from the record-wide value);
+  boxcar window of ``--cycles`` local periods (iterated from the record-wide
+  value), the window shifted inside the record at its ends;
+  ``cycles_extrapolated``: the same, extrapolated linearly at the ends;
 * ``crossings``: ``pi / (half period)`` between the zero crossings of the
   smoothing input model's x;
 * ``ml_<init>``: ``log omega(t) = log omega_<init>(t) + hat functions`` (a node
-  every 4 cycles) fitted jointly with ``q`` by maximum marginal likelihood at
-  the two-stage estimate (:mod:`_omega_fit`);
+  every 4 cycles; ``ml_cycles`` starts from ``cycles_extrapolated``) fitted
+  jointly with ``q`` by maximum marginal likelihood at the two-stage estimate
+  (:mod:`_omega_fit`);
 
 q by maximum marginal likelihood at the two-stage estimate, the maximum by
 Powell from it, Laplace z-scores ``(max - truth) / sd``, the gap
@@ -41,7 +47,13 @@ from _omega_fit import fit_omega  # noqa: E402
 
 from bayes_bw import swept_sine  # noqa: E402
 from bayes_bw.estimate import estimate  # noqa: E402
-from bayes_bw.likelihood.eiv import EIVLikelihood, laplace, local_frequency, transition  # noqa: E402
+from bayes_bw.likelihood.eiv import (  # noqa: E402
+    EIVLikelihood,
+    laplace,
+    local_frequency,
+    phase_frequency,
+    transition,
+)
 
 F0, F1, DURATION, FS = 1.0, 8.0, 20.0, 200.0
 
@@ -102,9 +114,11 @@ def omega_of(kind, data, lik, cycles):
     if kind == "true_lf":
         exc = swept_sine(F0, F1, DURATION, FS)
         return local_frequency(exc.xdot, exc.xddot, lik.dt)
-    if kind == "cycles":
+    if kind in ("cycles", "cycles_extrapolated"):
         exc = data.excitation()
-        return omega_cycles(exc.x, exc.xdot, lik.dt, cycles)
+        return omega_cycles(exc.x, exc.xdot, lik.dt, cycles, extrapolate=kind == "cycles_extrapolated")
+    if kind == "phase":
+        return phase_frequency(data.excitation().x, lik.dt)
     if kind == "crossings":
         return omega_crossings(data.excitation().x, t)
     raise ValueError(f"omega must be spline, true, true_lf, cycles or crossings, got {kind!r}")
@@ -123,10 +137,11 @@ def run(seed, noise, kind, cycles):
     truth = np.r_[TRUTH, noise]
     est = estimate(data)
     t0 = time.perf_counter()
-    lik = EIVLikelihood(data, start=est)
+    lik = EIVLikelihood(data, start=est, frequency="window")  # then omega replaced, q refitted
     fit = None
     if kind.startswith("ml_"):  # ml_<init>: omega(t) and q by maximum marginal likelihood from <init>
-        set_omega(lik, omega_of(kind[3:], data, lik, cycles))
+        init = "cycles_extrapolated" if kind == "ml_cycles" else kind[3:]
+        set_omega(lik, omega_of(init, data, lik, cycles))
         fit = fit_omega(lik, lik.omega)
     elif kind != "spline":
         set_omega(lik, omega_of(kind, data, lik, cycles))

@@ -47,7 +47,7 @@ def main(argv=None):
     est = estimate(data)
     for kind in args.omega.split(","):
         mx = [r for r in rows if r["seed"] == 0 and r["omega"] == kind and r["noise"] == 0.02][-1]
-        lik = EIVLikelihood(data, start=est)
+        lik = EIVLikelihood(data, start=est, frequency="window")
         if kind != "spline":
             set_omega(lik, omega_of(kind, data, lik, 2.0))
         gam = [float(g) for g in args.gammas.split(",")]

@@ -104,6 +104,10 @@ def test_bad_arguments_are_named(sweep):
         EIVLikelihood(sweep, "coupled", q=1.0, start=CANONICAL_TRUTH)
     with pytest.raises(ValueError, match="q must be"):
         EIVLikelihood(sweep, q="max", start=CANONICAL_TRUTH)
+    with pytest.raises(ValueError, match="frequency must be one of phase, window"):
+        EIVLikelihood(sweep, q=1.0, start=CANONICAL_TRUTH, frequency="hann")
+    with pytest.raises(ValueError, match=r"array of shape \(2000,\)"):
+        EIVLikelihood(sweep, q=1.0, start=CANONICAL_TRUTH, frequency=np.ones(5))
     lik = EIVLikelihood(sweep, q=5e4, start=dict(CANONICAL_TRUTH, eps=0.02))
     with pytest.raises(ValueError, match="theta_batch must have 7 columns"):
         lik.log_likelihood(np.ones((2, 6)))
@@ -149,3 +153,64 @@ def test_sample_eiv_runs_the_ensemble_inside_the_support():
     assert np.all(lik.prior.in_support(run.chain.reshape(-1, 7)))
     # every walker moved (DE moves from a ball of 1 % around the truth are accepted often)
     assert np.all(np.any(run.chain[1:] != run.chain[:1], axis=(0, 2)))
+
+
+def test_transition_is_the_van_loan_discretisation():
+    """The closed-form resonator transition equals Van Loan's matrix exponential (Särkkä 2013, Sect. 4.3),
+    computed here independently, for omega = 0 (integrated Wiener), small and large omega dt."""
+    from scipy.linalg import expm
+
+    from bayes_bw.likelihood.eiv import transition
+
+    dt = 0.005
+    omega = np.array([0.0, 1e-5, 6.3, 50.0, 180.0, 0.0])
+    scale = np.array([1.0, 2.0, 0.5, 1.0, 3.0, 1.0])
+    F, Q = transition(omega, dt, scale)
+    for k in range(omega.size - 1):
+        A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -omega[k] ** 2, 0.0]])
+        M = np.zeros((6, 6))
+        M[:3, :3] = -A
+        M[2, 5] = 1.0
+        M[3:, 3:] = A.T
+        E = expm(M * dt)
+        Fk = E[3:, 3:].T
+        Qk = scale[k] * Fk @ E[:3, 3:]
+        np.testing.assert_allclose(F[k], Fk, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(Q[k], (Qk + Qk.T) / 2, rtol=0, atol=1e-12 * np.abs(Qk).max())
+
+
+def test_phase_frequency_follows_the_sweep_where_the_window_does_not(sweep):
+    """The resonator's local frequency from the smoothing input model of the 2 % sweep against the
+    sweep's instantaneous frequency 2 pi (1 + 7 t / 10). The phase difference of a quadratic phase over
+    a centred window is exact, so what is left is the input model's own error: 0.2-0.3 % rms on six
+    seeds of the 20 s sweep; the bound is 1 % rms over the first 2 s (where the gamma information is)
+    and 3 % everywhere but the last second. The 0.5 s window estimator is off there by more than
+    50 % at 1 Hz (a window shorter than the period), which is what biased gamma."""
+    from bayes_bw.likelihood.eiv import local_frequency, phase_frequency
+
+    exc = sweep.excitation()
+    t = np.asarray(sweep.t)
+    ref = 2 * np.pi * (1.0 + 7.0 * t / 10.0)
+    dt = float(t[1] - t[0])
+    rel = phase_frequency(exc.x, dt) / ref - 1
+    first, body = t < 2.0, t < 9.0
+    assert np.sqrt(np.mean(rel[first] ** 2)) < 0.01
+    assert np.max(np.abs(rel[body])) < 0.03
+    old = local_frequency(exc.xdot, exc.xddot, dt) / ref - 1
+    assert np.max(np.abs(old[first])) > 0.5
+
+
+@pytest.mark.parametrize("frequency, fits", [("phase", True), ("window", False)])
+def test_z_innovations_of_the_first_second_have_unit_variance_at_the_truth(sweep, frequency, fits):
+    """At the true parameters the normalised one-step-ahead z-innovations are about independent N(0, 1);
+    the mean of n = 200 squares (the first second, the large-amplitude cycles that carry gamma's
+    information) then has sd sqrt(2 / n) = 0.1, and it must lie within 4 sd of 1. With the
+    0.5 s window frequency the resonator prior mispredicts the first cycles (mean square 1.6 on this
+    seed) -- the misfit behind the gamma bias; with the phase frequency it is 0.94."""
+    truth = np.array(list(CANONICAL_TRUTH.values()) + [0.02])
+    lik = EIVLikelihood(sweep, start=dict(CANONICAL_TRUTH, eps=0.02), frequency=frequency)
+    inn = lik.innovations(truth)
+    first = np.asarray(sweep.t) < 1.0
+    ms = float(np.mean(inn["z"][first] ** 2 / inn["var_z"][first]))
+    bound = 4 * np.sqrt(2 / first.sum())
+    assert bool(abs(ms - 1) < bound) is fits, ms

@@ -69,8 +69,8 @@ from . import _eiv_kernels
 from .base import Prior, as_dataset
 from .noise import SIGMA0_NOISE_REL, default_sigma0
 
-__all__ = ["EIVLikelihood", "point_set", "jerk_envelope", "local_frequency", "transition", "RULES", "Q_PROFILES",
-           "INPUT_PRIORS", "laplace"]
+__all__ = ["EIVLikelihood", "point_set", "jerk_envelope", "local_frequency", "phase_frequency",
+           "transition", "RULES", "Q_PROFILES", "INPUT_PRIORS", "FREQUENCIES", "laplace"]
 
 #: Sigma-point rules: the spherical-radial cubature rule (degree 3, ``2 d``
 #: points) and Gauss--Hermite product rules of order 3 and 5 (``3^d``, ``5^d``).
@@ -83,6 +83,17 @@ INPUT_PRIORS = ("resonator", "wiener")
 #: Time profiles of the input-prior intensity: constant, or following the
 #: local jerk power of the smoothing input model (:func:`jerk_envelope`).
 Q_PROFILES = ("constant", "envelope")
+#: The resonator's local frequency ``omega(t)``, from the smoothing input model:
+#: the rate of the phase of its analytic signal (:func:`phase_frequency`,
+#: "phase", the default), or ``sqrt(<xddot^2> / <xdot^2>)`` over a 0.5 s
+#: window (:func:`local_frequency`, "window"; 50-170 % too high at 1 Hz, where
+#: the window is shorter than the period, which biased gamma: docs/eiv.md).
+FREQUENCIES = ("phase", "window")
+#: Window of the phase difference of :func:`phase_frequency`, in local periods.
+PHASE_CYCLES = 1.0
+#: Length, in local periods, of the ends of the record where :func:`phase_frequency`
+#: is extrapolated (the analytic signal is not reliable within about a period of an end).
+PHASE_EDGE_PERIODS = 1.5
 #: Length (s) of the moving window of :func:`jerk_envelope`.
 ENVELOPE_WINDOW = 0.5
 #: Bounds of the maximum-marginal-likelihood search for ``q`` (input prior intensity).
@@ -143,37 +154,89 @@ def _moving_power(xdot, xddot, dt, window):
             np.convolve(np.asarray(xddot, dtype=float) ** 2, ker, mode="same"))
 
 
+def phase_frequency(x, dt: float, cycles: float = PHASE_CYCLES, edge_periods: float = PHASE_EDGE_PERIODS,
+                    iterations: int = 3) -> np.ndarray:
+    """Local angular frequency as the rate of the phase of the analytic signal of ``x - mean(x)``, shape (N,).
+
+    The phase ``phi`` of ``x + i H[x]`` (Hilbert transform, the record
+    extended at both ends by its odd reflection, 200 samples) is
+    differenced over a centred window of ``cycles`` local periods,
+    ``(phi(t + h) - phi(t - h)) / 2h``; within ``edge_periods`` periods of either
+    end the value is extrapolated along a least-squares line through the next
+    ``edge_periods`` periods. On a linear sweep the error is about 0.1 %
+    (docs/eiv.md), against 50 % and more for the 0.5 s window of
+    :func:`local_frequency` at 1 Hz.
+    """
+    from scipy.signal import hilbert
+
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    pad = min(200, n - 1)
+    xp = np.pad(x - np.mean(x), pad, mode="reflect", reflect_type="odd")
+    ph = np.unwrap(np.angle(hilbert(xp)))[pad : pad + n]
+    idx = np.arange(n)
+    w = np.abs(np.gradient(ph, dt))
+    for _ in range(iterations):
+        wm = max(float(np.median(w)), 1e-12)
+        half = np.clip(np.round(cycles * math.pi / np.maximum(w, 0.2 * wm) / dt), 1, max(1, (n - 1) // 4))
+        half = half.astype(int)
+        lo = np.clip(idx - half, 0, n - 1)
+        hi = np.clip(idx + half, 0, n - 1)
+        w = np.abs(ph[hi] - ph[lo]) / ((hi - lo) * dt)
+    for head in (True, False):
+        end = w[: n // 4] if head else w[-(n // 4):]
+        m = int(round(edge_periods * 2 * math.pi / max(float(np.median(end)), 1e-12) / dt))
+        if m < 2 or 2 * m > n // 2:
+            continue
+        seg = idx[m : 2 * m] if head else idx[n - 2 * m : n - m]
+        part = slice(0, m) if head else slice(n - m, n)
+        coef = np.polyfit(seg, w[seg], 1)
+        w[part] = np.maximum(np.polyval(coef, idx[part]), 0.1 * float(w[seg].min()))
+    return w
+
+
+#: Gauss--Legendre rule of the process-noise integral of :func:`transition`
+#: (the integrand is analytic; 8 points are exact to rounding for omega dt <= 1).
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
+
+
 def transition(omega, dt: float, q_scale=None) -> tuple[np.ndarray, np.ndarray]:
     """Transition ``F_k`` and process noise ``Q_k`` (per unit q) of ``(x, xdot, xddot)`` per interval.
 
     The prior ``d(xddot)/dt = -omega_k^2 xdot + w`` over ``[t_k, t_k+1]``
-    (``omega`` held at its value at ``t_k``), discretised exactly by Van
-    Loan's matrix-exponential method (Särkkä 2013, Sect. 4.3); ``Q_k`` is
-    multiplied by ``q_scale[k]``. Returns arrays of shape ``(N - 1, 3, 3)``.
+    (``omega`` held at its value at ``t_k``), in closed form: with
+    ``C = cos(omega t)``, ``S1 = sin(omega t) / omega`` and ``S2 = (1 -
+    cos(omega t)) / omega^2`` (both written with ``sinc``, so ``omega = 0``
+    is the integrated Wiener process), ``F = [[1, S1, S2], [0, C, S1],
+    [0, -omega^2 S1, C]]`` at ``dt`` and ``Q = int_0^dt g g^T`` with
+    ``g(tau) = (S2, S1, C)(tau)`` (Särkkä 2013, Sect. 4.3; the integral by
+    8-point Gauss--Legendre). ``Q_k`` is multiplied by ``q_scale[k]``.
+    Returns arrays of shape ``(N - 1, 3, 3)``.
     """
-    from scipy.linalg import expm
-
     omega = np.asarray(omega, dtype=float)
-    n = omega.size - 1
+    w = omega[:-1]
+    n = w.size
     scale = np.ones(omega.size) if q_scale is None else np.asarray(q_scale, dtype=float)
-    F = np.empty((n, 3, 3))
-    Q = np.empty((n, 3, 3))
-    cache: dict = {}
-    for k in range(n):
-        w2 = float(omega[k] ** 2)
-        key = round(w2, 12)
-        if key not in cache:
-            A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -w2, 0.0]])
-            M = np.zeros((6, 6))
-            M[:3, :3] = -A
-            M[2, 5] = 1.0  # L L^T with L = (0, 0, 1)
-            M[3:, 3:] = A.T
-            E = expm(M * dt)
-            Fk = E[3:, 3:].T
-            Qk = Fk @ E[:3, 3:]
-            cache[key] = (Fk, 0.5 * (Qk + Qk.T))
-        F[k], Q[k] = cache[key]
-        Q[k] *= scale[k]
+
+    def parts(tau):
+        return (np.cos(w * tau), tau * np.sinc(w * tau / math.pi),
+                0.5 * tau**2 * np.sinc(w * tau / (2 * math.pi)) ** 2)
+
+    c, s1, s2 = parts(dt)
+    F = np.zeros((n, 3, 3))
+    F[:, 0, 0] = 1.0
+    F[:, 0, 1] = s1
+    F[:, 0, 2] = s2
+    F[:, 1, 1] = c
+    F[:, 1, 2] = s1
+    F[:, 2, 1] = -(w**2) * s1
+    F[:, 2, 2] = c
+    Q = np.zeros((n, 3, 3))
+    for xg, wg in zip(_GL_X, _GL_W):
+        cc, a1, a2 = parts(0.5 * dt * (xg + 1.0))
+        g = np.stack([a2, a1, cc], axis=1)
+        Q += 0.5 * dt * wg * g[:, :, None] * g[:, None, :]
+    Q *= scale[:-1, None, None]
     return np.ascontiguousarray(F), np.ascontiguousarray(Q)
 
 
@@ -251,7 +314,7 @@ class EIVLikelihood:
                  eps: float | None = None, q="ml", start=None, sigma0: float | None = None,
                  sigma0_x: float | None = None, z0: float = 0.0, prediction_rule: str = "cubature",
                  update_rule: str = "cubature", initial_state=None, q_profile: str = "constant",
-                 input_prior: str = "resonator", iterations: int = 0):
+                 input_prior: str = "resonator", iterations: int = 0, frequency="phase"):
         self.data = data = as_dataset(data)
         self.model = model = get_model(model)
         if model.code == _kernels.COUPLED:
@@ -297,8 +360,7 @@ class EIVLikelihood:
         if input_prior not in INPUT_PRIORS:
             raise ValueError(f"input_prior must be one of {', '.join(INPUT_PRIORS)}, got {input_prior!r}")
         self.input_prior = input_prior
-        self.omega = (local_frequency(exc.xdot, exc.xddot, self.dt) if input_prior == "resonator"
-                      else np.zeros(t.size))
+        self.frequency = self._initial_frequency(frequency, exc, t.size)
         self._F, self._Q = transition(self.omega, self.dt, self.q_scale)
         # the starting point: floors and q
 
@@ -319,6 +381,25 @@ class EIVLikelihood:
         else:
             self.q = as_float("q", q, positive=True)
             self.q_info = {"method": "fixed"}
+
+    def _initial_frequency(self, frequency, exc, n) -> str:
+        """Set ``self.omega`` (the resonator's local frequency before any fit); return the method's name."""
+        if self.input_prior == "wiener":
+            self.omega = np.zeros(n)
+            return "none"
+        if isinstance(frequency, str):
+            if frequency not in FREQUENCIES:
+                raise ValueError(f"frequency must be one of {', '.join(FREQUENCIES)} or an array of shape "
+                                 f"({n},), got {frequency!r}")
+            self.omega = (local_frequency(exc.xdot, exc.xddot, self.dt) if frequency == "window"
+                          else phase_frequency(exc.x, self.dt))
+            return frequency
+        omega = np.asarray(frequency, dtype=float)
+        if omega.shape != (n,) or not np.all(np.isfinite(omega)) or np.any(omega < 0):
+            raise ValueError(f"frequency must be one of {', '.join(FREQUENCIES)} or an array of shape ({n},) "
+                             f"of finite values >= 0 (rad/s), got shape {omega.shape}")
+        self.omega = np.ascontiguousarray(omega)
+        return "given"
 
     # -- setup helpers --------------------------------------------------------
     def _start_point(self, start) -> np.ndarray:
@@ -450,6 +531,7 @@ class EIVLikelihood:
             "q_info": self.q_info,
             "q_profile": self.q_profile,
             "input_prior": self.input_prior,
+            "frequency": self.frequency,
             "sigma0": self.sigma0,
             "sigma0_x": self.sigma0_x,
             "prediction_rule": self.prediction_rule,

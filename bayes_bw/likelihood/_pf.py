@@ -72,6 +72,26 @@ def _liu_west(S, h):
 
 
 @numba.njit(**_FLAGS)
+def _systematic_resample(S, S2, wn, sw, logw):
+    """Systematic resampling of the particles ``S`` by the weights ``wn / sw``; equal log-weights after."""
+    npart = S.shape[0]
+    u = np.random.random() / npart  # noqa: NPY002 (numba's per-thread generator)
+    cum = wn[0] / sw
+    j = 0
+    for i in range(npart):
+        t = u + i / npart
+        while t > cum and j < npart - 1:
+            j += 1
+            cum += wn[j] / sw
+        for a in range(4):
+            S2[i, a] = S[j, a]
+    for i in range(npart):
+        for a in range(4):
+            S[i, a] = S2[i, a]
+        logw[i] = -math.log(npart)
+
+
+@numba.njit(**_FLAGS)
 def _pf_row(code, theta, eps, q, F, Q, xobs, zobs, dt, mu0, l0, k0, sx0, sz0, npart, seed, ess_frac, jitter, out_ess):
     np.random.seed(seed)  # noqa: NPY002 (numba's per-thread generator)
     if code == BOUC_WEN:
@@ -101,7 +121,6 @@ def _pf_row(code, theta, eps, q, F, Q, xobs, zobs, dt, mu0, l0, k0, sx0, sz0, np
             S[i, a] = v
     total = 0.0
     L = np.zeros((3, 3))
-    nres = 0
     for k in range(k0, nsamp):
         if k > k0:
             # Cholesky of q Q_k-1 (3 x 3)
@@ -183,22 +202,7 @@ def _pf_row(code, theta, eps, q, F, Q, xobs, zobs, dt, mu0, l0, k0, sx0, sz0, np
         ess = sw * sw / sw2
         out_ess[k] = ess
         if ess < ess_frac * npart:
-            nres += 1
-            # systematic resampling
-            u = np.random.random() / npart  # noqa: NPY002 (numba's per-thread generator)
-            cum = wn[0] / sw
-            j = 0
-            for i in range(npart):
-                t = u + i / npart
-                while t > cum and j < npart - 1:
-                    j += 1
-                    cum += wn[j] / sw
-                for a in range(4):
-                    S2[i, a] = S[j, a]
-            for i in range(npart):
-                for a in range(4):
-                    S[i, a] = S2[i, a]
-                logw[i] = -math.log(npart)
+            _systematic_resample(S, S2, wn, sw, logw)
             if jitter > 0.0:
                 _liu_west(S, jitter)
     return total

@@ -12,10 +12,11 @@ The state-space model
 ---------------------
 State ``s = (x, xdot, xddot, z_BW)``.
 
-* Input prior: an integrated Wiener process, ``d(xddot)/dt = w(t)`` with white
-  noise of intensity ``q`` (Särkkä 2013, Sect. 4.3 and 6.6). Over a sample
-  interval ``dt`` the input part is linear-Gaussian with the usual transition
-  and process-noise covariance ``q [dt^5/20, dt^4/8, dt^3/6; ...; dt]``.
+* Input prior: the resonator ``d(xddot)/dt = -omega(t)^2 xdot + w(t)`` with
+  white noise of intensity ``q`` and ``omega(t)`` the local frequency of the
+  smoothing input model (:func:`phase_frequency`), or the integrated Wiener
+  process (``omega = 0``; Särkkä 2013, Sect. 4.3 and 6.6). Over a sample
+  interval ``dt`` the input part is linear-Gaussian (:func:`transition`).
 * ``z_BW`` follows Eq. 2 / Eq. 6b along the input path. Over one interval the
   path of a sigma point is ``xdot(t) = xdot + xddot t``; since the Bouc--Wen
   part is rate independent, ``z_BW`` is integrated in the displacement
@@ -287,6 +288,11 @@ class EIVLikelihood:
     prediction_rule, update_rule : {"cubature", "gh3", "gh5"}
         Sigma points of the prediction (in 3 dimensions) and of the update
         with z (in 2), see :func:`point_set`.
+    frequency : {"phase", "window"} or array of shape (N,)
+        The resonator's local angular frequency ``omega(t)`` (rad/s):
+        :func:`phase_frequency` of the smoothing input model (default),
+        :func:`local_frequency` over 0.5 s (biased at low frequencies), or
+        given. Ignored with ``input_prior="wiener"``.
 
     Attributes
     ----------
@@ -522,7 +528,8 @@ class EIVLikelihood:
         return {
             "name": self.name,
             "formula": ("log p(x~, z~ | theta, eps, q) by a cubature Kalman filter on the state "
-                        "(x, xdot, xddot, z_BW); input prior d(xddot)/dt = white noise of intensity q; "
+                        "(x, xdot, xddot, z_BW); input prior d(xddot)/dt = -omega(t)^2 xdot + white noise of "
+                        "intensity q (omega = 0 for the Wiener prior); "
                         "z = z_BW + c |xdot|^m sgn(xdot)"),
             "noise": ("Eq. 15 on x and z: x~ = x + eps|x|n1, z~ = z + eps|z|n2; variances "
                       "max(eps^2 E[x^2], sigma0_x^2) and E[max(eps^2 z^2, sigma0^2)] over the filter's state"),

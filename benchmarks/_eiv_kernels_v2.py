@@ -1,4 +1,12 @@
-"""Compiled sigma-point Kalman filter of the errors-in-variables likelihood.
+"""Copy of :mod:`bayes_bw.likelihood._eiv_kernels` that also returns the filtered states (benchmarks only).
+
+Identical to the package kernel except that with ``pointwise`` the per-sample
+array has 25 columns: the 5 of the package kernel, then the filtered mean
+(4) and covariance (16, row-major) of ``(x, xdot, xddot, z_BW)`` after the
+update with ``z~_k``. Used by the particle-filter reference to start from the
+filter's Gaussian at a sample.
+
+Compiled sigma-point Kalman filter of the errors-in-variables likelihood.
 
 The filter of :mod:`bayes_bw.likelihood.eiv`, for a batch of parameter sets: one row
 (one parameter set) per iteration of a ``prange`` loop, each row a sequential

@@ -164,9 +164,9 @@ def phase_frequency(x, dt: float, cycles: float = PHASE_CYCLES, edge_periods: fl
     differenced over a centred window of ``cycles`` local periods,
     ``(phi(t + h) - phi(t - h)) / 2h``; within ``edge_periods`` periods of either
     end the value is extrapolated along a least-squares line through the next
-    ``edge_periods`` periods. On a linear sweep the error is about 0.1 %
-    (docs/eiv.md), against 50 % and more for the 0.5 s window of
-    :func:`local_frequency` at 1 Hz.
+    ``edge_periods`` periods. On the input model of a 2 % linear sweep the
+    rms error is 0.2--0.3 % (docs/eiv.md), against 50 % and more for the
+    0.5 s window of :func:`local_frequency` at 1 Hz.
     """
     from scipy.signal import hilbert
 
@@ -389,7 +389,7 @@ class EIVLikelihood:
             self.q_info = {"method": "fixed"}
 
     def _initial_frequency(self, frequency, exc, n) -> str:
-        """Set ``self.omega`` (the resonator's local frequency before any fit); return the method's name."""
+        """Set ``self.omega`` (the resonator's local frequency, rad/s); return the method's name."""
         if self.input_prior == "wiener":
             self.omega = np.zeros(n)
             return "none"

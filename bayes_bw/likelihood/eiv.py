@@ -87,8 +87,8 @@ Q_PROFILES = ("constant", "envelope")
 #: The resonator's local frequency ``omega(t)``, from the smoothing input model:
 #: the rate of the phase of its analytic signal (:func:`phase_frequency`,
 #: "phase", the default), or ``sqrt(<xddot^2> / <xdot^2>)`` over a 0.5 s
-#: window (:func:`local_frequency`, "window"; 50-170 % too high at 1 Hz, where
-#: the window is shorter than the period, which biased gamma: docs/eiv.md).
+#: window (:func:`local_frequency`, "window"; up to 2.6 times too high at 1 Hz,
+#: where the window is shorter than the period, which biased gamma: docs/eiv.md).
 FREQUENCIES = ("phase", "window")
 #: Window of the phase difference of :func:`phase_frequency`, in local periods.
 PHASE_CYCLES = 1.0

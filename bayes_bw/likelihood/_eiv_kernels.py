@@ -1,14 +1,12 @@
 """Compiled sigma-point Kalman filter of the errors-in-variables likelihood.
 
-The filter of :mod:`bayes_bw.likelihood.eiv`, for a batch of parameter sets: one row
-(one parameter set) per iteration of a ``prange`` loop, each row a sequential
-pass over the samples. Everything inside the time loop is scalar arithmetic on
-preallocated per-row scratch arrays (no allocation per step).
+The filter of :mod:`bayes_bw.likelihood.eiv`, for a batch of parameter sets.
 
-State ``s = (x, xdot, xddot, z_BW)``; the first three follow the integrated
-Wiener prior ``d(xddot)/dt = w(t)``, ``E[w(t) w(t')] = q delta(t - t')``, the
-last one Eq. 2 / 6b along the input path. Observations ``x~`` (linear in the
-state) and ``z~ = z_BW + c |xdot|^m sgn(xdot)`` with the Eq. 15 variances.
+State ``s = (x, xdot, xddot, z_BW)``; the first three follow a linear-Gaussian
+input prior (transition ``F_k`` and process noise ``q Q_k`` per interval,
+computed once per record), the last one Eq. 2 / 6b along the input path.
+Observations ``x~`` (linear in the state) and ``z~ = z_BW + c |xdot|^m
+sgn(xdot)`` with the Eq. 15 variances.
 
 Sigma points are used only where the model is nonlinear:
 
@@ -27,11 +25,31 @@ The point sets are inputs (shape ``(npts, d)`` with weights), so the same
 kernel runs the spherical-radial cubature rule (``2 d`` points, degree 3) or a
 Gauss--Hermite product rule (``p^d`` points).
 
-Size: ``_filter_row`` is one function of about 260 lines on purpose: it is the
-whole time loop of one row, hand-unrolled over the 4-dimensional state so that
-numba keeps the mean and covariance entries in registers and allocates nothing
-per step; split into helper functions it would pass and return some 20 scalars
-per call at every sample.
+Speed
+-----
+The rows (parameter sets) are filtered in blocks of up to
+:data:`bayes_bw.models._kernels.LANES`, padded to a multiple of ``VECTOR``,
+one block per thread at a time, as the simulator does
+(:mod:`bayes_bw.models._kernels`). A block keeps its state in structure-of-
+arrays form: each mean and covariance entry, each Cholesky factor and each
+sigma point's value is an array over the block's rows, and every stage of
+the filter is a loop over the rows (inside a loop over the points) whose body
+is straight-line arithmetic, which the compiler turns into SIMD
+instructions. Powers are ``exp2(e log2 a)`` and the logarithms of the
+innovation variances ``log2``, by the polynomial kernels of
+:mod:`bayes_bw.models._kernels` (a call to the C library would not
+vectorize). The one branch of the prediction, the second RK4 step of a sigma
+point whose velocity reverses inside the interval, is a separate pass over
+the few points that need it. The transition and process-noise entries are
+read once per sample for the whole block. A row whose state blows up is
+flagged and carried along (its lanes compute garbage that is never
+reported); the block stops when all its rows have failed.
+
+Size: ``_filter_block`` is one function of about 330 lines on purpose: it is
+the whole time loop of one block, hand-unrolled over the 4-dimensional state
+so that each stage is one loop over the rows with the mean and covariance
+entries in registers; split into helper functions it would pass some 40
+arrays per call at every sample.
 """
 
 from __future__ import annotations
@@ -41,16 +59,27 @@ import math
 import numba
 import numpy as np
 
-from ..models._kernels import BLOWUP, BOUC_WEN, _power
+from ..models._kernels import BLOWUP, BOUC_WEN, VECTOR, _block_rows, _log2, _power
 
 _FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 _jit = numba.njit(**_FLAGS)
 _inline = numba.njit(inline="always", **_FLAGS)
 _LOG_2PI = math.log(2.0 * math.pi)
+_LN2 = math.log(2.0)
 #: Smallest pivot of the small Cholesky factorisations, relative to the
 #: diagonal scale of the state (a state that is known exactly, like z_BW at
 #: t = 0, has a zero variance).
 _PIVOT_REL = 1.0e-14
+
+# rows of the per-block work array (one entry per row of the block)
+_M0, _M1, _M2, _M3 = 0, 1, 2, 3  # state mean
+_P00, _P01, _P02, _P03, _P11, _P12, _P13, _P22, _P23, _P33 = range(4, 14)  # state covariance (upper triangle)
+_PRIOR = 14  # 14 more rows: mean and covariance before the update with z~ (same order)
+_C, _MM, _AL, _BE, _GA, _N, _EPS2, _Q = range(28, 36)  # parameters
+_L11, _L21, _L22, _L31, _L32, _L33 = range(36, 42)  # Cholesky factor of P_uu
+_GBAR, _DBAR, _B1, _B2, _B3, _VG = range(42, 48)  # sigma-point sums
+_HBAR, _RZ, _TOT, _LLX, _BAD, _DMP = range(48, 54)
+_NWORK = 54
 
 
 @_inline
@@ -75,49 +104,54 @@ def _rk4_x(w, dx, s, alpha, beta, gamma, n):
 
 
 @_jit
-def _filter_row(code, theta, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p, xi_u, w_u,
-                iterations, pointwise, ll_row):
-    """One parameter set: returns the total log-likelihood; fills ``ll_row`` if ``pointwise``."""
+def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p, xi_u, w_u,
+                  iterations, pointwise, nb, ll, total):
+    """Filter the ``L`` rows of ``thetas`` (``L`` a multiple of ``VECTOR``) as one block.
+
+    Writes the log-likelihood of rows ``0:nb`` to ``total[0:nb]`` and, if
+    ``pointwise``, their per-sample terms to ``ll[0:nb]`` (the other rows are
+    padding).
+    """
+    nl = thetas.shape[0]
     nsamp = xobs.shape[0]
-    if code == BOUC_WEN:
-        c = 0.0
-        m = 1.0
-    else:
-        c = theta[0]
-        m = theta[1]
-    alpha = theta[2]
-    beta = theta[3]
-    gamma = theta[4]
-    n = theta[5]
-    eps2 = eps * eps
+    npp = xi_p.shape[0]
+    npu = xi_u.shape[0]
+    wk = np.empty((_NWORK, nl))
+    mu_0, mu_1, mu_2, mu_3 = wk[_M0], wk[_M1], wk[_M2], wk[_M3]
+    p00, p01, p02, p03, p11 = wk[_P00], wk[_P01], wk[_P02], wk[_P03], wk[_P11]
+    p12, p13, p22, p23, p33 = wk[_P12], wk[_P13], wk[_P22], wk[_P23], wk[_P33]
+    pr = _PRIOR - _M0
+    pm0, pm1, pm2, pm3 = wk[_M0 + pr], wk[_M1 + pr], wk[_M2 + pr], wk[_M3 + pr]
+    q00p, q01p, q02p, q03p, q11p = wk[_P00 + pr], wk[_P01 + pr], wk[_P02 + pr], wk[_P03 + pr], wk[_P11 + pr]
+    q12p, q13p, q22p, q23p, q33p = wk[_P12 + pr], wk[_P13 + pr], wk[_P22 + pr], wk[_P23 + pr], wk[_P33 + pr]
+    cc, mm, al, be, ga, nn, e2, qq = wk[_C], wk[_MM], wk[_AL], wk[_BE], wk[_GA], wk[_N], wk[_EPS2], wk[_Q]
+    l11, l21, l22, l31, l32, l33 = wk[_L11], wk[_L21], wk[_L22], wk[_L31], wk[_L32], wk[_L33]
+    gbar, dbar, b1, b2, b3, vg = wk[_GBAR], wk[_DBAR], wk[_B1], wk[_B2], wk[_B3], wk[_VG]
+    hbar, rz, tot, llx, bad, dmp = wk[_HBAR], wk[_RZ], wk[_TOT], wk[_LLX], wk[_BAD], wk[_DMP]
+    # sigma points of the prediction, point i of row j at i * nl + j
+    pts = np.empty((8, npp * nl))
+    wpt, dx1, dx2, spt, k1, k2, k3, gpt = pts[0], pts[1], pts[2], pts[3], pts[4], pts[5], pts[6], pts[7]
+    hpt = np.empty(npu * nl)
     sx2 = sx0 * sx0
     sz2 = sz0 * sz0
-    # transition of the integrated Wiener part and its process noise
-    mu = np.empty(4)
-    P = np.empty((4, 4))
-    Pn = np.empty((4, 4))
-    cov = np.empty(4)
-    mpr = np.empty(4)
-    Ppr = np.empty((4, 4))
-    npp = xi_p.shape[0]
-    gpt = np.empty(npp)
-    wpt = np.empty(npp)
-    spt = np.empty(npp)
-    dx1pt = np.empty(npp)
-    dx2pt = np.empty(npp)
-    k1pt = np.empty(npp)
-    k2pt = np.empty(npp)
-    k3pt = np.empty(npp)
-    hpt = np.empty(xi_u.shape[0])
-    for i in range(4):
-        mu[i] = mu0[i]
-        for j in range(4):
-            P[i, j] = p0[i, j]
-    scale = np.empty(4)
-    for i in range(4):
-        scale[i] = max(p0[i, i], 1e-300)
-    total = 0.0
-    npu = xi_u.shape[0]
+    piv1 = _PIVOT_REL * max(p0[1, 1], 1e-300)
+    piv2 = _PIVOT_REL * max(p0[2, 2], 1e-300)
+    piv3 = _PIVOT_REL * max(p0[3, 3], 1e-300)
+    for j in range(nl):
+        cc[j] = 0.0 if code == BOUC_WEN else thetas[j, 0]
+        mm[j] = 1.0 if code == BOUC_WEN else thetas[j, 1]
+        al[j] = thetas[j, 2]
+        be[j] = thetas[j, 3]
+        ga[j] = thetas[j, 4]
+        nn[j] = thetas[j, 5]
+        e2[j] = eps[j] * eps[j]
+        qq[j] = q[j]
+        mu_0[j], mu_1[j], mu_2[j], mu_3[j] = mu0[0], mu0[1], mu0[2], mu0[3]
+        p00[j], p01[j], p02[j], p03[j] = p0[0, 0], p0[0, 1], p0[0, 2], p0[0, 3]
+        p11[j], p12[j], p13[j] = p0[1, 1], p0[1, 2], p0[1, 3]
+        p22[j], p23[j], p33[j] = p0[2, 2], p0[2, 3], p0[3, 3]
+        tot[j] = 0.0
+        bad[j] = 0.0
     for k in range(nsamp):
         if k > 0:
             # ---------------- prediction over [t_k-1, t_k] ----------------
@@ -127,220 +161,336 @@ def _filter_row(code, theta, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi
             f12 = F[k - 1, 1, 2]
             f21 = F[k - 1, 2, 1]
             f22 = F[k - 1, 2, 2]
-            q00 = q * Q[k - 1, 0, 0]
-            q01 = q * Q[k - 1, 0, 1]
-            q02 = q * Q[k - 1, 0, 2]
-            q11 = q * Q[k - 1, 1, 1]
-            q12 = q * Q[k - 1, 1, 2]
-            q22 = q * Q[k - 1, 2, 2]
+            Q00 = Q[k - 1, 0, 0]
+            Q01 = Q[k - 1, 0, 1]
+            Q02 = Q[k - 1, 0, 2]
+            Q11 = Q[k - 1, 1, 1]
+            Q12 = Q[k - 1, 1, 2]
+            Q22 = Q[k - 1, 2, 2]
             # Cholesky of P_uu, u = (xdot, xddot, z_BW) = state indices 1, 2, 3
-            a11 = P[1, 1]
-            a21 = P[2, 1]
-            a22 = P[2, 2]
-            a31 = P[3, 1]
-            a32 = P[3, 2]
-            a33 = P[3, 3]
-            l11 = math.sqrt(max(a11, _PIVOT_REL * scale[1]))
-            l21 = a21 / l11
-            l31 = a31 / l11
-            l22 = math.sqrt(max(a22 - l21 * l21, _PIVOT_REL * scale[2]))
-            l32 = (a32 - l31 * l21) / l22
-            l33 = math.sqrt(max(a33 - l31 * l31 - l32 * l32, _PIVOT_REL * scale[3]))
-            mv = mu[1]
-            ma = mu[2]
-            mw = mu[3]
+            for j in range(nl):
+                a = math.sqrt(max(p11[j], piv1))
+                b = p12[j] / a
+                c = p13[j] / a
+                d = math.sqrt(max(p22[j] - b * b, piv2))
+                e = (p23[j] - c * b) / d
+                l11[j] = a
+                l21[j] = b
+                l31[j] = c
+                l22[j] = d
+                l32[j] = e
+                l33[j] = math.sqrt(max(p33[j] - c * c - e * e, piv3))
+                gbar[j] = 0.0
+                dbar[j] = 0.0  # mean dz_BW/dx at the start (carries the process noise of x into z_BW)
             # the points, and the displacement of each over the interval up to its
             # first velocity reversal (dx1; dx2 after it, 0 without a reversal)
             for i in range(npp):
                 e1 = xi_p[i, 0]
-                e2 = xi_p[i, 1]
+                e2i = xi_p[i, 1]
                 e3 = xi_p[i, 2]
-                vi = mv + l11 * e1
-                ai = ma + l21 * e1 + l22 * e2
-                wpt[i] = mw + l31 * e1 + l32 * e2 + l33 * e3
-                dxt = f01 * vi + f02 * ai
-                ve = f11 * vi + f12 * ai
-                rev = vi * ve < 0.0
-                # up to the reversal of the velocity, taken linear in t over the interval
-                dx1 = 0.5 * vi * vi * dt / (vi - ve) if rev else dxt
-                dx1pt[i] = dx1
-                dx2pt[i] = dxt - dx1 if rev else 0.0
-                spt[i] = 1.0 if vi >= 0.0 else -1.0
-            # one RK4 step of dz_BW/dx over dx1, stage by stage over the points
-            # (independent chains: the loops are free of branches and calls)
-            gbar = 0.0
-            dbar = 0.0  # mean dz_BW/dx at the start (carries the process noise of x into z_BW)
+                o = i * nl
+                for j in range(nl):
+                    vi = mu_1[j] + l11[j] * e1
+                    ai = mu_2[j] + l21[j] * e1 + l22[j] * e2i
+                    wpt[o + j] = mu_3[j] + l31[j] * e1 + l32[j] * e2i + l33[j] * e3
+                    dxt = f01 * vi + f02 * ai
+                    ve = f11 * vi + f12 * ai
+                    rev = vi * ve < 0.0
+                    # up to the reversal of the velocity, taken linear in t over the interval
+                    d1 = 0.5 * vi * vi * dt / (vi - ve)
+                    d1 = d1 if rev else dxt
+                    dx1[o + j] = d1
+                    dx2[o + j] = dxt - d1 if rev else 0.0
+                    spt[o + j] = 1.0 if vi >= 0.0 else -1.0
+            # one RK4 step of dz_BW/dx over dx1, stage by stage (loops over the rows)
             for i in range(npp):
-                k1pt[i] = _slope(wpt[i], spt[i], alpha, beta, gamma, n)
-                dbar += w_p[i] * k1pt[i]
+                o = i * nl
+                wi = w_p[i]
+                for j in range(nl):
+                    s1 = _slope(wpt[o + j], spt[o + j], al[j], be[j], ga[j], nn[j])
+                    k1[o + j] = s1
+                    dbar[j] += wi * s1
             for i in range(npp):
-                k2pt[i] = _slope(wpt[i] + 0.5 * dx1pt[i] * k1pt[i], spt[i], alpha, beta, gamma, n)
+                o = i * nl
+                for j in range(nl):
+                    k2[o + j] = _slope(wpt[o + j] + 0.5 * dx1[o + j] * k1[o + j], spt[o + j], al[j], be[j], ga[j],
+                                       nn[j])
             for i in range(npp):
-                k3pt[i] = _slope(wpt[i] + 0.5 * dx1pt[i] * k2pt[i], spt[i], alpha, beta, gamma, n)
+                o = i * nl
+                for j in range(nl):
+                    k3[o + j] = _slope(wpt[o + j] + 0.5 * dx1[o + j] * k2[o + j], spt[o + j], al[j], be[j], ga[j],
+                                       nn[j])
             for i in range(npp):
-                k4 = _slope(wpt[i] + dx1pt[i] * k3pt[i], spt[i], alpha, beta, gamma, n)
-                gpt[i] = wpt[i] + dx1pt[i] / 6.0 * (k1pt[i] + 2.0 * k2pt[i] + 2.0 * k3pt[i] + k4)
+                o = i * nl
+                for j in range(nl):
+                    h = dx1[o + j]
+                    k4 = _slope(wpt[o + j] + h * k3[o + j], spt[o + j], al[j], be[j], ga[j], nn[j])
+                    gpt[o + j] = wpt[o + j] + h / 6.0 * (k1[o + j] + 2.0 * k2[o + j] + 2.0 * k3[o + j] + k4)
             # the rest of the interval after a reversal (rare: points next to xdot = 0)
             for i in range(npp):
-                if dx2pt[i] != 0.0:
-                    gpt[i] = _rk4_x(gpt[i], dx2pt[i], -spt[i], alpha, beta, gamma, n)
+                o = i * nl
+                for j in range(nl):
+                    if dx2[o + j] != 0.0:
+                        gpt[o + j] = _rk4_x(gpt[o + j], dx2[o + j], -spt[o + j], al[j], be[j], ga[j], nn[j])
             for i in range(npp):
-                gbar += w_p[i] * gpt[i]
-            b1 = 0.0
-            b2 = 0.0
-            b3 = 0.0
-            vg = 0.0
+                o = i * nl
+                wi = w_p[i]
+                for j in range(nl):
+                    gbar[j] += wi * gpt[o + j]
+            for j in range(nl):
+                b1[j] = 0.0
+                b2[j] = 0.0
+                b3[j] = 0.0
+                vg[j] = 0.0
             for i in range(npp):
-                d = gpt[i] - gbar
-                wd = w_p[i] * d
-                b1 += wd * xi_p[i, 0]
-                b2 += wd * xi_p[i, 1]
-                b3 += wd * xi_p[i, 2]
-                vg += wd * d
-            # beta = L^-T b (back substitution)
-            r3 = b3 / l33
-            r2 = (b2 - l32 * r3) / l22
-            r1 = (b1 - l21 * r2 - l31 * r3) / l11
-            for s in range(4):
-                cov[s] = P[s, 1] * r1 + P[s, 2] * r2 + P[s, 3] * r3  # Cov(s, g)
-            # linear part: F P F^T + Q
-            for i in range(3):
-                for j in range(3):
-                    Pn[i, j] = P[i, j]
-            # rows: Pn <- F Pn
-            # (F = [[1, f01, f02], [0, f11, f12], [0, f21, f22]]: x does not feed back)
-            for j in range(3):
-                r0 = Pn[0, j] + f01 * Pn[1, j] + f02 * Pn[2, j]
-                r1 = f11 * Pn[1, j] + f12 * Pn[2, j]
-                r2 = f21 * Pn[1, j] + f22 * Pn[2, j]
-                Pn[0, j] = r0
-                Pn[1, j] = r1
-                Pn[2, j] = r2
-            # columns: Pn <- Pn F^T
-            for i in range(3):
-                r0 = Pn[i, 0] + f01 * Pn[i, 1] + f02 * Pn[i, 2]
-                r1 = f11 * Pn[i, 1] + f12 * Pn[i, 2]
-                r2 = f21 * Pn[i, 1] + f22 * Pn[i, 2]
-                Pn[i, 0] = r0
-                Pn[i, 1] = r1
-                Pn[i, 2] = r2
-            Pn[0, 0] += q00
-            Pn[0, 1] += q01
-            Pn[1, 0] += q01
-            Pn[0, 2] += q02
-            Pn[2, 0] += q02
-            Pn[1, 1] += q11
-            Pn[1, 2] += q12
-            Pn[2, 1] += q12
-            Pn[2, 2] += q22
-            # cross terms with z_BW: F Cov(lin, g) + dz/dx * Q[0, :]
-            c0 = cov[0] + f01 * cov[1] + f02 * cov[2] + dbar * q00
-            c1 = f11 * cov[1] + f12 * cov[2] + dbar * q01
-            c2 = f21 * cov[1] + f22 * cov[2] + dbar * q02
-            Pn[0, 3] = c0
-            Pn[3, 0] = c0
-            Pn[1, 3] = c1
-            Pn[3, 1] = c1
-            Pn[2, 3] = c2
-            Pn[3, 2] = c2
-            Pn[3, 3] = vg + dbar * dbar * q00
-            for i in range(4):
-                for j in range(4):
-                    P[i, j] = Pn[i, j]
-            x0 = mu[0]
-            mu[0] = x0 + f01 * mv + f02 * ma
-            mu[1] = f11 * mv + f12 * ma
-            mu[2] = f21 * mv + f22 * ma
-            mu[3] = gbar
-            if not (abs(gbar) < BLOWUP):
-                total = -np.inf
-                break
+                o = i * nl
+                wi = w_p[i]
+                e1 = xi_p[i, 0]
+                e2i = xi_p[i, 1]
+                e3 = xi_p[i, 2]
+                for j in range(nl):
+                    d = gpt[o + j] - gbar[j]
+                    wd = wi * d
+                    b1[j] += wd * e1
+                    b2[j] += wd * e2i
+                    b3[j] += wd * e3
+                    vg[j] += wd * d
+            for j in range(nl):
+                # beta = L^-T b (back substitution), Cov(s, g) = P_su beta
+                r3 = b3[j] / l33[j]
+                r2 = (b2[j] - l32[j] * r3) / l22[j]
+                r1 = (b1[j] - l21[j] * r2 - l31[j] * r3) / l11[j]
+                a00, a01, a02, a03 = p00[j], p01[j], p02[j], p03[j]
+                a11, a12, a13, a22, a23 = p11[j], p12[j], p13[j], p22[j], p23[j]
+                cv0 = a01 * r1 + a02 * r2 + a03 * r3
+                cv1 = a11 * r1 + a12 * r2 + a13 * r3
+                cv2 = a12 * r1 + a22 * r2 + a23 * r3
+                # linear part F P F^T + q Q
+                # (F = [[1, f01, f02], [0, f11, f12], [0, f21, f22]]: x does not feed back)
+                g00 = a00 + f01 * a01 + f02 * a02
+                g01 = a01 + f01 * a11 + f02 * a12
+                g02 = a02 + f01 * a12 + f02 * a22
+                g11 = f11 * a11 + f12 * a12
+                g12 = f11 * a12 + f12 * a22
+                g21 = f21 * a11 + f22 * a12
+                g22 = f21 * a12 + f22 * a22
+                qj = qq[j]
+                q00 = qj * Q00
+                p00[j] = g00 + f01 * g01 + f02 * g02 + q00
+                p01[j] = f11 * g01 + f12 * g02 + qj * Q01
+                p02[j] = f21 * g01 + f22 * g02 + qj * Q02
+                p11[j] = f11 * g11 + f12 * g12 + qj * Q11
+                p12[j] = f21 * g11 + f22 * g12 + qj * Q12
+                p22[j] = f21 * g21 + f22 * g22 + qj * Q22
+                # cross terms with z_BW: F Cov(lin, g) + dz/dx * q Q[0, :]
+                db = dbar[j]
+                p03[j] = cv0 + f01 * cv1 + f02 * cv2 + db * q00
+                p13[j] = f11 * cv1 + f12 * cv2 + db * (qj * Q01)
+                p23[j] = f21 * cv1 + f22 * cv2 + db * (qj * Q02)
+                p33[j] = vg[j] + db * db * q00
+                mv = mu_1[j]
+                ma = mu_2[j]
+                mu_0[j] = mu_0[j] + f01 * mv + f02 * ma
+                mu_1[j] = f11 * mv + f12 * ma
+                mu_2[j] = f21 * mv + f22 * ma
+                gb = gbar[j]
+                mu_3[j] = gb
+                bad[j] = bad[j] if abs(gb) < BLOWUP else 1.0
         # ---------------- update with x~_k (linear) ----------------
-        rx = eps2 * (mu[0] * mu[0] + P[0, 0])
-        rx = rx if rx > sx2 else sx2
-        sxx = P[0, 0] + rx
-        inn = xobs[k] - mu[0]
+        xk = xobs[k]
+        for j in range(nl):
+            a00, a01, a02, a03 = p00[j], p01[j], p02[j], p03[j]
+            m0 = mu_0[j]
+            rx = e2[j] * (m0 * m0 + a00)
+            rx = rx if rx > sx2 else sx2
+            sxx = a00 + rx
+            inn = xk - m0
+            isx = 1.0 / sxx
+            llx[j] = -0.5 * (_LOG_2PI + _LN2 * _log2(sxx) + inn * inn * isx)
+            kg = inn * isx
+            mu_0[j] = m0 + a00 * kg
+            mu_1[j] += a01 * kg
+            mu_2[j] += a02 * kg
+            mu_3[j] += a03 * kg
+            c0 = a00 * isx
+            c1 = a01 * isx
+            c2 = a02 * isx
+            c3 = a03 * isx
+            p00[j] = a00 - a00 * c0
+            p01[j] = a01 - a01 * c0
+            p02[j] = a02 - a02 * c0
+            p03[j] = a03 - a03 * c0
+            p11[j] -= a01 * c1
+            p12[j] -= a02 * c1
+            p13[j] -= a03 * c1
+            p22[j] -= a02 * c2
+            p23[j] -= a03 * c2
+            p33[j] -= a03 * c3
+            hbar[j] = inn  # kept for the per-sample output
+            rz[j] = sxx
         if pointwise:
-            ll_row[k, 1] = inn
-            ll_row[k, 2] = sxx
-        llx = -0.5 * (_LOG_2PI + math.log(sxx) + inn * inn / sxx)
-        for s in range(4):
-            cov[s] = P[s, 0]
-        for s in range(4):
-            mu[s] += cov[s] / sxx * inn
-        for i in range(4):
-            for j in range(4):
-                P[i, j] -= cov[i] * cov[j] / sxx
+            for j in range(nb):
+                ll[j, k, 1] = hbar[j]
+                ll[j, k, 2] = rz[j]
         # ---------------- update with z~_k (points in u = (xdot, z_BW)) ----------------
         # Statistical linear regression z ~ hbar + beta . (u - m_u) + e, var(e) = omega,
         # about the prior (pass 0) or, iterated (posterior linearisation), about
         # the previous pass's posterior; the update itself always starts from the prior.
-        for i in range(4):
-            mpr[i] = mu[i]
-            for j in range(4):
-                Ppr[i, j] = P[i, j]
+        for j in range(nl):
+            pm0[j], pm1[j], pm2[j], pm3[j] = mu_0[j], mu_1[j], mu_2[j], mu_3[j]
+            q00p[j], q01p[j], q02p[j], q03p[j] = p00[j], p01[j], p02[j], p03[j]
+            q11p[j], q12p[j], q13p[j] = p11[j], p12[j], p13[j]
+            q22p[j], q23p[j], q33p[j] = p22[j], p23[j], p33[j]
+        zk = zobs[k]
         for _ in range(iterations + 1):
-            a11 = P[1, 1]
-            a31 = P[3, 1]
-            a33 = P[3, 3]
-            l11 = math.sqrt(max(a11, _PIVOT_REL * scale[1]))
-            l31 = a31 / l11
-            l33 = math.sqrt(max(a33 - l31 * l31, _PIVOT_REL * scale[3]))
-            mv = mu[1]
-            mw = mu[3]
-            hbar = 0.0
-            rz = 0.0
-            for i in range(npu):  # branch-free: c = 0 for Eq. 2
-                e1 = xi_u[i, 0]
-                e2 = xi_u[i, 1]
-                vi = mv + l11 * e1
-                hi = mw + l31 * e1 + l33 * e2 + c * math.copysign(_power(abs(vi), m), vi)
-                hpt[i] = hi
-                ri = eps2 * hi * hi
-                hbar += w_u[i] * hi
-                rz += w_u[i] * max(ri, sz2)
-            b1 = 0.0
-            b2 = 0.0
-            vh = 0.0
+            for j in range(nl):
+                a = math.sqrt(max(p11[j], piv1))
+                c = p13[j] / a
+                l11[j] = a
+                l31[j] = c
+                l33[j] = math.sqrt(max(p33[j] - c * c, piv3))
+                hbar[j] = 0.0
+                rz[j] = 0.0
+            # the damping term c |xdot|^m sgn(xdot) (branch-free: c = 0 for Eq. 2); points
+            # with xi = 0 along xdot all sit at the mean velocity and share one value
+            for j in range(nl):
+                v = mu_1[j]
+                dmp[j] = cc[j] * math.copysign(_power(abs(v), mm[j]), v)
             for i in range(npu):
-                d = hpt[i] - hbar
-                wd = w_u[i] * d
-                b1 += wd * xi_u[i, 0]
-                b2 += wd * xi_u[i, 1]
-                vh += wd * d
-            r2 = b2 / l33
-            r1 = (b1 - l31 * r2) / l11
-            # omega = var(h) - beta^T P_uu beta about the linearisation point (>= 0)
-            omega = vh - (r1 * r1 * a11 + 2.0 * r1 * r2 * a31 + r2 * r2 * a33)
-            omega = omega if omega > 0.0 else 0.0
-            for s in range(4):
-                cov[s] = Ppr[s, 1] * r1 + Ppr[s, 3] * r2
-            szz = r1 * cov[1] + r2 * cov[3] + omega + rz
-            inn = zobs[k] - (hbar + r1 * (mpr[1] - mv) + r2 * (mpr[3] - mw))
-            for i in range(4):
-                mu[i] = mpr[i] + cov[i] / szz * inn
-                for j in range(4):
-                    P[i, j] = Ppr[i, j] - cov[i] * cov[j] / szz
+                e1 = xi_u[i, 0]
+                e2i = xi_u[i, 1]
+                wi = w_u[i]
+                o = i * nl
+                if e1 == 0.0:
+                    for j in range(nl):
+                        hpt[o + j] = mu_3[j] + l33[j] * e2i + dmp[j]
+                else:
+                    for j in range(nl):
+                        vi = mu_1[j] + l11[j] * e1
+                        dv = cc[j] * math.copysign(_power(abs(vi), mm[j]), vi)
+                        hpt[o + j] = mu_3[j] + l31[j] * e1 + l33[j] * e2i + dv
+                for j in range(nl):
+                    hi = hpt[o + j]
+                    ri = e2[j] * hi * hi
+                    hbar[j] += wi * hi
+                    rz[j] += wi * (ri if ri > sz2 else sz2)
+            for j in range(nl):
+                b1[j] = 0.0
+                b2[j] = 0.0
+                vg[j] = 0.0
+            for i in range(npu):
+                e1 = xi_u[i, 0]
+                e2i = xi_u[i, 1]
+                wi = w_u[i]
+                o = i * nl
+                for j in range(nl):
+                    d = hpt[o + j] - hbar[j]
+                    wd = wi * d
+                    b1[j] += wd * e1
+                    b2[j] += wd * e2i
+                    vg[j] += wd * d
+            for j in range(nl):
+                r2 = b2[j] / l33[j]
+                r1 = (b1[j] - l31[j] * r2) / l11[j]
+                # omega = var(h) - beta^T P_uu beta about the linearisation point (>= 0)
+                omega = vg[j] - (r1 * r1 * p11[j] + 2.0 * r1 * r2 * p13[j] + r2 * r2 * p33[j])
+                omega = omega if omega > 0.0 else 0.0
+                cv0 = q01p[j] * r1 + q03p[j] * r2
+                cv1 = q11p[j] * r1 + q13p[j] * r2
+                cv2 = q12p[j] * r1 + q23p[j] * r2
+                cv3 = q13p[j] * r1 + q33p[j] * r2
+                szz = r1 * cv1 + r2 * cv3 + omega + rz[j]
+                inn = zk - (hbar[j] + r1 * (pm1[j] - mu_1[j]) + r2 * (pm3[j] - mu_3[j]))
+                isz = 1.0 / szz
+                kg = inn * isz
+                mu_0[j] = pm0[j] + cv0 * kg
+                mu_1[j] = pm1[j] + cv1 * kg
+                mu_2[j] = pm2[j] + cv2 * kg
+                mu_3[j] = pm3[j] + cv3 * kg
+                d0 = cv0 * isz
+                d1 = cv1 * isz
+                d2 = cv2 * isz
+                d3 = cv3 * isz
+                p00[j] = q00p[j] - cv0 * d0
+                p01[j] = q01p[j] - cv1 * d0
+                p02[j] = q02p[j] - cv2 * d0
+                p03[j] = q03p[j] - cv3 * d0
+                p11[j] = q11p[j] - cv1 * d1
+                p12[j] = q12p[j] - cv2 * d1
+                p13[j] = q13p[j] - cv3 * d1
+                p22[j] = q22p[j] - cv2 * d2
+                p23[j] = q23p[j] - cv3 * d2
+                p33[j] = q33p[j] - cv3 * d3
+                hbar[j] = inn  # the last pass's innovation and variance
+                rz[j] = szz
         if pointwise:
-            ll_row[k, 3] = inn
-            ll_row[k, 4] = szz
-        llz = -0.5 * (_LOG_2PI + math.log(szz) + inn * inn / szz)
-        lk = llx + llz
+            for j in range(nb):
+                ll[j, k, 3] = hbar[j]
+                ll[j, k, 4] = rz[j]
+        nbad = 0
+        for j in range(nl):
+            szz = rz[j]
+            inn = hbar[j]
+            lk = llx[j] - 0.5 * (_LOG_2PI + _LN2 * _log2(szz) + inn * inn / szz)
+            t = tot[j] + lk
+            tot[j] = t
+            bj = bad[j] if t > -np.inf else 1.0  # NaN too
+            bad[j] = bj
+            nbad += 1 if bj != 0.0 else 0
+            llx[j] = lk
         if pointwise:
-            ll_row[k, 0] = lk
-        total += lk
-        if not (total > -np.inf):
-            total = -np.inf
+            for j in range(nb):
+                ll[j, k, 0] = llx[j]
+        if nbad == nl:  # every row of the block has failed
             break
-    if not (total > -np.inf):  # NaN too
-        total = -np.inf
-    return total
+    for j in range(nb):
+        t = tot[j]
+        total[j] = t if bad[j] == 0.0 and t > -np.inf else -np.inf
+
+
+@_jit
+def _padded_block(code, thetas, eps, q, lo, nb, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p, xi_u, w_u,
+                  iterations, pointwise, ll, total):
+    """Rows ``lo:lo + nb`` as one block, padded to a multiple of ``VECTOR`` rows with copies of the last."""
+    npad = 1 if nb == 1 else ((nb + VECTOR - 1) // VECTOR) * VECTOR
+    th = np.empty((npad, thetas.shape[1]))
+    ep = np.empty(npad)
+    qp = np.empty(npad)
+    for i in range(npad):
+        r = lo + min(i, nb - 1)
+        for c in range(thetas.shape[1]):
+            th[i, c] = thetas[r, c]
+        ep[i] = eps[r]
+        qp[i] = q[r]
+    _filter_block(code, th, ep, qp, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p, xi_u, w_u, iterations,
+                  pointwise, nb, ll[lo : lo + nb], total[lo : lo + nb])
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
+def _filter_batch(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p, xi_u, w_u, iterations,
+                  pointwise, nthreads):
+    """:func:`filter_batch` with the number of threads given (it sets the block size only)."""
+    npar = thetas.shape[0]
+    nsamp = xobs.shape[0]
+    total = np.empty(npar)
+    ll = np.empty((npar, nsamp if pointwise else 0, 5))
+    rows = _block_rows(npar, nthreads)
+    nblocks = (npar + rows - 1) // rows
+    for b in numba.prange(nblocks):
+        lo = b * rows
+        _padded_block(code, thetas, eps, q, lo, min(rows, npar - lo), F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p,
+                      w_p, xi_u, w_u, iterations, pointwise, ll, total)
+    return total, ll
+
+
 def filter_batch(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p, xi_u, w_u, iterations,
                  pointwise):
-    """Log-likelihood of every row of ``thetas``, in parallel over rows.
+    """Log-likelihood of every row of ``thetas``, in parallel over blocks of rows.
+
+    The rows are cut into blocks as :func:`bayes_bw.models._kernels.simulate_batch`
+    cuts them (:func:`~bayes_bw.models._kernels._block_rows` with the current
+    number of numba threads); a row's result does not depend on the block it
+    is in.
 
     Parameters
     ----------
@@ -361,7 +511,8 @@ def filter_batch(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, 
     mu0 : ndarray, shape (4,)
         Prior mean of the state at the first sample.
     p0 : ndarray, shape (4, 4)
-        Prior covariance of the state at the first sample.
+        Prior covariance of the state at the first sample (symmetric; its
+        upper triangle is read).
     sx0, sz0 : float
         Variance floors of the x and z observations.
     xi_p, w_p : ndarray, shape (Kp, 3) and (Kp,)
@@ -381,13 +532,8 @@ def filter_batch(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, 
         ``log p(x~, z~ | theta, eps, q)``; ``-inf`` where the filter breaks down.
     ll : ndarray, shape (P, N, 5) (or (P, 0, 5) without ``pointwise``)
         Per sample: ``log p(x~_k, z~_k | earlier samples)``, then the
-        innovation and its predicted variance of x~_k and of z~_k.
+        innovation and its predicted variance of x~_k and of z~_k (undefined
+        after the sample where a row's filter broke down).
     """
-    npar = thetas.shape[0]
-    nsamp = xobs.shape[0]
-    total = np.empty(npar)
-    ll = np.empty((npar, nsamp if pointwise else 0, 5))
-    for r in numba.prange(npar):
-        total[r] = _filter_row(code, thetas[r], eps[r], q[r], F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p,
-                               xi_u, w_u, iterations, pointwise, ll[r])
-    return total, ll
+    return _filter_batch(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p, xi_u, w_u,
+                         iterations, pointwise, numba.get_num_threads())

@@ -39,8 +39,9 @@ instructions. Powers are ``exp2(e log2 a)`` and the logarithms of the
 innovation variances ``log2``, by the polynomial kernels of
 :mod:`bayes_bw.models._kernels` (a call to the C library would not
 vectorize). The one branch of the prediction, the second RK4 step of a sigma
-point whose velocity reverses inside the interval, is a separate pass over
-the few points that need it. The transition and process-noise entries are
+point whose velocity reverses inside the interval, is a separate pass, run
+for a point only when some row of the block needs it, over all rows with the
+result kept where it applies (a select, not a branch). The transition and process-noise entries are
 read once per sample for the whole block. A row whose state blows up is
 flagged and carried along (its lanes compute garbage that is never
 reported); the block stops when all its rows have failed.
@@ -89,8 +90,8 @@ def _slope(w, s, alpha, beta, gamma, n):
     return alpha - gamma * p - beta * s * math.copysign(p, w)
 
 
-@_jit
-def _rk4_x(w, dx, s, alpha, beta, gamma, n):
+@_inline
+def _rk4_step(w, dx, s, alpha, beta, gamma, n):
     """One classical Runge--Kutta step of ``dz_BW/dx`` over ``dx`` in direction ``s``.
 
     The Bouc--Wen part is rate independent: ``z_BW`` at the end of a monotone
@@ -101,6 +102,12 @@ def _rk4_x(w, dx, s, alpha, beta, gamma, n):
     k3 = _slope(w + 0.5 * dx * k2, s, alpha, beta, gamma, n)
     k4 = _slope(w + dx * k3, s, alpha, beta, gamma, n)
     return w + dx / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@_jit
+def _rk4_x(w, dx, s, alpha, beta, gamma, n):
+    """:func:`_rk4_step` as a compiled function of its own (for callers outside this module)."""
+    return _rk4_step(w, dx, s, alpha, beta, gamma, n)
 
 
 @_jit
@@ -132,6 +139,14 @@ def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
     pts = np.empty((8, npp * nl))
     wpt, dx1, dx2, spt, k1, k2, k3, gpt = pts[0], pts[1], pts[2], pts[3], pts[4], pts[5], pts[6], pts[7]
     hpt = np.empty(npu * nl)
+    rep = np.empty((4, npp * nl))  # alpha, beta, gamma, n of row j at i * nl + j
+    alr, ber, gar, nnr = rep[0], rep[1], rep[2], rep[3]
+    for i in range(npp):
+        for j in range(nl):
+            alr[i * nl + j] = thetas[j, 2]
+            ber[i * nl + j] = thetas[j, 3]
+            gar[i * nl + j] = thetas[j, 4]
+            nnr[i * nl + j] = thetas[j, 5]
     sx2 = sx0 * sx0
     sz2 = sz0 * sz0
     piv1 = _PIVOT_REL * max(p0[1, 1], 1e-300)
@@ -202,36 +217,39 @@ def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
                     dx1[o + j] = d1
                     dx2[o + j] = dxt - d1 if rev else 0.0
                     spt[o + j] = 1.0 if vi >= 0.0 else -1.0
-            # one RK4 step of dz_BW/dx over dx1, stage by stage (loops over the rows)
+            # one RK4 step of dz_BW/dx over dx1, stage by stage, each stage one loop over
+            # all points of all rows (the row parameters repeated per point: long loops
+            # keep several vectors in flight, and a single row still fills them)
+            nt = npp * nl
+            for o in range(nt):
+                k1[o] = _slope(wpt[o], spt[o], alr[o], ber[o], gar[o], nnr[o])
             for i in range(npp):
                 o = i * nl
                 wi = w_p[i]
                 for j in range(nl):
-                    s1 = _slope(wpt[o + j], spt[o + j], al[j], be[j], ga[j], nn[j])
-                    k1[o + j] = s1
-                    dbar[j] += wi * s1
+                    dbar[j] += wi * k1[o + j]
+            for o in range(nt):
+                k2[o] = _slope(wpt[o] + 0.5 * dx1[o] * k1[o], spt[o], alr[o], ber[o], gar[o], nnr[o])
+            for o in range(nt):
+                k3[o] = _slope(wpt[o] + 0.5 * dx1[o] * k2[o], spt[o], alr[o], ber[o], gar[o], nnr[o])
+            for o in range(nt):
+                h = dx1[o]
+                s4 = _slope(wpt[o] + h * k3[o], spt[o], alr[o], ber[o], gar[o], nnr[o])
+                gpt[o] = wpt[o] + h / 6.0 * (k1[o] + 2.0 * k2[o] + 2.0 * k3[o] + s4)
+            # the rest of the interval after a reversal (points next to xdot = 0): for
+            # every point with a reversal in some row, one more RK4 step over all rows,
+            # kept where dx2 != 0 (a select, so that the loop stays vectorised)
             for i in range(npp):
                 o = i * nl
+                nrev = 0
                 for j in range(nl):
-                    k2[o + j] = _slope(wpt[o + j] + 0.5 * dx1[o + j] * k1[o + j], spt[o + j], al[j], be[j], ga[j],
-                                       nn[j])
-            for i in range(npp):
-                o = i * nl
-                for j in range(nl):
-                    k3[o + j] = _slope(wpt[o + j] + 0.5 * dx1[o + j] * k2[o + j], spt[o + j], al[j], be[j], ga[j],
-                                       nn[j])
-            for i in range(npp):
-                o = i * nl
-                for j in range(nl):
-                    h = dx1[o + j]
-                    k4 = _slope(wpt[o + j] + h * k3[o + j], spt[o + j], al[j], be[j], ga[j], nn[j])
-                    gpt[o + j] = wpt[o + j] + h / 6.0 * (k1[o + j] + 2.0 * k2[o + j] + 2.0 * k3[o + j] + k4)
-            # the rest of the interval after a reversal (rare: points next to xdot = 0)
-            for i in range(npp):
-                o = i * nl
-                for j in range(nl):
-                    if dx2[o + j] != 0.0:
-                        gpt[o + j] = _rk4_x(gpt[o + j], dx2[o + j], -spt[o + j], al[j], be[j], ga[j], nn[j])
+                    nrev += 1 if dx2[o + j] != 0.0 else 0
+                if nrev > 0:
+                    for j in range(nl):
+                        h2 = dx2[o + j]
+                        g1 = gpt[o + j]
+                        g2 = _rk4_step(g1, h2, -spt[o + j], al[j], be[j], ga[j], nn[j])
+                        gpt[o + j] = g2 if h2 != 0.0 else g1
             for i in range(npp):
                 o = i * nl
                 wi = w_p[i]

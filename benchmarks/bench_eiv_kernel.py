@@ -15,7 +15,9 @@ Prints the machine and load, then one JSON object (also written to ``--out``):
   (:meth:`bayes_bw.likelihood.LogPosterior.log_likelihood`), the three
   alternated in the same process, best of ``--repeats`` per round over
   ``--rounds`` rounds (on a shared machine only the ratios mean something),
-  with ``numba`` threads as set by ``NUMBA_NUM_THREADS``; also one row at a time
+  with ``numba`` threads as set by ``NUMBA_NUM_THREADS`` (wall time), then the
+  CPU time on one numba thread (``time.process_time``: less disturbed by the
+  other jobs of a shared machine); both in batches and one row at a time
   (the optimiser's calls);
 * ``agreement``: the largest relative difference between the old and the new
   kernel's log-likelihoods over the rows;
@@ -64,23 +66,33 @@ def kernel_call(kernel, lik):
     return f
 
 
-def per_eval_us(fun, rows, repeats):
+def per_eval_us(fun, rows, repeats, clock=time.perf_counter):
     fun(rows)
     best = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fun(rows)
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best / rows.shape[0] * 1e6
 
 
-def speed(funs, rows, repeats, rounds):
+def speed(funs, rows, repeats, rounds, clock=time.perf_counter):
     """Best time per row of each function, alternated over ``rounds``."""
     best = {k: np.inf for k in funs}
     for _ in range(rounds):
         for k, f in funs.items():
-            best[k] = min(best[k], per_eval_us(f, rows, repeats))
+            best[k] = min(best[k], per_eval_us(f, rows, repeats, clock))
     return best
+
+
+def git_commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).resolve().parent, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def main(argv=None):
@@ -105,13 +117,23 @@ def main(argv=None):
     out = {"machine": machine(), "record": "swept_sine(1, 8, 20, 200), Section 3.4 truth, 2 % noise",
            "seed": args.seed, "q": lik.q, "batch": args.batch, "threads": numba.get_num_threads(),
            "agreement": {"max_rel_diff": float(np.max(np.abs(b / a - 1))), "finite": bool(np.all(np.isfinite(b)))}}
+    out["commit"] = git_commit()
+    funs = {"old": f_old, "new": f_new, "conditional": lp.log_likelihood}
     load0 = os.getloadavg()[0]
-    us = speed({"old": f_old, "new": f_new, "conditional": lp.log_likelihood}, rows, args.repeats, args.rounds)
-    one = speed({"old": f_old, "new": f_new, "conditional": lp.log_likelihood}, rows[:1], args.repeats, args.rounds)
+    us = speed(funs, rows, args.repeats, args.rounds)
+    one = speed(funs, rows[:1], args.repeats, args.rounds)
+    # CPU time on one numba thread: the kernels' own cost, less disturbed by the other jobs
+    nthreads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    cpu = speed(funs, rows, args.repeats, args.rounds, time.process_time)
+    cpu_one = speed(funs, rows[:1], args.repeats, args.rounds, time.process_time)
+    numba.set_num_threads(nthreads)
+    ratios = lambda t: {"new_vs_old": t["old"] / t["new"], "old_vs_conditional": t["old"] / t["conditional"],  # noqa: E731
+                        "new_vs_conditional": t["new"] / t["conditional"]}
     out["speed"] = {
-        "us_per_row": us, "new_vs_old": us["old"] / us["new"], "old_vs_conditional": us["old"] / us["conditional"],
-        "new_vs_conditional": us["new"] / us["conditional"], "one_row_us": one,
-        "one_row_new_vs_old": one["old"] / one["new"], "load": [load0, os.getloadavg()[0]],
+        "wall_us_per_row": us, "wall_ratios": ratios(us), "wall_one_row_us": one, "wall_one_row_ratios": ratios(one),
+        "cpu_1thread_us_per_row": cpu, "cpu_1thread_ratios": ratios(cpu), "cpu_1thread_one_row_us": cpu_one,
+        "cpu_1thread_one_row_ratios": ratios(cpu_one), "load": [load0, os.getloadavg()[0]],
     }
     print(json.dumps(out), flush=True)
     if args.posterior:

@@ -477,7 +477,9 @@ class EIVLikelihood:
             return -v if np.isfinite(v) else 1e300
 
         grid = np.arange(math.log10(Q_BOUNDS[0]), math.log10(Q_BOUNDS[1]) + 1e-9, 1.0)
-        vals = np.array([nll(g) for g in grid])
+        # the whole grid in one batch (one row per q; each row's value is that of a single-row call)
+        v = self._run(np.repeat(point[:1], grid.size, axis=0), q=10.0**grid)[0]
+        vals = np.where(np.isfinite(v), -v, 1e300)
         i = int(np.argmin(vals))
         lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
         res = optimize.minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})

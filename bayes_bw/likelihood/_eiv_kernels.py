@@ -60,7 +60,7 @@ import math
 import numba
 import numpy as np
 
-from ..models._kernels import BLOWUP, BOUC_WEN, VECTOR, _block_rows, _log2, _power
+from ..models._kernels import BLOWUP, BOUC_WEN, LANES, VECTOR, _block_rows, _log2, _power
 
 _FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 _jit = numba.njit(**_FLAGS)
@@ -127,7 +127,8 @@ def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
     mu_0, mu_1, mu_2, mu_3 = wk[_M0], wk[_M1], wk[_M2], wk[_M3]
     p00, p01, p02, p03, p11 = wk[_P00], wk[_P01], wk[_P02], wk[_P03], wk[_P11]
     p12, p13, p22, p23, p33 = wk[_P12], wk[_P13], wk[_P22], wk[_P23], wk[_P33]
-    pr = _PRIOR - _M0
+    # mean and covariance before the update with z~: a copy only if the update is iterated
+    pr = _PRIOR - _M0 if iterations > 0 else 0
     pm0, pm1, pm2, pm3 = wk[_M0 + pr], wk[_M1 + pr], wk[_M2 + pr], wk[_M3 + pr]
     q00p, q01p, q02p, q03p, q11p = wk[_P00 + pr], wk[_P01 + pr], wk[_P02 + pr], wk[_P03 + pr], wk[_P11 + pr]
     q12p, q13p, q22p, q23p, q33p = wk[_P12 + pr], wk[_P13 + pr], wk[_P22 + pr], wk[_P23 + pr], wk[_P33 + pr]
@@ -139,6 +140,7 @@ def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
     pts = np.empty((8, npp * nl))
     wpt, dx1, dx2, spt, k1, k2, k3, gpt = pts[0], pts[1], pts[2], pts[3], pts[4], pts[5], pts[6], pts[7]
     hpt = np.empty(npu * nl)
+    revp = np.empty(npp, dtype=np.int64)  # rows of the block whose point i reverses in the interval
     rep = np.empty((4, npp * nl))  # alpha, beta, gamma, n of row j at i * nl + j
     alr, ber, gar, nnr = rep[0], rep[1], rep[2], rep[3]
     for i in range(npp):
@@ -204,19 +206,27 @@ def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
                 e2i = xi_p[i, 1]
                 e3 = xi_p[i, 2]
                 o = i * nl
+                nrev = 0
                 for j in range(nl):
                     vi = mu_1[j] + l11[j] * e1
                     ai = mu_2[j] + l21[j] * e1 + l22[j] * e2i
                     wpt[o + j] = mu_3[j] + l31[j] * e1 + l32[j] * e2i + l33[j] * e3
-                    dxt = f01 * vi + f02 * ai
                     ve = f11 * vi + f12 * ai
                     rev = vi * ve < 0.0
-                    # up to the reversal of the velocity, taken linear in t over the interval
-                    d1 = 0.5 * vi * vi * dt / (vi - ve)
-                    d1 = d1 if rev else dxt
-                    dx1[o + j] = d1
-                    dx2[o + j] = dxt - d1 if rev else 0.0
+                    dx1[o + j] = f01 * vi + f02 * ai
+                    dx2[o + j] = ve if rev else 0.0  # the end velocity, only where it reverses
                     spt[o + j] = 1.0 if vi >= 0.0 else -1.0
+                    nrev += 1 if rev else 0
+                revp[i] = nrev
+                if nrev > 0:  # split at the reversal, the velocity taken linear in t over the interval
+                    for j in range(nl):
+                        vi = mu_1[j] + l11[j] * e1
+                        ve = dx2[o + j]
+                        dxt = dx1[o + j]
+                        d1 = 0.5 * vi * vi * dt / (vi - ve)
+                        rev = ve != 0.0
+                        dx1[o + j] = d1 if rev else dxt
+                        dx2[o + j] = dxt - d1 if rev else 0.0
             # one RK4 step of dz_BW/dx over dx1, stage by stage, each stage one loop over
             # all points of all rows (the row parameters repeated per point: long loops
             # keep several vectors in flight, and a single row still fills them)
@@ -241,10 +251,7 @@ def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
             # kept where dx2 != 0 (a select, so that the loop stays vectorised)
             for i in range(npp):
                 o = i * nl
-                nrev = 0
-                for j in range(nl):
-                    nrev += 1 if dx2[o + j] != 0.0 else 0
-                if nrev > 0:
+                if revp[i] > 0:
                     for j in range(nl):
                         h2 = dx2[o + j]
                         g1 = gpt[o + j]
@@ -354,7 +361,7 @@ def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
         # Statistical linear regression z ~ hbar + beta . (u - m_u) + e, var(e) = omega,
         # about the prior (pass 0) or, iterated (posterior linearisation), about
         # the previous pass's posterior; the update itself always starts from the prior.
-        for j in range(nl):
+        for j in range(nl if iterations > 0 else 0):
             pm0[j], pm1[j], pm2[j], pm3[j] = mu_0[j], mu_1[j], mu_2[j], mu_3[j]
             q00p[j], q01p[j], q02p[j], q03p[j] = p00[j], p01[j], p02[j], p03[j]
             q11p[j], q12p[j], q13p[j] = p11[j], p12[j], p13[j]
@@ -467,6 +474,17 @@ def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
 
 
 @_jit
+def _filter_block_rows(npar, nthreads):
+    """Rows per block: :func:`~bayes_bw.models._kernels._block_rows`, except that a batch of at most
+    ``LANES`` rows is still shared by the threads (a block of the filter is long enough that
+    two blocks of 8 rows finish sooner than one of 16 on two threads)."""
+    if npar <= LANES and nthreads > 1 and npar > VECTOR:
+        per = (npar + nthreads - 1) // nthreads
+        return ((per + VECTOR - 1) // VECTOR) * VECTOR
+    return _block_rows(npar, nthreads)
+
+
+@_jit
 def _padded_block(code, thetas, eps, q, lo, nb, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p, xi_u, w_u,
                   iterations, pointwise, ll, total):
     """Rows ``lo:lo + nb`` as one block, padded to a multiple of ``VECTOR`` rows with copies of the last."""
@@ -492,7 +510,7 @@ def _filter_batch(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
     nsamp = xobs.shape[0]
     total = np.empty(npar)
     ll = np.empty((npar, nsamp if pointwise else 0, 5))
-    rows = _block_rows(npar, nthreads)
+    rows = _filter_block_rows(npar, nthreads)
     nblocks = (npar + rows - 1) // rows
     for b in numba.prange(nblocks):
         lo = b * rows

@@ -13,9 +13,11 @@ Tolerance: every finite stored row moves by less than 1e-10 relative when the
 data are perturbed by 1e-15 (the generator checks it and stores the measured
 sensitivity), so the rounding of a kernel that evaluates the same filter in
 another order accounts for at most ~1e-10; 1e-9 relative leaves a factor 10
-for that and fails on any change of the arithmetic itself (a wrong term moves
-the log-likelihood by far more: the smallest change of the model, one RK4
-slope of one sigma point, moves it by > 1e-6 relative on this record).
+for that and still fails on a change of the filter itself. Measured with
+mutated copies of the kernel, the smallest change to a finite row was 7.7e-8
+relative (k2 in place of k3 in the RK4 combination), 1.5e-4 for dropping the
+process noise carried into z_BW by the mean slope, 4e-3 for dropping the
+split at a velocity reversal.
 """
 
 from pathlib import Path

@@ -44,7 +44,7 @@ xddot, z_BW)`` for the prediction and in ``(xdot, z_BW)`` for the update
 with z; the update with x is an exact linear update. The cross-covariances
 with the other state components follow from the statistical linear
 regression on those points (exact for a Gaussian state). The compiled kernel
-is :mod:`bayes_bw._eiv_kernels`, parallel over parameter sets.
+is :mod:`bayes_bw.likelihood._eiv_kernels`: SIMD blocks of parameter sets, in parallel over the blocks.
 
 The input-prior intensity ``q`` is set by maximum marginal likelihood at the
 starting estimate and recorded (:attr:`EIVLikelihood.q`).

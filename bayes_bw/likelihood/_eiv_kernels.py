@@ -28,25 +28,30 @@ Gauss--Hermite product rule (``p^d`` points).
 Speed
 -----
 The rows (parameter sets) are filtered in blocks of up to
-:data:`bayes_bw.models._kernels.LANES`, padded to a multiple of ``VECTOR``,
-one block per thread at a time, as the simulator does
-(:mod:`bayes_bw.models._kernels`). A block keeps its state in structure-of-
-arrays form: each mean and covariance entry, each Cholesky factor and each
-sigma point's value is an array over the block's rows, and every stage of
-the filter is a loop over the rows (inside a loop over the points) whose body
-is straight-line arithmetic, which the compiler turns into SIMD
-instructions. Powers are ``exp2(e log2 a)`` and the logarithms of the
-innovation variances ``log2``, by the polynomial kernels of
-:mod:`bayes_bw.models._kernels` (a call to the C library would not
-vectorize). The one branch of the prediction, the second RK4 step of a sigma
-point whose velocity reverses inside the interval, is a separate pass, run
-for a point only when some row of the block needs it, over all rows with the
-result kept where it applies (a select, not a branch). The transition and process-noise entries are
-read once per sample for the whole block. A row whose state blows up is
-flagged and carried along (its lanes compute garbage that is never
-reported); the block stops when all its rows have failed.
+:data:`bayes_bw.models._kernels.LANES`, one block per thread at a time, as
+the simulator does (:mod:`bayes_bw.models._kernels`); a block is padded to a
+multiple of ``VECTOR`` rows with copies of its last row (a single row is not
+padded), and a batch of up to ``LANES`` rows is still shared by the threads
+(:func:`_filter_block_rows`). A block keeps its state in structure-of-arrays
+form: each mean and covariance entry, each Cholesky factor and each sigma
+point's value is an array over the block's rows, and every stage of the
+filter is a loop over the rows (inside a loop over the points; the RK4
+stages one loop over all points of all rows, with the row parameters
+repeated per point) whose body is straight-line arithmetic, which the
+compiler turns into SIMD instructions. Powers are ``exp2(e log2 a)`` and the
+logarithms of the innovation variances ``log2``, by the polynomial kernels
+of :mod:`bayes_bw.models._kernels` (a call to the C library would not
+vectorize). The one branch of the prediction, the split of a sigma point's
+interval at a velocity reversal, runs for a point only when some row of the
+block needs it, over all the rows, its result kept by a select where it
+applies. The transition and process-noise entries are read once per sample
+for the whole block. A row whose state blows up is flagged and carried along
+(its lanes compute values that are never reported); the block stops when
+all its rows have failed. Rows never mix: a row's value does not depend on
+the block it is in (``tests/test_eiv_kernel.py``). ``docs/eiv.md`` (Speed)
+gives the measurements.
 
-Size: ``_filter_block`` is one function of about 330 lines on purpose: it is
+Size: ``_filter_block`` is one function of about 360 lines on purpose: it is
 the whole time loop of one block, hand-unrolled over the 4-dimensional state
 so that each stage is one loop over the rows with the mean and covariance
 entries in registers; split into helper functions it would pass some 40
@@ -113,7 +118,7 @@ def _rk4_x(w, dx, s, alpha, beta, gamma, n):
 @_jit
 def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0, xi_p, w_p, xi_u, w_u,
                   iterations, pointwise, nb, ll, total):
-    """Filter the ``L`` rows of ``thetas`` (``L`` a multiple of ``VECTOR``) as one block.
+    """Filter the ``L`` rows of ``thetas`` (1 or a multiple of ``VECTOR``) as one block.
 
     Writes the log-likelihood of rows ``0:nb`` to ``total[0:nb]`` and, if
     ``pointwise``, their per-sample terms to ``ll[0:nb]`` (the other rows are

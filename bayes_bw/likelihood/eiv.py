@@ -45,7 +45,7 @@ xddot, z_BW)`` for the prediction and in ``(xdot, z_BW)`` for the update
 with z; the update with x is an exact linear update. The cross-covariances
 with the other state components follow from the statistical linear
 regression on those points (exact for a Gaussian state). The compiled kernel
-is :mod:`bayes_bw._eiv_kernels`, parallel over parameter sets.
+is :mod:`bayes_bw.likelihood._eiv_kernels`: SIMD blocks of parameter sets, in parallel over the blocks.
 
 The input-prior intensity ``q`` is set by maximum marginal likelihood at the
 starting estimate and recorded (:attr:`EIVLikelihood.q`).
@@ -570,7 +570,9 @@ class EIVLikelihood:
             return -v if np.isfinite(v) else 1e300
 
         grid = np.arange(math.log10(Q_BOUNDS[0]), math.log10(Q_BOUNDS[1]) + 1e-9, 1.0)
-        vals = np.array([nll(g) for g in grid])
+        # the whole grid in one batch (one row per q; each row's value is that of a single-row call)
+        v = self._run(np.repeat(point[:1], grid.size, axis=0), q=10.0**grid)[0]
+        vals = np.where(np.isfinite(v), -v, 1e300)
         i = int(np.argmin(vals))
         lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
         res = optimize.minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3})

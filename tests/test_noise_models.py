@@ -14,6 +14,7 @@ from bayes_bw.estimate import estimate
 from bayes_bw.exceptions import ConvergenceWarning
 from bayes_bw.likelihood import LogPosterior, Prior
 from bayes_bw.likelihood.noise import AdditiveNoise, Eq15Noise, MixedNoise, noise_model
+from bayes_bw.models import _kernels
 
 NAMES6 = ("c", "m", "alpha", "beta", "gamma", "n")
 TRUTH = np.array([CANONICAL_TRUTH[k] for k in NAMES6])
@@ -71,6 +72,26 @@ def test_compiled_log_likelihood_equals_the_numpy_sum(eq15_data, name):
     slow = lp.pointwise(rows).sum(axis=1)
     np.testing.assert_allclose(fast[:-1], slow[:-1], rtol=1e-12)
     assert fast[-1] == slow[-1] == -np.inf
+
+
+def test_one_block_path_equals_the_parallel_kernel(eq15_data):
+    """A batch of at most LANES rows runs on the calling thread (loglik_rows); a longer batch in parallel
+    blocks (loglik_batch). The rows of a block are independent SIMD lanes, so each row's value is the same
+    bit for bit whichever path and block it went through (a blow-up row included)."""
+    lp = LogPosterior.from_data(eq15_data)
+    g = lp.excitation.integration_grid(lp.excitation.default_substeps())
+    rng = np.random.default_rng(5)
+    th = np.tile(TRUTH, (40, 1)) * (1 + 0.02 * rng.standard_normal((40, 6)))
+    th[7] = [1e-3, 0.6, 10.0, -10.0, -10.0, 10.0]
+    pars = np.column_stack([np.full(40, 0.05), np.zeros(40)])
+    args = (_kernels.PRESENT, th, 0.0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample, _kernels.NOISE_EQ15)
+    whole = _kernels.loglik_batch(*args, pars, lp.sigma0, lp.z, 0, 2)
+    assert np.isnan(whole[7]) and np.all(np.isfinite(np.delete(whole, 7)))
+    for lo in range(0, 40, _kernels.LANES):
+        sl = slice(lo, lo + _kernels.LANES)
+        part = _kernels.loglik_rows(_kernels.PRESENT, np.ascontiguousarray(th[sl]), *args[2:],
+                                    np.ascontiguousarray(pars[sl]), lp.sigma0, lp.z, 0)
+        np.testing.assert_array_equal(part, whole[sl])
 
 
 def _z_scores(res, sd=None):

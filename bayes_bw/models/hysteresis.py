@@ -412,26 +412,35 @@ class HysteresisModel:
         nt = numba.get_num_threads()
 
         def reduce(rows, s):
-            g = excitation.integration_grid(int(s))
-            return _kernels.loglik_batch(self.code, np.ascontiguousarray(th[rows]), float(z0), g.h, g.v_node,
-                                         g.v_mid, g.sample_node, g.v_sample, int(noise_code),
-                                         np.ascontiguousarray(pars[rows]), float(floor), z_obs, int(first), nt)
+            g = excitation.integration_grid(s)
+            sub_th = th if rows is None else np.ascontiguousarray(th[rows])
+            sub_pars = pars if rows is None else np.ascontiguousarray(pars[rows])
+            args = (self.code, sub_th, float(z0), g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
+                    int(noise_code), sub_pars, float(floor), z_obs, int(first))
+            # a batch of one block runs on the calling thread (see loglik_rows): the same numbers
+            if sub_th.shape[0] <= _kernels.LANES:
+                return _kernels.loglik_rows(*args)
+            return _kernels.loglik_batch(*args, nt)
 
-        ll = np.empty(th.shape[0])
         if substeps is not None:
             excitation.integration_grid(substeps)  # validates substeps
-            ll[:] = reduce(slice(None), substeps)
+            ll = reduce(None, int(substeps))
             ll[np.isnan(ll)] = -np.inf
             return ll
         # each row its own substeps (the amplitude-aware rule of simulate_batch), one call per distinct count
         s_rows = excitation.substeps_for(_stick_length(th[:, 2:]))
-        for s in np.unique(s_rows):
-            rows = np.flatnonzero(s_rows == s)
-            ll[rows] = reduce(rows, s)
+        s_min, s_max = int(s_rows.min(initial=0)), int(s_rows.max(initial=0))
+        if s_min == s_max:  # the usual case: one grid, no copies
+            ll = reduce(None, s_min) if th.shape[0] else np.empty(0)
+        else:
+            ll = np.empty(th.shape[0])
+            for s in np.unique(s_rows):
+                rows = np.flatnonzero(s_rows == s)
+                ll[rows] = reduce(rows, int(s))
         bad = np.flatnonzero(np.isnan(ll))
         for s in np.unique(s_rows[bad]) if bad.size else ():
             rows = bad[s_rows[bad] == s]
-            ll[rows] = reduce(rows, RETRY_FACTOR * s)
+            ll[rows] = reduce(rows, RETRY_FACTOR * int(s))
         ll[np.isnan(ll)] = -np.inf
         return ll
 

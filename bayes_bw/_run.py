@@ -28,13 +28,94 @@ import numpy as np
 
 from .diagnostics import StoppingRule, arrival, integrated_time, kept_part, step_acceptance
 
-__all__ = ["default_moves", "moves_with_weights", "seeded_ensemble", "DeferredInterrupt", "progress_bar",
-           "rule_progress", "RunLog", "run_until_rule", "KeptDraws", "kept_draws", "in_parameters"]
+__all__ = ["DEMove", "DESnookerMove", "default_moves", "moves_with_weights", "Ensemble", "seeded_ensemble",
+           "DeferredInterrupt", "progress_bar", "rule_progress", "RunLog", "run_until_rule", "KeptDraws", "kept_draws",
+           "in_parameters"]
+
+
+class _VectorAcceptance:
+    """emcee's red-blue ``propose`` with the accept/reject step done on whole arrays.
+
+    emcee (3.1) loops over the walkers of each sub-ensemble in Python, one
+    ``random.rand()`` and one comparison per walker; here the uniforms are
+    drawn as one array (the same numbers: ``rand(k)`` takes the generator's
+    next ``k`` doubles, as ``k`` calls do), compared in one operation, and the
+    rest (the split, the proposal, the update) is emcee's code. Same seed,
+    same chain, bit for bit (``tests/test_sampler.py``).
+    """
+
+    def propose(self, model, state):
+        nwalkers, ndim = state.coords.shape
+        if nwalkers < 2 * ndim and not self.live_dangerously:
+            raise RuntimeError("It is unadvisable to use a red-blue move with fewer walkers than twice the number "
+                               "of dimensions.")
+        self.setup(state.coords)
+        accepted = np.zeros(nwalkers, dtype=bool)
+        all_inds = np.arange(nwalkers)
+        inds = all_inds % self.nsplits
+        if self.randomize_split:
+            model.random.shuffle(inds)
+        for split in range(self.nsplits):
+            S1 = inds == split
+            sets = [state.coords[inds == j] for j in range(self.nsplits)]
+            q, factors = self.get_proposal(sets[split], sets[:split] + sets[split + 1:], model.random)
+            new_log_probs, new_blobs = model.compute_log_prob_fn(q)
+            walkers = all_inds[S1]
+            k = min(walkers.size, len(factors), len(new_log_probs))  # emcee's zip stops at the shortest
+            lnpdiff = factors[:k] + new_log_probs[:k] - state.log_prob[walkers[:k]]
+            accepted[walkers[:k]] |= lnpdiff > np.log(model.random.rand(k))
+            state = self.update(state, emcee.State(q, log_prob=new_log_probs, blobs=new_blobs), accepted, S1)
+        return state, accepted
+
+
+class DEMove(_VectorAcceptance, emcee.moves.DEMove):
+    """emcee's ``DEMove`` (differential evolution), accept/reject on arrays (:class:`_VectorAcceptance`)."""
+
+
+class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
+    """emcee's ``DESnookerMove``, its proposal computed on arrays and accept/reject on arrays.
+
+    The random numbers are drawn as emcee draws them, walker by walker (three
+    ``randint`` and one ``shuffle`` each: their count depends on rejection
+    inside numpy, so they cannot be drawn in bulk); the shuffle is applied to
+    the indices of the three chosen walkers, which permutes them as emcee's
+    shuffle of the three rows does (the same draws). The arithmetic is then
+    done for all walkers at once, with the same operations in the same order
+    per walker.
+    """
+
+    def get_proposal(self, s, c, random):
+        ns, ndim = s.shape
+        nc = [len(cj) for cj in c]
+        picks = np.empty((ns, 3, ndim))
+        perm = np.empty(3, dtype=np.intp)
+        chosen = [0, 0, 0]
+        for i in range(ns):
+            for j in range(3):
+                chosen[j] = random.randint(nc[j])
+            perm[:] = (0, 1, 2)
+            random.shuffle(perm)
+            for k in range(3):
+                picks[i, k] = c[perm[k]][chosen[perm[k]]]
+        z, z1, z2 = picks[:, 0], picks[:, 1], picks[:, 2]
+        delta = s - z
+        norm = np.sqrt(_row_dots(delta, delta))  # np.linalg.norm of a vector is sqrt(x.dot(x))
+        u = delta / np.sqrt(norm)[:, None]
+        q = s + u * self.gammas * (_row_dots(u, z1) - _row_dots(u, z2))[:, None]
+        metropolis = np.log(np.sqrt(_row_dots(q - z, q - z))) - np.log(norm)
+        return q, 0.5 * (ndim - 1.0) * metropolis
+
+
+def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a[i].dot(b[i])`` for every row: the BLAS dot emcee calls, whose rounding (fused multiply-adds in
+    order) ``einsum`` does not reproduce (measured: half of 1e5 random 7-vectors differ in the last bit)."""
+    return np.array([x.dot(y) for x, y in zip(a, b)])
 
 
 def default_moves():
-    """The move mixture chosen by measurement (see the notes of :mod:`bayes_bw.sampler`)."""
-    return [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+    """The move mixture chosen by measurement (see the notes of :mod:`bayes_bw.sampler`): emcee's DE (80 %)
+    and DE snooker (20 %) moves, in the array versions of this module (the same chains, less Python per step)."""
+    return [(DEMove(), 0.8), (DESnookerMove(), 0.2)]
 
 
 def moves_with_weights(moves) -> list[tuple]:
@@ -50,14 +131,38 @@ def moves_with_weights(moves) -> list[tuple]:
     return out
 
 
+class Ensemble(emcee.EnsembleSampler):
+    """emcee's ``EnsembleSampler`` for a vectorized log-density without blobs.
+
+    ``compute_log_prob`` takes the log-density's (W,) array as it is; emcee's
+    (3.1) tries each of its W values as a sequence of blobs and converts them
+    one by one. The same checks (no infinite or NaN position, no NaN
+    log-probability) and the same numbers; any other return (blobs) goes
+    through emcee's own code.
+    """
+
+    def compute_log_prob(self, coords):
+        if not (self.vectorize and not self.params_are_named):
+            return super().compute_log_prob(coords)
+        if np.any(np.isinf(coords)):
+            raise ValueError("At least one parameter value was infinite")
+        if np.any(np.isnan(coords)):
+            raise ValueError("At least one parameter value was NaN")
+        out = self.log_prob_fn(coords)
+        if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (len(coords),)):
+            return super().compute_log_prob(coords)
+        if np.any(np.isnan(out)):
+            raise ValueError("Probability function returned NaN")
+        return out, None
+
+
 def seeded_ensemble(n_walkers: int, log_density, moves, seed_seq: np.random.SeedSequence,
                     backend=None) -> emcee.EnsembleSampler:
-    """An ``EnsembleSampler`` (vectorized) whose random state comes from ``seed_seq``."""
+    """An :class:`Ensemble` (vectorized) whose random state comes from ``seed_seq``."""
     saved = np.random.get_state()  # noqa: NPY002 -- emcee reads the legacy global generator
     try:
         np.random.seed(seed_seq.generate_state(1, dtype=np.uint32)[0])  # noqa: NPY002
-        return emcee.EnsembleSampler(n_walkers, log_density.ndim, log_density, moves=moves, vectorize=True,
-                                     backend=backend)
+        return Ensemble(n_walkers, log_density.ndim, log_density, moves=moves, vectorize=True, backend=backend)
     finally:
         np.random.set_state(saved)  # noqa: NPY002
 

@@ -51,7 +51,6 @@ from typing import Any
 
 import numpy as np
 
-from . import _arviz
 from ._format import pc, plain, short
 from ._validation import as_float, as_int
 from .input_model import relative_input_noise
@@ -117,8 +116,120 @@ def integrated_time(chain: np.ndarray) -> np.ndarray:
 
 
 def ess_rhat(draws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bulk ESS and rank-normalised split R-hat per coordinate of ``draws`` (chains, draws, ndim)."""
-    return _arviz.ess_rhat(draws)
+    """Bulk ESS and rank-normalised split R-hat per coordinate of ``draws`` (chains, draws, ndim).
+
+    The estimators of arviz's ``ess(method="bulk")`` and ``rhat(method="rank")``
+    (Vehtari et al. 2021: split chains, ranks normalised with Blom's offset
+    3/8, the larger of the bulk and the folded R-hat; Geyer's initial
+    monotone sequence for the ESS), computed for every coordinate at once:
+    the ranks of the split chains are taken once (arviz ranks them twice, for
+    the ESS and for R-hat, and calls scipy per coordinate), the
+    autocovariances in one FFT. The same numbers as arviz's to rounding (1e-13
+    relative, ``tests/test_sampler.py``) at about a tenth of the cost (the
+    checks of a canonical run call this 16 times). NaN for a coordinate with a
+    NaN draw or fewer than 4 draws (and R-hat with fewer than 2 chains), as arviz.
+    """
+    from scipy import special
+
+    x = np.moveaxis(np.asarray(draws, dtype=float), -1, 0)  # (ndim, chains, draws)
+    ndim, n_chain, n_draw = x.shape
+    ess = np.full(ndim, np.nan)
+    rh = np.full(ndim, np.nan)
+    if n_draw < 4 or n_chain < 1:
+        return ess, rh
+    half = n_draw // 2
+    split = np.concatenate([x[:, :, :half], x[:, :, n_draw - half:]], axis=1)  # (ndim, 2 chains, half)
+    flat = split.reshape(ndim, -1)
+    finite = ~np.isnan(flat).any(axis=1)
+    if not finite.any():
+        return ess, rh
+    flat = flat[finite]
+    size = flat.shape[1]
+    folded = np.abs(flat - np.median(flat, axis=1, keepdims=True))
+    ranks = _average_ranks(np.concatenate([flat, folded]))
+    z = special.ndtri((ranks - 0.375) / (size - 0.75 + 1)).reshape(-1, 2 * n_chain, half)
+    nf = flat.shape[0]
+    with np.errstate(invalid="ignore", divide="ignore"):  # a constant coordinate: R-hat 0 / 0 = NaN
+        ess[finite] = _geyer_ess(z[:nf])
+        if n_chain >= 2:
+            rh[finite] = np.fmax(_split_rhat(z[:nf]), _split_rhat(z[nf:]))
+    return ess, rh
+
+
+def _average_ranks(a: np.ndarray) -> np.ndarray:
+    """Ranks 1..n along each row of ``a``, ties given their average (``scipy.stats.rankdata(method="average")``).
+
+    Ties get the same rank whatever the order the sort left them in, so the
+    unstable (SIMD) sort gives scipy's numbers; scipy's stable merge sort was
+    most of the cost of the checks.
+    """
+    n = a.shape[1]
+    order = np.argsort(a, axis=1)
+    srt = np.take_along_axis(a, order, axis=1)
+    idx = np.broadcast_to(np.arange(n), a.shape)
+    new = np.ones(a.shape, dtype=bool)
+    new[:, 1:] = srt[:, 1:] != srt[:, :-1]
+    last = np.ones(a.shape, dtype=bool)
+    last[:, :-1] = new[:, 1:]
+    start = np.maximum.accumulate(np.where(new, idx, 0), axis=1)
+    end = np.minimum.accumulate(np.where(last, idx, n)[:, ::-1], axis=1)[:, ::-1]
+    ranks = np.empty(a.shape)
+    np.put_along_axis(ranks, order, (start + end) / 2.0 + 1.0, axis=1)
+    return ranks
+
+
+def _split_rhat(z: np.ndarray) -> np.ndarray:
+    """Potential scale reduction of each (chains, draws) slice of ``z`` (arviz's ``_rhat``)."""
+    n = z.shape[2]
+    between = n * np.var(np.mean(z, axis=2), axis=1, ddof=1)
+    within = np.mean(np.var(z, axis=2, ddof=1), axis=1)
+    return np.sqrt((between / within + n - 1) / n)
+
+
+def _geyer_ess(z: np.ndarray) -> np.ndarray:
+    """ESS of each (chains, draws) slice of ``z`` by Geyer's initial monotone sequence (arviz's ``_ess``;
+    the number of values for a constant slice)."""
+    from scipy.fft import next_fast_len
+
+    ndim, n_chain, n_draw = z.shape
+    m = next_fast_len(2 * n_draw)
+    c = z - z.mean(axis=2, keepdims=True)
+    f = np.fft.rfft(c, n=m, axis=2)
+    f *= np.conjugate(f)
+    acov = np.fft.irfft(f, n=m, axis=2)[:, :, :n_draw] / n_draw
+    mean_acov = acov.mean(axis=1)  # (ndim, n_draw): the mean over chains at every lag
+    mean_var = mean_acov[:, 0] * n_draw / (n_draw - 1.0)
+    var_plus = mean_var * (n_draw - 1.0) / n_draw
+    if n_chain > 1:
+        var_plus = var_plus + np.var(z.mean(axis=2), axis=1, ddof=1)
+    rho = 1.0 - (mean_var[:, None] - mean_acov) / var_plus[:, None]
+    out = np.empty(ndim)
+    total = n_chain * n_draw
+    for d in range(ndim):
+        if np.max(z[d]) - np.min(z[d]) < np.finfo(float).resolution:
+            out[d] = z[d].size
+            continue
+        r = rho[d].tolist()
+        rho_t = [0.0] * n_draw
+        rho_t[0], rho_t[1] = 1.0, r[1]
+        even, odd = 1.0, r[1]
+        t = 1
+        while t < n_draw - 3 and even + odd > 0.0:  # initial positive sequence
+            even, odd = r[t + 1], r[t + 2]
+            if even + odd >= 0:
+                rho_t[t + 1], rho_t[t + 2] = even, odd
+            t += 2
+        max_t = t - 2
+        if even > 0:
+            rho_t[max_t + 1] = even
+        t = 1
+        while t <= max_t - 2:  # initial monotone sequence
+            if rho_t[t + 1] + rho_t[t + 2] > rho_t[t - 1] + rho_t[t]:
+                rho_t[t + 1] = rho_t[t + 2] = (rho_t[t - 1] + rho_t[t]) / 2.0
+            t += 2
+        tau = -1.0 + 2.0 * sum(rho_t[: max_t + 1]) + sum(rho_t[max_t + 1 : max_t + 2])
+        out[d] = total / max(tau, 1 / np.log10(total))
+    return out
 
 
 def first_in_bulk(log_prob: np.ndarray) -> np.ndarray:
@@ -164,7 +275,7 @@ def kept_part(chain: np.ndarray, tau_all: np.ndarray, arrival: int = 0) -> tuple
 
 
 def check_convergence(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float, max_rhat, min_ess,
-                      log_prob: np.ndarray | None = None, reported: np.ndarray | None = None):
+                      log_prob: np.ndarray | None = None, reported=None):
     """Convergence check at the end of ``chain``; returns ``(done, tau_all, diagnostics)``.
 
     Done when the chain is longer than ``n_tau`` autocorrelation times, every
@@ -176,7 +287,9 @@ def check_convergence(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float
     parameters the results are reported in (when the walkers move in other
     coordinates), must meet the R-hat and ESS conditions too: R-hat and ESS
     are not invariant under a change of coordinates, and the summary and the
-    report judge the reported parameters.
+    report judge the reported parameters. ``reported`` may also be the map
+    itself (a chain in, the same chain in the reported parameters out), then
+    applied to the kept draws only, when the check gets that far.
     """
     n = chain.shape[0]
     tau_all = integrated_time(chain)
@@ -193,10 +306,14 @@ def check_convergence(chain: np.ndarray, tau_prev, n_tau: float, tau_rtol: float
     if max_rhat is None and min_ess is None:
         return True, tau_all, diag
     burn, _, thin = kept_part(chain, tau_all, arr)
-    ess, rh = ess_rhat(np.transpose(chain[burn::thin], (1, 0, 2)))
-    if reported is not None:
-        ess_r, rh_r = ess_rhat(np.transpose(reported[burn::thin], (1, 0, 2)))
-        ess, rh = np.minimum(ess, ess_r), np.maximum(rh, rh_r)
+    kept = chain[burn::thin]
+    if reported is not None:  # both in one call: the R-hat and ESS of every coordinate of each
+        kept_r = reported(kept) if callable(reported) else reported[burn::thin]
+        ess2, rh2 = ess_rhat(np.transpose(np.concatenate([kept, kept_r], axis=2), (1, 0, 2)))
+        d = chain.shape[2]
+        ess, rh = np.minimum(ess2[:d], ess2[d:]), np.maximum(rh2[:d], rh2[d:])
+    else:
+        ess, rh = ess_rhat(np.transpose(kept, (1, 0, 2)))
     diag.update(ess_bulk=float(np.min(ess)), r_hat=float(np.max(rh)))
     ok = (max_rhat is None or np.max(rh) <= max_rhat) and (min_ess is None or np.min(ess) >= min_ess)
     return bool(ok), tau_all, diag
@@ -287,7 +404,7 @@ class StoppingRule:
     def check(self, chain: np.ndarray, tau_prev, log_prob: np.ndarray | None = None):
         """:func:`check_convergence` with this rule: ``(done, tau_all, diagnostics)``."""
         return check_convergence(chain, tau_prev, self.n_tau, self.tau_rtol, self.max_rhat, self.min_ess,
-                                 log_prob=log_prob, reported=None if self.view is None else self.view(chain))
+                                 log_prob=log_prob, reported=self.view)
 
     def state_at(self, chain: np.ndarray, log_prob: np.ndarray) -> tuple[bool, np.ndarray | None]:
         """``(done, tau_prev)`` of the last check of a stored chain, recomputed from its steps.

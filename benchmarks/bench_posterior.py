@@ -26,6 +26,17 @@ the machine, then
    seeds, same process: sampling wall time of each, their ratio, and whether
    the chains are bit-identical (the sum's rounding differs: the order of the
    additions changes);
+6. optionally (``--old-vs-new``, with ``--old-rev REV``) the sampler of git
+   revision REV (default ``b89be79``, before the per-step overhead was cut;
+   extracted with ``git archive`` into a temporary folder) against this tree's,
+   each in its own worker process, warmed up (kernels compiled, arviz
+   imported), called in alternation on the same work: ``sample()`` of the
+   bundled ``harmonic_3hz_5pct`` started at its two-stage estimate, seeds
+   0..S-1, ``--repeats`` times. Printed per run: the sampling wall time
+   (``wall_s``) and CPU time, the whole call, steps, tau, min bulk ESS, max
+   R-hat, and whether the chain is bit-identical to the old one; then the
+   new / old ratios, the load average before and after, and where the new
+   run's time goes (wall and CPU per part, one extra instrumented run);
 4. optionally (``--noise-study 0.01,0.05,0.1``) how much Eq. 15 noise on x and z
    the posterior tolerates: for each level and 5 seeds (the CSV alone, as in
    the test-suite), the largest |posterior mean - truth| / sd and the count of
@@ -302,6 +313,170 @@ def noise_study(levels, seeds=5):
               f"max R-hat {rhat_max:.4f} ({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
+# --------------------------------------------------------------------------
+# 6. the sampler of another revision against this tree's, in alternation
+# --------------------------------------------------------------------------
+#: A worker: reads "run SEED" / "split SEED" lines, answers one JSON line each. Imports only the public API,
+#: which both revisions have.
+_WORKER = r"""
+import hashlib, json, os, sys, time, warnings
+warnings.simplefilter("ignore")
+import numpy as np
+from bayes_bw import load_dataset
+from bayes_bw.estimate import estimate
+from bayes_bw.sampler import sample
+
+data = load_dataset("harmonic_3hz_5pct")
+sample(data, seed=99, max_steps=300, progress=False)  # compile the kernels, import arviz
+sample(data, start=estimate(data), seed=98, max_steps=1500, progress=False)  # the checks' code paths too
+est = estimate(data)
+
+
+def split_timers():
+    # wall and CPU of the parts of one run, by wrapping the functions that do them
+    import collections, functools
+    acc = collections.defaultdict(lambda: [0.0, 0.0])
+    def wrap(owner, name, label):
+        f = getattr(owner, name)
+        @functools.wraps(f)
+        def w(*a, **k):
+            t0, c0 = time.perf_counter(), time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                e = acc[label]; e[0] += time.perf_counter() - t0; e[1] += time.process_time() - c0
+        setattr(owner, name, w)
+    from bayes_bw import _run, diagnostics, sampler as S
+    from bayes_bw.likelihood import base, coordinates
+    from bayes_bw.models import _kernels
+    for k in ("loglik_rows", "loglik_batch"):
+        if hasattr(_kernels, k):
+            wrap(_kernels, k, "kernel (compiled calls)")
+    wrap(coordinates.SampledTarget, "__call__", "log-density call (kernel, prior, coordinates, glue)")
+    wrap(base.Prior, "__call__", "prior")
+    wrap(coordinates.Coordinates, "from_sampling", "coordinates")
+    wrap(coordinates.Coordinates, "log_jacobian", "coordinates")
+    wrap(diagnostics.StoppingRule, "check", "convergence checks")
+    wrap(_run, "run_until_rule", "sampling (wall_s)")
+    S.run_until_rule = _run.run_until_rule
+    for n in ("kept_draws", "in_parameters", "_run_attrs", "_build_result"):
+        wrap(S, n, "after sampling: burn-in, mapping, InferenceData")
+    return acc
+
+
+def run(seed, acc=None):
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = sample(data, start=est, seed=seed, progress=False)
+    total, cpu = time.perf_counter() - t0, time.process_time() - c0
+    summ = res.summary()
+    out = dict(seed=seed, wall_s=res.wall_s, total=total, cpu=cpu, steps=int(res.n_steps), tau=float(np.max(res.tau)),
+               ess=float(summ["ess_bulk"].min()), rhat=float(summ["r_hat"].max()), converged=bool(res.converged),
+               chain=hashlib.sha256(np.ascontiguousarray(res.chain).tobytes()).hexdigest()[:16])
+    if acc is not None:
+        out["split"] = {k: v for k, v in acc.items()}
+    return out
+
+
+print(json.dumps({"ready": True}), flush=True)
+for line in sys.stdin:
+    cmd, arg = line.split()
+    if cmd == "run":
+        print(json.dumps(run(int(arg))), flush=True)
+    elif cmd == "split":
+        acc = split_timers()
+        print(json.dumps(run(int(arg), acc)), flush=True)
+"""
+
+
+class _Worker:
+    def __init__(self, label: str, tree: str):
+        import subprocess
+        import sys
+
+        env = dict(os.environ, PYTHONPATH=tree, MPLBACKEND="Agg")
+        self.label = label
+        self.proc = subprocess.Popen([sys.executable, "-c", _WORKER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     text=True, env=env, cwd=tree)
+        self._read()  # ready
+
+    def _read(self) -> dict:
+        import json
+
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"the {self.label} worker exited (status {self.proc.wait()})")
+        return json.loads(line)
+
+    def ask(self, cmd: str, seed: int) -> dict:
+        self.proc.stdin.write(f"{cmd} {seed}\n")
+        self.proc.stdin.flush()
+        return self._read()
+
+    def close(self):
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def _load() -> str:
+    try:
+        return ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def old_vs_new(old_rev: str, seeds, repeats: int):
+    """``sample()`` of revision ``old_rev`` and of this tree, alternating, same seeds (part 6)."""
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(here), "archive", "--format=tar", old_rev, "bayes_bw"],
+                                 check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+        print(f"  old: git revision {old_rev} (extracted to a temporary folder); new: {here}")
+        print(f"  case: load_dataset('harmonic_3hz_5pct'), start=estimate(data), seeds {list(seeds)}, "
+              f"{repeats} repeat(s), old and new alternating, each in its own warmed-up process")
+        print(f"  load average before: {_load()}", flush=True)
+        workers = {"old": _Worker("old", tmp), "new": _Worker("new", str(here))}
+        rows = {"old": [], "new": []}
+        try:
+            for rep in range(repeats):
+                for s in seeds:
+                    order = ("old", "new") if (rep + s) % 2 == 0 else ("new", "old")
+                    got = {k: workers[k].ask("run", s) for k in order}
+                    for k in ("old", "new"):
+                        r = got[k]
+                        rows[k].append(r)
+                        same = "" if k == "old" else f", chain identical to old: {r['chain'] == got['old']['chain']}"
+                        print(f"  seed {s} {k}: {r['steps']} steps, tau {r['tau']:.1f}, sampling {r['wall_s']:.2f} s "
+                              f"wall ({r['cpu']:.2f} s CPU for the call), whole call {r['total']:.2f} s, "
+                              f"min ESS bulk {r['ess']:.0f}, max R-hat {r['rhat']:.4f}, converged {r['converged']}"
+                              f"{same}", flush=True)
+            print(f"  load average after: {_load()}")
+            old_w = np.array([r["wall_s"] for r in rows["old"]])
+            new_w = np.array([r["wall_s"] for r in rows["new"]])
+            old_c = np.array([r["cpu"] for r in rows["old"]])
+            new_c = np.array([r["cpu"] for r in rows["new"]])
+            print(f"  sampling wall new / old, run by run: {', '.join(f'{v:.2f}' for v in new_w / old_w)}; "
+                  f"median {np.median(new_w / old_w):.2f}")
+            print(f"  CPU of the call new / old, run by run: {', '.join(f'{v:.2f}' for v in new_c / old_c)}; "
+                  f"median {np.median(new_c / old_c):.2f}")
+            print(f"  sampling wall: old {old_w.min():.2f}-{old_w.max():.2f} s, new {new_w.min():.2f}-{new_w.max():.2f}"
+                  f" s; goal <= 3 s met by the new sampler in {int(np.sum(new_w <= 3.0))} of {new_w.size} runs")
+            print("  where the new sampler's time goes (one instrumented run of seed 0; the wrappers add a little; "
+                  "the parts nest: the log-density call holds the kernel, the prior and the coordinates):")
+            r = workers["new"].ask("split", seeds[0])
+            print(f"    seed {r['seed']}: {r['steps']} steps, sampling {r['wall_s']:.2f} s wall, whole call "
+                  f"{r['total']:.2f} s wall, {r['cpu']:.2f} s CPU")
+            for k, (w, c) in sorted(r["split"].items(), key=lambda kv: -kv[1][0]):
+                print(f"    {k:55s} {w:6.2f} s wall  {c:6.2f} s CPU")
+        finally:
+            for w in workers.values():
+                w.close()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3, help="sample() runs (seeds 0..S-1)")
@@ -313,6 +488,10 @@ def main(argv=None):
     ap.add_argument("--kernel-ratio", action="store_true",
                     help="also time the numpy log-likelihood (before) against the compiled one (now)")
     ap.add_argument("--threads", type=int, help="numba threads (default: numba's, one per core)")
+    ap.add_argument("--old-vs-new", action="store_true",
+                    help="also time the sampler of --old-rev against this tree's, alternating (part 6)")
+    ap.add_argument("--old-rev", default="b89be79", help="git revision of the old sampler (default b89be79)")
+    ap.add_argument("--repeats", type=int, default=2, help="repeats of every seed in part 6")
     args = ap.parse_args(argv)
     if args.threads:
         import numba
@@ -325,6 +504,9 @@ def main(argv=None):
     with warnings.catch_warnings():  # warm-up: compile the kernels, import arviz
         warnings.simplefilter("ignore")
         sample(data, seed=99, max_steps=100, progress=False)
+    if args.old_vs_new:
+        print(f"6. the sampler of {args.old_rev} (old) against this tree's (new):")
+        old_vs_new(args.old_rev, list(range(args.seeds)), args.repeats)
     if args.kernel_ratio:
         print("5. the log-likelihood reduced in numpy (before) and in the compiled kernel (now):")
         kernel_ratio(data, range(args.seeds))

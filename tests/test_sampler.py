@@ -424,6 +424,69 @@ def test_a_walker_stuck_in_another_mode_is_not_converged():
     assert not res.converged
 
 
+def test_array_moves_give_emcees_chain():
+    """The run loop's DE and DE-snooker moves and its Ensemble (arrays instead of emcee's per-walker Python
+    loops) against emcee's own classes (independent code): same seed, the same chain, log-probabilities and
+    acceptances bit for bit, over 400 steps of the default mixture and of each move alone, on a correlated
+    7-d Gaussian with a hard wall (-inf outside |x| < 3: rejected proposals) and 32 walkers."""
+    import emcee
+
+    from bayes_bw import _run
+
+    rng = np.random.default_rng(2)
+    a = rng.standard_normal((7, 7))
+    prec = a @ a.T + 7 * np.eye(7)
+
+    def log_density(x):
+        lp = -0.5 * np.einsum("ij,jk,ik->i", x, prec, x)
+        return np.where(np.all(np.abs(x) < 3, axis=1), lp, -np.inf)
+
+    log_density.ndim = 7
+    p0 = 0.1 * rng.standard_normal((32, 7))
+    mixtures = {"default": (_run.default_moves(), [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]),
+                "DE": (_run.DEMove(), emcee.moves.DEMove()),
+                "snooker": (_run.DESnookerMove(), emcee.moves.DESnookerMove())}
+    for name, (ours, theirs) in mixtures.items():
+        runs = []
+        for moves, cls in ((ours, _run.Ensemble), (theirs, emcee.EnsembleSampler)):
+            saved = np.random.get_state()  # noqa: NPY002
+            np.random.seed(11)  # noqa: NPY002
+            sampler = cls(32, 7, log_density, moves=moves, vectorize=True)
+            np.random.set_state(saved)  # noqa: NPY002
+            sampler.run_mcmc(p0, 400, progress=False)
+            runs.append(sampler)
+        assert 0.05 < np.mean(runs[1].acceptance_fraction) < 0.95, name
+        np.testing.assert_array_equal(runs[0].get_chain(), runs[1].get_chain(), err_msg=name)
+        np.testing.assert_array_equal(runs[0].get_log_prob(), runs[1].get_log_prob(), err_msg=name)
+        np.testing.assert_array_equal(runs[0].backend.accepted, runs[1].backend.accepted, err_msg=name)
+
+
+def test_ess_rhat_equals_arviz():
+    """The checks' vectorised bulk ESS and rank R-hat against arviz's (independent code, one coordinate at a
+    time): AR(1) chains (phi 0.3 and 0.95, so Geyer's sequence is cut early and late), rounded values (ties:
+    average ranks), a constant coordinate and a NaN draw, odd and even draw counts, 2 and 32 chains. Agreement
+    to 1e-12 relative: the same sums in another order (measured 4e-15)."""
+    from bayes_bw import _arviz
+    from bayes_bw.diagnostics import ess_rhat
+
+    rng = np.random.default_rng(4)
+    for n_chain, n_draw in ((2, 4), (2, 37), (32, 150), (32, 301)):
+        x = np.zeros((n_chain, n_draw, 5))
+        e = rng.standard_normal(x.shape)
+        for i in range(1, n_draw):
+            x[:, i] = np.array([0.3, 0.95, 0.95, 0.0, 0.3]) * x[:, i - 1] + e[:, i]
+        x[:, :, 2] = np.round(x[:, :, 2], 0)
+        x[:, :, 3] = 1.5
+        x[0, 1, 4] = np.nan
+        with np.errstate(invalid="ignore", divide="ignore"):  # arviz: R-hat 0 / 0 for the constant one
+            want = _arviz.ess_rhat(x)
+        got = ess_rhat(x)
+        for w, g in zip(want, got):
+            np.testing.assert_array_equal(np.isnan(g), np.isnan(w))
+            np.testing.assert_allclose(g[~np.isnan(w)], w[~np.isnan(w)], rtol=1e-12)
+        assert np.isnan(got[0][4]) and np.isnan(got[1][4]) and got[0][3] == n_chain * 2 * (n_draw // 2)
+
+
 def test_integrated_time_equals_emcees_estimator():
     """The batched FFT estimate against emcee's own (independent code: one complex FFT per walker), on AR(1)
     chains of three lengths and a constant coordinate (NaN in both)."""

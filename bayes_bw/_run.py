@@ -132,14 +132,63 @@ def moves_with_weights(moves) -> list[tuple]:
 
 
 class Ensemble(emcee.EnsembleSampler):
-    """emcee's ``EnsembleSampler`` for a vectorized log-density without blobs.
+    """emcee's ``EnsembleSampler`` with less Python per step, the same chains.
 
-    ``compute_log_prob`` takes the log-density's (W,) array as it is; emcee's
-    (3.1) tries each of its W values as a sequence of blobs and converts them
-    one by one. The same checks (no infinite or NaN position, no NaN
-    log-probability) and the same numbers; any other return (blobs) goes
-    through emcee's own code.
+    * ``compute_log_prob`` takes a vectorized log-density's (W,) array as it
+      is; emcee's (3.1) tries each of its W values as a sequence of blobs and
+      converts them one by one. The same checks (no infinite or NaN position,
+      no NaN log-probability); any other return (blobs) goes through emcee's
+      own code.
+    * ``sample`` (the plain case: no tuning, thinning, pool, progress bar or
+      deprecated arguments; otherwise emcee's) is emcee's loop with two costs
+      taken out: the move is drawn as ``RandomState.choice(moves, p=weights)``
+      draws it (one uniform against the cumulative weights) without the
+      argument checks of every call, and the generator's state (a copy of its
+      624 words, ~50 us) is read into the step's ``State`` only where
+      something keeps it: at every step for a file backend (it writes the
+      state of the last step of each batch), at the last step of the call for
+      emcee's in-memory one (which keeps only the last). A ``State`` without
+      it continues the generator where it is, which is the same state.
     """
+
+    def sample(self, initial_state, log_prob0=None, rstate0=None, blobs0=None, iterations=1, tune=False,
+               skip_initial_state_check=False, thin_by=1, thin=None, store=True, progress=False,
+               progress_kwargs=None):
+        plain = (log_prob0 is None and rstate0 is None and blobs0 is None and not tune and thin_by == 1
+                 and thin is None and store and not progress and iterations is not None and self.pool is None)
+        if not plain:
+            yield from super().sample(initial_state, log_prob0=log_prob0, rstate0=rstate0, blobs0=blobs0,
+                                      iterations=iterations, tune=tune,
+                                      skip_initial_state_check=skip_initial_state_check, thin_by=thin_by,
+                                      thin=thin, store=store, progress=progress, progress_kwargs=progress_kwargs)
+            return
+        from emcee.ensemble import walkers_independent
+        from emcee.model import Model
+
+        state = emcee.State(initial_state, copy=True)
+        if np.shape(state.coords) != (self.nwalkers, self.ndim):
+            raise ValueError(f"incompatible input dimensions {np.shape(state.coords)}")
+        if not skip_initial_state_check and not walkers_independent(state.coords):
+            raise ValueError("Initial state has a large condition number. Make sure that your walkers are linearly "
+                             "independent for the best performance")
+        self.random_state = state.random_state
+        if state.log_prob is None:
+            state.log_prob, state.blobs = self.compute_log_prob(state.coords)
+        if np.shape(state.log_prob) != (self.nwalkers,):
+            raise ValueError("incompatible input dimensions")
+        if np.any(np.isnan(state.log_prob)):
+            raise ValueError("The initial log_prob was NaN")
+        self.backend.grow(iterations, state.blobs)
+        model = Model(self.log_prob_fn, self.compute_log_prob, map, self._random)
+        cdf = np.cumsum(self._weights, dtype=float)
+        cdf /= cdf[-1]
+        every_step = type(self.backend) is not emcee.backends.Backend
+        for i in range(int(iterations)):
+            move = self._moves[int(cdf.searchsorted(self._random.random_sample(), side="right"))]
+            state, accepted = move.propose(model, state)
+            state.random_state = self.random_state if every_step or i == iterations - 1 else None
+            self.backend.save_step(state, accepted)
+            yield state
 
     def compute_log_prob(self, coords):
         if not (self.vectorize and not self.params_are_named):

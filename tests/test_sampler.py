@@ -453,12 +453,17 @@ def test_array_moves_give_emcees_chain():
             np.random.seed(11)  # noqa: NPY002
             sampler = cls(32, 7, log_density, moves=moves, vectorize=True)
             np.random.set_state(saved)  # noqa: NPY002
-            sampler.run_mcmc(p0, 400, progress=False)
+            state = sampler.run_mcmc(p0, 150, progress=False)
+            sampler.run_mcmc(state, 250, progress=False, skip_initial_state_check=True)  # continued, as the run loop
             runs.append(sampler)
         assert 0.05 < np.mean(runs[1].acceptance_fraction) < 0.95, name
         np.testing.assert_array_equal(runs[0].get_chain(), runs[1].get_chain(), err_msg=name)
         np.testing.assert_array_equal(runs[0].get_log_prob(), runs[1].get_log_prob(), err_msg=name)
         np.testing.assert_array_equal(runs[0].backend.accepted, runs[1].backend.accepted, err_msg=name)
+        for a, b in zip(runs[0].random_state, runs[1].random_state):  # the generator ends in the same state
+            np.testing.assert_array_equal(a, b)
+        for a, b in zip(runs[0].backend.random_state, runs[1].backend.random_state):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_ess_rhat_equals_arviz():

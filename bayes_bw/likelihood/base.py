@@ -411,10 +411,12 @@ class Prior:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             red = coords * np.exp(-log_f) if self.scaled else coords
             ok = np.all((red >= self._lo) & (red <= self._hi), axis=1)  # False for NaN
-            if self.constraints and np.any(ok):
+            if self.constraints and ok.all():  # the sampler's usual case: no copies of the rows
+                ok = self.satisfies_constraints(coords)
+            elif self.constraints and ok.any():
                 ok[ok] = self.satisfies_constraints(coords[ok])
             # uniform: -log(width); log-uniform: -log(x) - log(log(high / low)); 1 / f from d(theta / f) / d theta
-            lp = self._log_const + np.sum(np.where(self._is_log, -np.log(np.abs(red)), 0.0), axis=1)
+            lp = self._log_const - np.sum(np.log(np.abs(red[:, self._is_log])), axis=1)
             if self.scaled:
                 lp -= np.sum(log_f, axis=1)
         return np.where(ok & np.isfinite(lp), lp, -np.inf)
@@ -521,7 +523,9 @@ class LogDensity(ABC):
             raise ValueError(f"coords must have {self.ndim} columns ({', '.join(self.names)}), got {arr.shape[1]}")
         lp = self.log_prior(arr)
         ok = np.isfinite(lp)
-        if np.any(ok):
+        if ok.all():  # the sampler's usual case: no copies of the rows
+            lp = self._add_log_likelihood(lp, arr)
+        elif ok.any():
             lp[ok] = self._add_log_likelihood(lp[ok], arr[ok])
         lp[~np.isfinite(lp)] = -np.inf
         return float(lp[0]) if single else lp

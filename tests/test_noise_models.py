@@ -15,6 +15,7 @@ from bayes_bw.exceptions import ConvergenceWarning
 from bayes_bw.likelihood import LogPosterior, Prior
 from bayes_bw.likelihood.noise import AdditiveNoise, Eq15Noise, MixedNoise, noise_model
 from bayes_bw.models import _kernels
+from bayes_bw.models.hysteresis import _stick_length
 
 NAMES6 = ("c", "m", "alpha", "beta", "gamma", "n")
 TRUTH = np.array([CANONICAL_TRUTH[k] for k in NAMES6])
@@ -92,6 +93,22 @@ def test_one_block_path_equals_the_parallel_kernel(eq15_data):
         part = _kernels.loglik_rows(_kernels.PRESENT, np.ascontiguousarray(th[sl]), *args[2:],
                                     np.ascontiguousarray(pars[sl]), lp.sigma0, lp.z, 0)
         np.testing.assert_array_equal(part, whole[sl])
+
+
+def test_rows_on_different_grids_equal_their_own_grid(eq15_data):
+    """loglik_batch gives each row its own substeps (the amplitude-aware rule): a batch mixing rows that need
+    different grids equals, row by row and bit for bit, the batch of those rows alone on their grid."""
+    lp = LogPosterior.from_data(eq15_data)
+    th = np.tile(TRUTH, (6, 1))
+    th[3:, 2:5] *= 40.0  # a 40 times stiffer loop bends on a 40 times shorter stick: more substeps
+    s_rows = lp.excitation.substeps_for(_stick_length(th[:, 2:]))
+    assert s_rows[0] == s_rows[2] < s_rows[3] == s_rows[5]
+    pars = np.column_stack([np.full(6, 0.05), np.zeros(6)])
+    args = (lp.excitation, lp.z, _kernels.NOISE_EQ15)
+    mixed = lp.model.loglik_batch(th, *args, pars, lp.sigma0)
+    for rows in (slice(0, 3), slice(3, 6)):
+        alone = lp.model.loglik_batch(th[rows], *args, pars[rows], lp.sigma0, substeps=int(s_rows[rows][0]))
+        np.testing.assert_array_equal(mixed[rows], alone)
 
 
 def _z_scores(res, sd=None):

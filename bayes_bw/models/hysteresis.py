@@ -429,9 +429,10 @@ class HysteresisModel:
             return ll
         # each row its own substeps (the amplitude-aware rule of simulate_batch), one call per distinct count
         s_rows = excitation.substeps_for(_stick_length(th[:, 2:]))
-        s_min, s_max = int(s_rows.min(initial=0)), int(s_rows.max(initial=0))
-        if s_min == s_max:  # the usual case: one grid, no copies
-            ll = reduce(None, s_min) if th.shape[0] else np.empty(0)
+        if not s_rows.size:
+            ll = np.empty(0)
+        elif s_rows.min() == s_rows.max():  # the usual case: one grid, no copies
+            ll = reduce(None, int(s_rows[0]))
         else:
             ll = np.empty(th.shape[0])
             for s in np.unique(s_rows):

@@ -26,12 +26,14 @@ in steps, largest over the seven coordinates):
   results are mapped back. Tau, burn-in and thinning are those of the
   sampling coordinates. On the Table 6 set at 3 Hz tau fell from 370 to 26.
 * **Walkers**: 32 (at least ``2 ndim``). Each red--blue half-step simulates
-  16 parameter sets in one compiled call: one SIMD block of 16 rows, on the
-  calling thread (:func:`~bayes_bw.models._kernels.loglik_rows`; two blocks
-  of 8 on 2 threads were 5 % faster at best and several times slower on busy
-  cores, an 8-row block costing 1.5 times more per row). More walkers cost
-  more per step, and the R-hat condition below needs about the same number
-  of steps whatever the ensemble size.
+  16 parameter sets in one compiled call: one SIMD block of 16 rows, one
+  thread's work (two blocks of 8 on 2 threads were 5 % faster at best, an
+  8-row block costing 1.5 times more per row). The call still goes through
+  the kernel's parallel region: on a busy machine the sampler, whose thread
+  sleeps there for each call, got 2.3 times the wall-clock share of the same
+  code on the calling thread alone (same CPU time, load average 16). More
+  walkers cost more per step, and the R-hat condition below needs about the
+  same number of steps whatever the ensemble size.
 * **Stopping rule**: the chain is checked every ``check_every`` (100) steps,
   at fixed multiples so that a resumed run checks at the same iterations as
   an uninterrupted one. It stops when it is longer than ``n_tau`` (50)

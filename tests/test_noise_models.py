@@ -75,26 +75,6 @@ def test_compiled_log_likelihood_equals_the_numpy_sum(eq15_data, name):
     assert fast[-1] == slow[-1] == -np.inf
 
 
-def test_one_block_path_equals_the_parallel_kernel(eq15_data):
-    """A batch of at most LANES rows runs on the calling thread (loglik_rows); a longer batch in parallel
-    blocks (loglik_batch). The rows of a block are independent SIMD lanes, so each row's value is the same
-    bit for bit whichever path and block it went through (a blow-up row included)."""
-    lp = LogPosterior.from_data(eq15_data)
-    g = lp.excitation.integration_grid(lp.excitation.default_substeps())
-    rng = np.random.default_rng(5)
-    th = np.tile(TRUTH, (40, 1)) * (1 + 0.02 * rng.standard_normal((40, 6)))
-    th[7] = [1e-3, 0.6, 10.0, -10.0, -10.0, 10.0]
-    pars = np.column_stack([np.full(40, 0.05), np.zeros(40)])
-    args = (_kernels.PRESENT, th, 0.0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample, _kernels.NOISE_EQ15)
-    whole = _kernels.loglik_batch(*args, pars, lp.sigma0, lp.z, 0, 2)
-    assert np.isnan(whole[7]) and np.all(np.isfinite(np.delete(whole, 7)))
-    for lo in range(0, 40, _kernels.LANES):
-        sl = slice(lo, lo + _kernels.LANES)
-        part = _kernels.loglik_rows(_kernels.PRESENT, np.ascontiguousarray(th[sl]), *args[2:],
-                                    np.ascontiguousarray(pars[sl]), lp.sigma0, lp.z, 0)
-        np.testing.assert_array_equal(part, whole[sl])
-
-
 def test_rows_on_different_grids_equal_their_own_grid(eq15_data):
     """loglik_batch gives each row its own substeps (the amplitude-aware rule): a batch mixing rows that need
     different grids equals, row by row and bit for bit, the batch of those rows alone on their grid."""

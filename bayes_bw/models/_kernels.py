@@ -512,27 +512,6 @@ def loglik_batch(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample, nois
 
 
 @_jit
-def loglik_rows(code, thetas, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, noise_pars, floor, z_obs,
-                first=0):
-    """:func:`loglik_batch` of at most ``LANES`` rows (one block) on the calling thread.
-
-    The same block, so the same numbers. A sampler's half-step is such a
-    batch (16 walkers), and one block is one thread's work however many
-    threads there are: the parallel region of :func:`loglik_batch` would only
-    wake the other threads and wait for them at its end, which on a busy
-    machine costs a scheduler time slice per call (measured on 2 shared cores
-    at a load average of 6: 1.08 ms per call on average against 0.40 ms here,
-    the same 0.37 ms at best).
-    """
-    npar = thetas.shape[0]
-    out = np.empty(npar)
-    if npar:
-        _loglik_block(code, thetas, 0, npar, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, noise_pars,
-                      floor, z_obs, first, out)
-    return out
-
-
-@_jit
 def simulate_components(code, theta, z0, h, v_node, v_mid, sample_node, v_sample):
     """Simulate one parameter set; return ``(z, z_BW)`` at the samples."""
     nsamp = sample_node.shape[0]

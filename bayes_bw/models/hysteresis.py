@@ -415,12 +415,8 @@ class HysteresisModel:
             g = excitation.integration_grid(s)
             sub_th = th if rows is None else np.ascontiguousarray(th[rows])
             sub_pars = pars if rows is None else np.ascontiguousarray(pars[rows])
-            args = (self.code, sub_th, float(z0), g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
-                    int(noise_code), sub_pars, float(floor), z_obs, int(first))
-            # a batch of one block runs on the calling thread (see loglik_rows): the same numbers
-            if sub_th.shape[0] <= _kernels.LANES:
-                return _kernels.loglik_rows(*args)
-            return _kernels.loglik_batch(*args, nt)
+            return _kernels.loglik_batch(self.code, sub_th, float(z0), g.h, g.v_node, g.v_mid, g.sample_node,
+                                         g.v_sample, int(noise_code), sub_pars, float(floor), z_obs, int(first), nt)
 
         if substeps is not None:
             excitation.integration_grid(substeps)  # validates substeps

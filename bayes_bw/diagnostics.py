@@ -124,7 +124,7 @@ def ess_rhat(draws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     monotone sequence for the ESS), computed for every coordinate at once:
     the ranks of the split chains are taken once (arviz ranks them twice, for
     the ESS and for R-hat, and calls scipy per coordinate), the
-    autocovariances in one FFT. The same numbers as arviz's to rounding (1e-13
+    autocovariances in one FFT. The same numbers as arviz's to rounding (4e-15
     relative, ``tests/test_sampler.py``) at about a tenth of the cost (the
     checks of a canonical run call this 16 times). NaN for a coordinate with a
     NaN draw or fewer than 4 draws (and R-hat with fewer than 2 chains), as arviz.

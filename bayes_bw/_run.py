@@ -28,13 +28,94 @@ import numpy as np
 
 from .diagnostics import StoppingRule, arrival, integrated_time, kept_part, step_acceptance
 
-__all__ = ["default_moves", "moves_with_weights", "seeded_ensemble", "DeferredInterrupt", "progress_bar",
-           "rule_progress", "RunLog", "run_until_rule", "KeptDraws", "kept_draws", "in_parameters"]
+__all__ = ["DEMove", "DESnookerMove", "default_moves", "moves_with_weights", "Ensemble", "seeded_ensemble",
+           "DeferredInterrupt", "progress_bar", "rule_progress", "RunLog", "run_until_rule", "KeptDraws", "kept_draws",
+           "in_parameters"]
+
+
+class _VectorAcceptance:
+    """emcee's red-blue ``propose`` with the accept/reject step done on whole arrays.
+
+    emcee (3.1) loops over the walkers of each sub-ensemble in Python, one
+    ``random.rand()`` and one comparison per walker; here the uniforms are
+    drawn as one array (the same numbers: ``rand(k)`` takes the generator's
+    next ``k`` doubles, as ``k`` calls do), compared in one operation, and the
+    rest (the split, the proposal, the update) is emcee's code. Same seed,
+    same chain, bit for bit (``tests/test_sampler.py``).
+    """
+
+    def propose(self, model, state):
+        nwalkers, ndim = state.coords.shape
+        if nwalkers < 2 * ndim and not self.live_dangerously:
+            raise RuntimeError("It is unadvisable to use a red-blue move with fewer walkers than twice the number "
+                               "of dimensions.")
+        self.setup(state.coords)
+        accepted = np.zeros(nwalkers, dtype=bool)
+        all_inds = np.arange(nwalkers)
+        inds = all_inds % self.nsplits
+        if self.randomize_split:
+            model.random.shuffle(inds)
+        for split in range(self.nsplits):
+            S1 = inds == split
+            sets = [state.coords[inds == j] for j in range(self.nsplits)]
+            q, factors = self.get_proposal(sets[split], sets[:split] + sets[split + 1:], model.random)
+            new_log_probs, new_blobs = model.compute_log_prob_fn(q)
+            walkers = all_inds[S1]
+            k = min(walkers.size, len(factors), len(new_log_probs))  # emcee's zip stops at the shortest
+            lnpdiff = factors[:k] + new_log_probs[:k] - state.log_prob[walkers[:k]]
+            accepted[walkers[:k]] |= lnpdiff > np.log(model.random.rand(k))
+            state = self.update(state, emcee.State(q, log_prob=new_log_probs, blobs=new_blobs), accepted, S1)
+        return state, accepted
+
+
+class DEMove(_VectorAcceptance, emcee.moves.DEMove):
+    """emcee's ``DEMove`` (differential evolution), accept/reject on arrays (:class:`_VectorAcceptance`)."""
+
+
+class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
+    """emcee's ``DESnookerMove``, its proposal computed on arrays and accept/reject on arrays.
+
+    The random numbers are drawn as emcee draws them, walker by walker (three
+    ``randint`` and one ``shuffle`` each: their count depends on rejection
+    inside numpy, so they cannot be drawn in bulk); the shuffle is applied to
+    the indices of the three chosen walkers, which permutes them as emcee's
+    shuffle of the three rows does (the same draws). The arithmetic is then
+    done for all walkers at once, with the same operations in the same order
+    per walker.
+    """
+
+    def get_proposal(self, s, c, random):
+        ns, ndim = s.shape
+        nc = [len(cj) for cj in c]
+        picks = np.empty((ns, 3, ndim))
+        perm = np.empty(3, dtype=np.intp)
+        chosen = [0, 0, 0]
+        for i in range(ns):
+            for j in range(3):
+                chosen[j] = random.randint(nc[j])
+            perm[:] = (0, 1, 2)
+            random.shuffle(perm)
+            for k in range(3):
+                picks[i, k] = c[perm[k]][chosen[perm[k]]]
+        z, z1, z2 = picks[:, 0], picks[:, 1], picks[:, 2]
+        delta = s - z
+        norm = np.sqrt(_row_dots(delta, delta))  # np.linalg.norm of a vector is sqrt(x.dot(x))
+        u = delta / np.sqrt(norm)[:, None]
+        q = s + u * self.gammas * (_row_dots(u, z1) - _row_dots(u, z2))[:, None]
+        metropolis = np.log(np.sqrt(_row_dots(q - z, q - z))) - np.log(norm)
+        return q, 0.5 * (ndim - 1.0) * metropolis
+
+
+def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a[i].dot(b[i])`` for every row: the BLAS dot emcee calls, whose rounding (fused multiply-adds in
+    order) ``einsum`` does not reproduce (measured: half of 1e5 random 7-vectors differ in the last bit)."""
+    return np.array([x.dot(y) for x, y in zip(a, b)])
 
 
 def default_moves():
-    """The move mixture chosen by measurement (see the notes of :mod:`bayes_bw.sampler`)."""
-    return [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+    """The move mixture chosen by measurement (see the notes of :mod:`bayes_bw.sampler`): emcee's DE (80 %)
+    and DE snooker (20 %) moves, in the array versions of this module (the same chains, less Python per step)."""
+    return [(DEMove(), 0.8), (DESnookerMove(), 0.2)]
 
 
 def moves_with_weights(moves) -> list[tuple]:
@@ -50,14 +131,87 @@ def moves_with_weights(moves) -> list[tuple]:
     return out
 
 
+class Ensemble(emcee.EnsembleSampler):
+    """emcee's ``EnsembleSampler`` with less Python per step, the same chains.
+
+    * ``compute_log_prob`` takes a vectorized log-density's (W,) array as it
+      is; emcee's (3.1) tries each of its W values as a sequence of blobs and
+      converts them one by one. The same checks (no infinite or NaN position,
+      no NaN log-probability); any other return (blobs) goes through emcee's
+      own code.
+    * ``sample`` (the plain case: no tuning, thinning, pool, progress bar or
+      deprecated arguments; otherwise emcee's) is emcee's loop with two costs
+      taken out: the move is drawn as ``RandomState.choice(moves, p=weights)``
+      draws it (one uniform against the cumulative weights) without the
+      argument checks of every call, and the generator's state (a copy of its
+      624 words, ~50 us) is read into the step's ``State`` only where
+      something keeps it: at every step for a file backend (it writes the
+      state of the last step of each batch), at the last step of the call for
+      emcee's in-memory one (which keeps only the last). A ``State`` without
+      it continues the generator where it is, which is the same state.
+    """
+
+    def sample(self, initial_state, log_prob0=None, rstate0=None, blobs0=None, iterations=1, tune=False,
+               skip_initial_state_check=False, thin_by=1, thin=None, store=True, progress=False,
+               progress_kwargs=None):
+        plain = (log_prob0 is None and rstate0 is None and blobs0 is None and not tune and thin_by == 1
+                 and thin is None and store and not progress and iterations is not None and self.pool is None)
+        if not plain:
+            yield from super().sample(initial_state, log_prob0=log_prob0, rstate0=rstate0, blobs0=blobs0,
+                                      iterations=iterations, tune=tune,
+                                      skip_initial_state_check=skip_initial_state_check, thin_by=thin_by,
+                                      thin=thin, store=store, progress=progress, progress_kwargs=progress_kwargs)
+            return
+        from emcee.ensemble import walkers_independent
+        from emcee.model import Model
+
+        state = emcee.State(initial_state, copy=True)
+        if np.shape(state.coords) != (self.nwalkers, self.ndim):
+            raise ValueError(f"incompatible input dimensions {np.shape(state.coords)}")
+        if not skip_initial_state_check and not walkers_independent(state.coords):
+            raise ValueError("Initial state has a large condition number. Make sure that your walkers are linearly "
+                             "independent for the best performance")
+        self.random_state = state.random_state
+        if state.log_prob is None:
+            state.log_prob, state.blobs = self.compute_log_prob(state.coords)
+        if np.shape(state.log_prob) != (self.nwalkers,):
+            raise ValueError("incompatible input dimensions")
+        if np.any(np.isnan(state.log_prob)):
+            raise ValueError("The initial log_prob was NaN")
+        self.backend.grow(iterations, state.blobs)
+        model = Model(self.log_prob_fn, self.compute_log_prob, map, self._random)
+        cdf = np.cumsum(self._weights, dtype=float)
+        cdf /= cdf[-1]
+        every_step = type(self.backend) is not emcee.backends.Backend
+        for i in range(int(iterations)):
+            move = self._moves[int(cdf.searchsorted(self._random.random_sample(), side="right"))]
+            state, accepted = move.propose(model, state)
+            state.random_state = self.random_state if every_step or i == iterations - 1 else None
+            self.backend.save_step(state, accepted)
+            yield state
+
+    def compute_log_prob(self, coords):
+        if not (self.vectorize and not self.params_are_named):
+            return super().compute_log_prob(coords)
+        if np.any(np.isinf(coords)):
+            raise ValueError("At least one parameter value was infinite")
+        if np.any(np.isnan(coords)):
+            raise ValueError("At least one parameter value was NaN")
+        out = self.log_prob_fn(coords)
+        if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (len(coords),)):
+            return super().compute_log_prob(coords)
+        if np.any(np.isnan(out)):
+            raise ValueError("Probability function returned NaN")
+        return out, None
+
+
 def seeded_ensemble(n_walkers: int, log_density, moves, seed_seq: np.random.SeedSequence,
                     backend=None) -> emcee.EnsembleSampler:
-    """An ``EnsembleSampler`` (vectorized) whose random state comes from ``seed_seq``."""
+    """An :class:`Ensemble` (vectorized) whose random state comes from ``seed_seq``."""
     saved = np.random.get_state()  # noqa: NPY002 -- emcee reads the legacy global generator
     try:
         np.random.seed(seed_seq.generate_state(1, dtype=np.uint32)[0])  # noqa: NPY002
-        return emcee.EnsembleSampler(n_walkers, log_density.ndim, log_density, moves=moves, vectorize=True,
-                                     backend=backend)
+        return Ensemble(n_walkers, log_density.ndim, log_density, moves=moves, vectorize=True, backend=backend)
     finally:
         np.random.set_state(saved)  # noqa: NPY002
 

@@ -383,7 +383,10 @@ def test_diagnostics_does_not_import_the_report():
 
     import bayes_bw.diagnostics as diag
 
-    tree = ast.parse(Path(diag.__file__).read_text())
-    imported = {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
-    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported = set()
+    for path in Path(diag.__file__).parent.glob("*.py"):  # the package's modules
+        tree = ast.parse(path.read_text())
+        imported |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert "chains" in imported and "checks" in imported
     assert not {m for m in imported if m.lstrip(".").split(".")[0] in ("report", "sampler", "plots", "cli")}

@@ -34,8 +34,9 @@ For each seed s = 0 .. records-1:
    seed 0 (one period, load 13--15 on 2 cores): ``sample_oscillator`` with 16
    walkers and 260 steps (burn 40) took 396 s and gave bulk ESS 80--117 and
    R-hat 1.12--1.16, short of ESS 200 and R-hat 1.05; twenty such records
-   at ESS 200 would take several hours on this machine. IMH gives ESS of
-   several hundred from 40 steps of 16 chains (acceptance ~0.85);
+   at ESS 200 would take several hours on this machine. IMH gave bulk ESS
+   275--400 from 40 steps of 16 chains (acceptance 0.75--0.83) on the 20
+   two-period records of the committed results;
 3. the 50 % and 90 % central (equal-tailed) intervals and the 90 % HDI (the
    shortest interval holding 90 % of the kept draws) of alpha, beta, gamma,
    n, mass, damping, stiffness are checked against the truth; the coverage

@@ -17,9 +17,9 @@ import numpy as np
 
 from .exceptions import ConvergenceWarning
 from .likelihood import Coordinates, LogPosterior
-from .models import Parameters
+from .models import HysteresisModel, Parameters
 
-__all__ = ["initial_positions"]
+__all__ = ["initial_positions", "EIVEstimate"]
 
 
 def _noise_start(lp: LogPosterior, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -293,8 +293,11 @@ def eiv_start(lp, start, est, n_walkers: int, rng: np.random.Generator,
     estimate, :meth:`~bayes_bw.likelihood.eiv.EIVLikelihood.maximize`) scaled
     by half its Laplace covariance (:func:`~bayes_bw.likelihood.eiv.laplace`);
     when that covariance is not positive definite, in the ball that
-    :func:`initial_positions` draws around the maximum as a point. Any other
-    start (a point, walkers, ``"prior"``) is used as :func:`initial_positions` uses it.
+    :func:`initial_positions` draws around the maximum as a point. An
+    :class:`EIVEstimate` of the same filter (same fingerprint) gives its
+    maximum and covariance without a new search; of another filter, the
+    search starts at its maximum. Any other start (a point, walkers,
+    ``"prior"``) is used as :func:`initial_positions` uses it.
     """
     import time
 
@@ -304,7 +307,17 @@ def eiv_start(lp, start, est, n_walkers: int, rng: np.random.Generator,
         pos, source = initial_positions(lp, start, n_walkers, rng, coordinates=coordinates)
         return pos, source, {}
     t0 = time.perf_counter()
-    m = lp.filter.maximize()
+    if isinstance(start, EIVEstimate) and start.converged and start.fingerprint == lp.filter.fingerprint():
+        # the maximum of this very filter: its point and Laplace covariance are reused
+        point = np.asarray(start.point, dtype=float)
+        info = {"from": [float(v) for v in lp.filter.start], "maximum": [float(v) for v in point],
+                "log_likelihood": start.log_likelihood, "nfev": 0, "success": True, "reused": "eiv_estimate"}
+        pos = laplace_ball(lp, point, start.cov_full, n_walkers, rng, coordinates) \
+            if np.isfinite(lp(point)) and start.cov_full is not None else None
+        if pos is not None:
+            info["seconds"] = time.perf_counter() - t0
+            return pos, "eiv-maximum", info
+    m = lp.filter.maximize(start.point if isinstance(start, EIVEstimate) else None)
     point = np.asarray(m["point"], dtype=float)
     info = {"from": [float(v) for v in lp.filter.start], "maximum": [float(v) for v in point],
             "log_likelihood": m["log_likelihood"], "nfev": m["nfev"], "success": m["success"]}
@@ -325,3 +338,160 @@ def eiv_start(lp, start, est, n_walkers: int, rng: np.random.Generator,
         pos, _ = initial_positions(lp, point, n_walkers, rng, coordinates=coordinates)
     info["seconds"] = time.perf_counter() - t0
     return pos, source, info
+
+
+@dataclass(eq=False)
+class EIVEstimate:
+    """The errors-in-variables estimate: the filter's maximum after the two-stage estimate.
+
+    Made by :func:`bayes_bw.eiv_posterior.eiv_estimate`; a start of
+    :func:`bayes_bw.sampler.sample` (``start=``) like an estimate result: under
+    ``likelihood="eiv"`` the walkers start in the ball ``N(point, cov_full / 4)``
+    without a new search when the sampler builds the same filter (same
+    ``fingerprint``), under ``likelihood="conditional"`` in the ball
+    ``N(params, cov)``.
+
+    Attributes
+    ----------
+    model : HysteresisModel
+    params : Parameters
+        The model's parameters at the filter's maximum.
+    eps : float or None
+        Eq. 15 noise level at the maximum (None when fixed); also ``sigma``.
+    cov : ndarray (k, k) or None
+        Laplace covariance of the model's parameters: the block of ``cov_full``.
+    cov_full : ndarray (ndim, ndim) or None
+        ``(-H)^-1`` with ``H`` the Hessian of the filter's log-likelihood at
+        the maximum (central differences), in the coordinates ``names``; None
+        when ``-H`` is not positive definite.
+    names : tuple of str
+        The model's parameters, then ``eps`` unless fixed.
+    point : ndarray (ndim,)
+    converged : bool
+        Powell's search ended normally, the maximum has a finite log-posterior
+        and ``cov_full`` exists; ``message`` says why not.
+    message : str
+    q, q_info : float, dict
+        The input-prior intensity and how it was set (maximum marginal
+        likelihood at the two-stage estimate).
+    frequency : str
+        The resonator's local frequency (``EIVLikelihood.frequency``).
+    sigma0, sigma0_x : float
+        Variance floors of z and x.
+    log_likelihood : float
+        The filter's log-likelihood at the maximum.
+    nfev : int
+        Filter evaluations of the search.
+    E_z : float
+        Eq. 16 between the measured z and the simulation at ``params`` along the input model.
+    two_stage : EstimateResult
+        The conditional two-stage estimate the search started from.
+    choice : LikelihoodChoice or None
+        Why this likelihood was used.
+    fingerprint : str
+        The filter's :meth:`~bayes_bw.likelihood.eiv.EIVLikelihood.fingerprint`.
+    seconds : float
+        Wall time of the filter's part (q, search, Hessian).
+    """
+
+    model: HysteresisModel
+    params: Parameters
+    eps: float | None
+    cov: np.ndarray | None
+    cov_full: np.ndarray | None
+    names: tuple
+    point: np.ndarray
+    converged: bool
+    message: str
+    q: float
+    q_info: dict
+    frequency: str
+    sigma0: float
+    sigma0_x: float
+    log_likelihood: float
+    nfev: int
+    E_z: float
+    two_stage: Any = None
+    choice: Any = None
+    fingerprint: str = ""
+    seconds: float = 0.0
+
+    likelihood = "eiv"
+
+    @property
+    def sigma(self) -> float | None:
+        """The noise level (the name of the two-stage estimate's attribute)."""
+        return self.eps
+
+    @property
+    def excitation(self):
+        """The input model built from the measured x (the two-stage estimate's)."""
+        return self.two_stage.excitation
+
+    @property
+    def stderr(self) -> dict[str, float] | None:
+        """Laplace standard errors by name (the model's parameters and eps), or None."""
+        if self.cov_full is None:
+            return None
+        return dict(zip(self.names, np.sqrt(np.diag(self.cov_full)).tolist()))
+
+    @property
+    def std(self) -> dict[str, float] | None:
+        """Laplace standard errors of the model's parameters by name (as the two-stage estimate's ``std``)."""
+        se = self.stderr
+        return None if se is None else {k: se[k] for k in self.model.param_names}
+
+    def likelihood_block(self) -> dict[str, Any]:
+        """The ``"likelihood"`` block of :meth:`to_dict`: the choice, the filter and the two-stage estimate."""
+        ts = self.two_stage
+        se = self.stderr
+        return {
+            **(self.choice.to_dict() if self.choice is not None else {"name": "eiv"}),
+            "eps": self.eps, "eps_std": None if se is None or "eps" not in se else se["eps"],
+            "names": list(self.names), "cov": None if self.cov_full is None else self.cov_full.tolist(),
+            "q": self.q, "q_info": self.q_info, "frequency": self.frequency, "sigma0": self.sigma0,
+            "sigma0_x": self.sigma0_x, "log_likelihood": self.log_likelihood, "nfev": self.nfev,
+            "converged": bool(self.converged), "message": self.message, "seconds": self.seconds,
+            "two_stage": None if ts is None else {k: ts.to_dict()[k] for k in
+                                                  ("params", "std", "cov", "sigma", "E_z", "converged", "message")},
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """The two-stage estimate's :meth:`~bayes_bw.estimate.EstimateResult.to_dict` with this estimate's
+        ``params``, ``cov``, ``std``, ``sigma`` (eps), ``E_z``, ``converged`` and ``message``, and a
+        ``"likelihood"`` block (:meth:`likelihood_block`); ``stage1``, ``stage2``, ``stages``, ``nfev``
+        and ``residual_norm`` stay those of the two-stage fit."""
+        out = self.two_stage.to_dict() if self.two_stage is not None else {"model": self.model.name}
+        out.update({
+            "params": {k: float(v) for k, v in self.params.items()},
+            "cov": None if self.cov is None else self.cov.tolist(), "std": self.std, "sigma": self.eps,
+            "E_z": float(self.E_z) if np.isfinite(self.E_z) else None,
+            "converged": bool(self.converged), "message": self.message,
+            "seconds": float(out.get("seconds", 0.0)) + self.seconds,
+            "likelihood": self.likelihood_block(),
+        })
+        return out
+
+    def summary(self) -> str:
+        """A few lines: the maximum, its standard errors, eps, q and the search."""
+        se = self.stderr or {}
+        lines = [f"errors-in-variables maximum (cubature Kalman filter, latent input): "
+                 f"{'converged' if self.converged else 'FAILED'} -- {self.message}"]
+        if self.choice is not None:
+            lines.append(f"  likelihood: {self.choice.line()}")
+        lines.append("  " + "  ".join(f"{k:>10s}" for k in ("", *self.names)))
+        if self.two_stage is not None and self.two_stage.params is not None:
+            ts = [*self.two_stage.params.to_array().tolist(), self.two_stage.sigma]
+            lines.append("  " + f"{'two-stage':>10s}  " + "  ".join(
+                f"{v:10.5g}" if v is not None else f"{'-':>10s}" for v in ts[: len(self.names)]))
+        lines.append("  " + f"{'eiv':>10s}  " + "  ".join(f"{v:10.5g}" for v in self.point))
+        if se:
+            lines.append("  " + f"{'std err':>10s}  " + "  ".join(f"{se[k]:10.3g}" for k in self.names))
+        ez = f"{100 * self.E_z:.3f} %" if np.isfinite(self.E_z) else "inf"
+        lines.append(f"  q = {self.q:.4g} (input prior, {self.q_info.get('method', '')}); frequency: "
+                     f"{self.frequency}; log-likelihood {self.log_likelihood:.2f}; {self.nfev} filter "
+                     f"evaluations; E_z (Eq. 16, along the input model) = {ez}; {self.seconds:.1f} s")
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.summary()

@@ -146,7 +146,15 @@ __all__ = ["sample", "PosteriorResult", "default_moves", "initial_positions", "B
            "RUN_FILES"]
 
 
-from ._start import _Centre, _fill_ball, _finite_prior_draws, _noise_start, _start_centre, initial_positions  # noqa: F401
+from ._start import (  # noqa: F401
+    EIVEstimate,
+    _Centre,
+    _fill_ball,
+    _finite_prior_draws,
+    _noise_start,
+    _start_centre,
+    initial_positions,
+)
 
 
 # --------------------------------------------------------------------------
@@ -287,9 +295,16 @@ def _resume(lp: LogPosterior, backend, stored: dict, n_walkers: int, default_flo
                   resumed_from=int(be.iteration), seed="given" if seed == "unknown" else seed)
 
 
-def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_floor: bool, backend,
-           n_walkers: int, seed_seq, coordinates, seed=None, choice: LikelihoodChoice | None = None) -> _Start:
-    """A new chain: the two-stage estimate (default start), the default floor, the start ball, the backend."""
+def two_stage_and_floor(lp: LogPosterior, data: Dataset, start, *, estimate_options=None,
+                        default_floor: bool = True) -> tuple[LogPosterior, Any, Any, float | None]:
+    """``(lp with its floor, start, two-stage estimate or None, eps_ref)`` of a new chain.
+
+    The two-stage estimate is computed when ``start`` is None (and is then the
+    start); with ``default_floor`` the floor of z follows the noise level at the
+    default two-stage estimate (the start's only if that fit fails), so that it
+    depends on the data only. ``eps_ref`` is that noise level (or the fixed eps).
+    Shared by :func:`sample` and :func:`bayes_bw.eiv_posterior.eiv_estimate`.
+    """
     from .estimate import estimate
 
     est = default_est = None
@@ -317,6 +332,14 @@ def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_
             lp = lp.with_sigma0(default_sigma0(lp.z, eps_ref))
     else:
         eps_ref = lp.prior.eps_fixed
+    return lp, start, est, eps_ref
+
+
+def _begin(lp: LogPosterior, data: Dataset, start, *, estimate_options, default_floor: bool, backend,
+           n_walkers: int, seed_seq, coordinates, seed=None, choice: LikelihoodChoice | None = None) -> _Start:
+    """A new chain: the two-stage estimate (default start), the default floor, the start ball, the backend."""
+    lp, start, est, eps_ref = two_stage_and_floor(lp, data, start, estimate_options=estimate_options,
+                                                  default_floor=default_floor)
     if choice is not None and choice.name == "eiv":
         return _begin_eiv(lp, data, start, est, eps_ref, backend=backend, n_walkers=n_walkers, seed_seq=seed_seq,
                           coordinates=coordinates, seed=seed)
@@ -337,6 +360,8 @@ def _begin_eiv(lp: LogPosterior, data: Dataset, start, est, eps_ref, *, backend,
     from ._start import eiv_start
 
     ref = est if est is not None else start
+    if isinstance(ref, EIVEstimate):  # the filter is fitted at the estimate's own two-stage start
+        ref = ref.two_stage
     if ref is None or isinstance(ref, str) or (isinstance(ref, np.ndarray) and ref.ndim == 2):
         raise ValueError("likelihood='eiv' fits the filter's q at a starting estimate: give start=None (the "
                          "two-stage estimate), an estimate result or a point, not walker positions or 'prior'")

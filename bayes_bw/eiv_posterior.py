@@ -32,7 +32,7 @@ from .likelihood import DEFAULT_CONSTRAINTS, LogPosterior
 from .likelihood.base import as_dataset
 from .likelihood.eiv import EIVLikelihood, laplace
 from .likelihood.eiv_target import EIVPosterior
-from .likelihood.selection import LikelihoodChoice, choose_likelihood, eiv_unsupported
+from .likelihood.selection import LikelihoodChoice, check_likelihood, choose_likelihood, eiv_unsupported
 from .models import get_model
 
 __all__ = ["eiv_estimate", "EIVEstimate", "sample_eiv", "EIVPosteriorRun"]
@@ -150,6 +150,7 @@ def estimate_with_likelihood(data, model="present", likelihood: str = "auto", *,
     """
     from .estimate import estimate
 
+    check_likelihood(likelihood)
     model, data = get_model(model), as_dataset(data)
     if start is None:
         start = estimate(data, model, noise=noise, **estimate_options)

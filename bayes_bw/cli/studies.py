@@ -35,7 +35,8 @@ from .posterior import _add_noise_option
 
 #: Options of ``estimate`` that the oscillator models do not take: dest -> default.
 HYSTERESIS_ESTIMATE_OPTIONS = {"m0": 0.4, "n0": 1.0, "form": "integral", "no_refine": False, "paper": False,
-                               "weights": None, "noise": "eq15", "multistart": False, "bootstrap": 0}
+                               "weights": None, "noise": "eq15", "multistart": False, "bootstrap": 0,
+                               "likelihood": "auto"}
 
 # --------------------------------------------------------------------------
 # estimate
@@ -48,6 +49,7 @@ examples:
   bayes-bw estimate data.csv --paper                  # the paper's two stages only (derivative form)
   bayes-bw estimate harmonic_3hz_5pct                 # a bundled dataset (bayes-bw datasets)
   bayes-bw estimate swept_sine_table6 --bootstrap 20  # uncertainty with the input noise (non-periodic input)
+  bayes-bw estimate swept_sine_table6 --likelihood eiv -o est.json  # then the errors-in-variables maximum
   bayes-bw estimate est.csv --model oscillator-bw --json   # a force-input record (t, u, y): m, c, k and z's parameters
 
 exit status: 0 converged, 1 the fit did not converge (the reason is printed), 2 bad input.
@@ -68,7 +70,7 @@ def _add_estimate(sub):
                    help="model (Eq. 6, Eq. 5 or Eq. 2); oscillator-*: mass yddot + damping ydot + stiffness y + z = u "
                    "on a t, u, y record (the options of stages 1-3 below do not apply to them)")
     add_oscillator_fit_options(p, only=" (oscillator models)")
-    p.add_argument("-o", "--output", default=None, help="write the estimate to this JSON file (oscillator models)")
+    p.add_argument("-o", "--output", default=None, help="write the estimate to this JSON file (as --json prints it)")
     p.add_argument("--m0", type=_REAL, default=0.4, help="m fixed in stage 1")
     p.add_argument("--n0", type=_REAL, default=1.0, help="n fixed in stage 1")
     p.add_argument("--form", default="integral", choices=["integral", "derivative"],
@@ -87,6 +89,12 @@ def _add_estimate(sub):
                    help="also run a parametric bootstrap with B replicates (Eq. 15 noise on x and z): "
                         "the uncertainty with the input noise, which the standard errors leave out")
     p.add_argument("--seed", type=_SEED, default=0, help="seed of the bootstrap replicates" + _SEED_HELP)
+    p.add_argument("--likelihood", default="auto", choices=["auto", "conditional", "eiv"],
+                   help="conditional = the two-stage estimate, given the input model built from the measured x; "
+                   "eiv = then the maximum of the errors-in-variables filter (the true input latent; present and "
+                   "bw models, eq15 noise) with its Laplace standard errors; auto = as for sample: conditional "
+                   "when the input is known (measured xdot, noise-free x, periodic record), eiv on a non-periodic "
+                   "record with noise on x. --bootstrap stays of the two-stage estimate")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run_estimate)
 
@@ -103,8 +111,18 @@ def _run_estimate(args) -> int:
     if is_oscillator_model(args.model):
         reject_options(args, HYSTERESIS_ESTIMATE_OPTIONS, f"does not apply to the oscillator model {args.model}")
         return _run_oscillator_estimate(args, data)
-    reject_options(args, {"fix": None, "upsample": None, "max_nfev": None, "output": None},
+    reject_options(args, {"fix": None, "upsample": None, "max_nfev": None},
                    f"applies to the oscillator models only, not to {args.model}")
+    if args.likelihood == "eiv":  # settings the filter does not support, before the estimate
+        from ..likelihood.selection import eiv_unsupported
+
+        why = eiv_unsupported(args.model, noise=args.noise)
+        if why:
+            raise UsageError(f"--likelihood eiv cannot be used: {why}; use --likelihood conditional")
+    if args.output:
+        from .._staging import check_output_file
+
+        check_output_file(args.output)
     kw = dict(form=args.form, refine=not args.no_refine, paper=args.paper, weights=args.weights, noise=args.noise)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
@@ -130,17 +148,25 @@ def _run_estimate(args) -> int:
         for w in caught:
             if issubclass(w.category, InputNoiseWarning):
                 print(f"bayes-bw estimate: warning: {_one_line(w.message)}", file=sys.stderr)
-    if args.json:
-        out = res.to_dict()
+    final, lik, line = _with_likelihood(args, data, res)
+    if args.json or args.output:
+        out = final.to_dict()
+        out.setdefault("likelihood", lik)
         out["data"] = str(args.data)
         if boot is not None:
             out["bootstrap"] = {k: v for k, v in boot.to_dict().items() if k != "estimate"}
+            out["bootstrap"]["likelihood"] = "conditional"  # replicates of the two-stage estimate
         if ms is not None:
             out["multistart"] = [
                 {"m0": g[0], "n0": g[1], "params": r.to_dict()["params"], "E_z": r.to_dict()["E_z"],
                  "converged": r.converged, "message": r.message}
                 for g, r in zip(ms.grid, ms.results)
             ]
+    if args.output:
+        from .._io import write_text_atomic
+
+        write_text_atomic(Path(args.output), dumps_json(out, indent=2) + "\n")
+    if args.json:
         print(dumps_json(out))
     else:
         print(f"bayes_bw {__version__} -- estimate from {args.data} ({data.n_samples} samples, "
@@ -149,9 +175,27 @@ def _run_estimate(args) -> int:
             print(ms.table())
             print("best converged start:" if ms.best is not None else "no start converged; smallest E_z:")
         print(res.summary())
+        print(final.summary() if final is not res else f"likelihood: {line}")
         if boot is not None:
-            print(boot.summary())
-    return 0 if res.converged else 1
+            print(("bootstrap of the two-stage estimate (conditional): " if final is not res else "") + boot.summary())
+        if args.output:
+            print(f"wrote {args.output}")
+    return 0 if final.converged else 1
+
+
+def _with_likelihood(args, data, res):
+    """``(estimate, likelihood block, one line)``: the two-stage estimate, or the errors-in-variables maximum
+    after it (:func:`bayes_bw.eiv_posterior.estimate_with_likelihood`)."""
+    from ..eiv_posterior import estimate_with_likelihood
+
+    try:
+        final, choice = estimate_with_likelihood(data, args.model, args.likelihood, noise=args.noise, start=res)
+    except ValueError as err:
+        raise UsageError(f"--likelihood {args.likelihood}: {_one_line(err)}") from None
+    lik = choice.to_dict()
+    if choice.name == "eiv" and final is res:
+        lik["message"] = "the filter's maximum was not searched: the two-stage estimate did not converge"
+    return final, lik, choice.line()
 
 
 # --------------------------------------------------------------------------

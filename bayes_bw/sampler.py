@@ -588,7 +588,10 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         Where the walkers start (see :func:`initial_positions`): an estimate
         result, a point, walker positions or ``"prior"``. Default: run
         :func:`bayes_bw.estimate.estimate` (with ``estimate_options``) and start
-        in a ball around it scaled by its covariance.
+        in a ball around it scaled by its covariance. An errors-in-variables
+        estimate (:func:`bayes_bw.eiv_posterior.eiv_estimate`) is an estimate
+        result; under ``likelihood="eiv"`` its maximum and Laplace covariance
+        are reused when the filter is the same (else the search starts there).
     estimate_options : mapping, optional
         Keyword arguments of :func:`~bayes_bw.estimate.estimate` (e.g. ``m0``, ``n0``).
     n_walkers : int

@@ -88,9 +88,11 @@ def test_cli_eiv_json_has_the_estimates_shape_and_a_likelihood_block(sweep, both
     assert main(["estimate", str(path), "--likelihood", "conditional", "--json"]) == 0
     cond = json.loads(capsys.readouterr().out)
     out_file = tmp_path / "est.json"
-    assert main(["estimate", str(path), "--likelihood", "eiv", "--json", "-o", str(out_file)]) == 0
+    assert main(["estimate", str(path), "--likelihood", "eiv", "--bootstrap", "2", "--json", "-o", str(out_file)]) == 0
     out = json.loads(capsys.readouterr().out)
     assert json.loads(out_file.read_text()) == out
+    boot = out.pop("bootstrap")  # of the two-stage estimate: the filter is not re-maximised per replicate
+    assert boot["replicates"] == 2 and boot["likelihood"] == "conditional"
     assert set(out) == set(cond)  # the same keys, each holding the errors-in-variables estimate
     assert cond["likelihood"] == {"name": "conditional", "requested": "conditional",
                                   "reason": "likelihood='conditional'"}

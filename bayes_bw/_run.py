@@ -40,8 +40,10 @@ class _VectorAcceptance:
     ``random.rand()`` and one comparison per walker; here the uniforms are
     drawn as one array (the same numbers: ``rand(k)`` takes the generator's
     next ``k`` doubles, as ``k`` calls do), compared in one operation, and the
-    rest (the split, the proposal, the update) is emcee's code. Same seed,
-    same chain, bit for bit (``tests/test_sampler.py``).
+    accepted rows copied in place as emcee's ``Move.update`` copies them (no
+    blobs; with blobs, emcee's ``update``). The split, the proposal and the
+    order of the random draws are emcee's. Same seed, same chain, bit for bit
+    (``tests/test_sampler.py``).
     """
 
     def propose(self, model, state):
@@ -51,52 +53,75 @@ class _VectorAcceptance:
                                "of dimensions.")
         self.setup(state.coords)
         accepted = np.zeros(nwalkers, dtype=bool)
-        all_inds = np.arange(nwalkers)
-        inds = all_inds % self.nsplits
+        inds = np.arange(nwalkers) % self.nsplits
         if self.randomize_split:
             model.random.shuffle(inds)
         for split in range(self.nsplits):
             S1 = inds == split
-            sets = [state.coords[inds == j] for j in range(self.nsplits)]
-            q, factors = self.get_proposal(sets[split], sets[:split] + sets[split + 1:], model.random)
+            walkers = np.flatnonzero(S1)
+            coords = state.coords
+            others = [coords[inds == j] for j in range(self.nsplits) if j != split]
+            q, factors = self.get_proposal(coords[walkers], others, model.random)
             new_log_probs, new_blobs = model.compute_log_prob_fn(q)
-            walkers = all_inds[S1]
             k = min(walkers.size, len(factors), len(new_log_probs))  # emcee's zip stops at the shortest
             lnpdiff = factors[:k] + new_log_probs[:k] - state.log_prob[walkers[:k]]
             accepted[walkers[:k]] |= lnpdiff > np.log(model.random.rand(k))
-            state = self.update(state, emcee.State(q, log_prob=new_log_probs, blobs=new_blobs), accepted, S1)
+            if new_blobs is None and state.blobs is None:
+                took = accepted[walkers]  # emcee's update: m1 = S1 & accepted, m2 = accepted[S1]
+                state.coords[walkers[took]] = q[took]
+                state.log_prob[walkers[took]] = new_log_probs[took]
+            else:
+                state = self.update(state, emcee.State(q, log_prob=new_log_probs, blobs=new_blobs), accepted, S1)
         return state, accepted
 
 
 class DEMove(_VectorAcceptance, emcee.moves.DEMove):
-    """emcee's ``DEMove`` (differential evolution), accept/reject on arrays (:class:`_VectorAcceptance`)."""
+    """emcee's ``DEMove`` (differential evolution), accept/reject on arrays (:class:`_VectorAcceptance`).
+
+    The proposal is emcee's with its calls made directly: the pair indices
+    as ``randint(0, n_pairs, ns)`` (what ``RandomState.choice`` with
+    replacement calls: the same draws) and the difference of the pair's rows
+    as ``np.diff`` takes it (second minus first).
+    """
+
+    def get_proposal(self, s, c, random):
+        c = c[0] if len(c) == 1 else np.concatenate(c, axis=0)
+        ns = s.shape[0]
+        pairs = _nondiagonal_pairs(c.shape[0])
+        pick = pairs[random.randint(0, pairs.shape[0], size=ns)]
+        diffs = c[pick[:, 1]] - c[pick[:, 0]]
+        gamma = self.g0 * (1 + self.sigma * random.randn(ns, 1))
+        return s + gamma * diffs, np.zeros(ns, dtype=np.float64)
+
+
+def _nondiagonal_pairs(n: int) -> np.ndarray:
+    """emcee's ``_get_nondiagonal_pairs`` (the same array, cached there)."""
+    from emcee.moves.de import _get_nondiagonal_pairs
+
+    return _get_nondiagonal_pairs(n)
 
 
 class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
     """emcee's ``DESnookerMove``, its proposal computed on arrays and accept/reject on arrays.
 
-    The random numbers are drawn as emcee draws them, walker by walker (three
-    ``randint`` and one ``shuffle`` each: their count depends on rejection
-    inside numpy, so they cannot be drawn in bulk); the shuffle is applied to
-    the indices of the three chosen walkers, which permutes them as emcee's
-    shuffle of the three rows does (the same draws). The arithmetic is then
-    done for all walkers at once, with the same operations in the same order
-    per walker.
+    emcee draws, walker by walker, three ``randint(n_j)`` (one walker of each
+    other sub-ensemble) and one ``shuffle`` of the three: legacy numpy takes
+    each from 32-bit words of the Mersenne twister by masked rejection
+    (``randint(n)``: ``w & mask`` until it is at most ``n - 1``; the shuffle's
+    ``random_interval(i)`` for ``i = 2, 1`` the same with ``i``). Here the
+    words are drawn in bulk (``randint(0, 2**32, dtype=uint32)`` returns them
+    as they come) and the rejection is replayed (:func:`_snooker_draws`); no
+    more words are drawn than emcee's calls consume, so the generator ends
+    where emcee's does. The arithmetic is then done for all walkers at once,
+    with the same operations in the same order per walker.
     """
 
     def get_proposal(self, s, c, random):
         ns, ndim = s.shape
-        nc = [len(cj) for cj in c]
-        picks = np.empty((ns, 3, ndim))
-        perm = np.empty(3, dtype=np.intp)
-        chosen = [0, 0, 0]
-        for i in range(ns):
-            for j in range(3):
-                chosen[j] = random.randint(nc[j])
-            perm[:] = (0, 1, 2)
-            random.shuffle(perm)
-            for k in range(3):
-                picks[i, k] = c[perm[k]][chosen[perm[k]]]
+        chosen, perm = _snooker_draws(random, ns, [len(cj) for cj in c])
+        offsets = np.cumsum([0] + [len(cj) for cj in c])[:-1]
+        rows = offsets[perm] + np.take_along_axis(chosen, perm, axis=1)
+        picks = np.concatenate(c, axis=0)[rows]  # (ns, 3, ndim): picks[i, k] = c[perm[k]][chosen[perm[k]]]
         z, z1, z2 = picks[:, 0], picks[:, 1], picks[:, 2]
         delta = s - z
         norm = np.sqrt(_row_dots(delta, delta))  # np.linalg.norm of a vector is sqrt(x.dot(x))
@@ -104,6 +129,46 @@ class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
         q = s + u * self.gammas * (_row_dots(u, z1) - _row_dots(u, z2))[:, None]
         metropolis = np.log(np.sqrt(_row_dots(q - z, q - z))) - np.log(norm)
         return q, 0.5 * (ndim - 1.0) * metropolis
+
+
+def _snooker_draws(random, ns: int, sizes) -> tuple[np.ndarray, np.ndarray]:
+    """emcee's snooker draws for ``ns`` walkers: ``(chosen (ns, 3), perm (ns, 3))`` (see :class:`DESnookerMove`).
+
+    The masked rejection replayed on 32-bit words drawn in bulk: words are
+    drawn only as many as are certainly consumed (each draw still to make
+    takes at least one), more when a rejection has used some up.
+    """
+    ranges = [int(n) - 1 for n in sizes] + [2, 1]  # three randint(n_j), then random_interval(2), (1)
+    masks = [(1 << r.bit_length()) - 1 for r in ranges]  # numpy's gen_mask: the smallest 2^k - 1 >= r
+    per_walker = sum(1 for r in ranges if r > 0)
+    w = random.randint(0, 2**32, size=ns * per_walker, dtype=np.uint32).tolist()
+    chosen = np.empty((ns, 3), dtype=np.intp)
+    perm = np.empty((ns, 3), dtype=np.intp)
+    pos = 0
+    for i in range(ns):
+        p = [0, 1, 2]
+        for stage in range(5):
+            rng = ranges[stage]
+            val = 0
+            if rng > 0:
+                mask = masks[stage]
+                while True:
+                    if pos == len(w):  # the draws still to make, each at least one word
+                        left = sum(1 for r in ranges[stage:] if r > 0) + (ns - i - 1) * per_walker
+                        w += random.randint(0, 2**32, size=left, dtype=np.uint32).tolist()
+                    val = w[pos] & mask
+                    pos += 1
+                    if val <= rng:
+                        break
+            if stage < 3:
+                chosen[i, stage] = val
+            else:
+                k = 5 - stage  # the shuffle swaps item 2, then item 1, with a drawn position at most k
+                p[k], p[val] = p[val], p[k]
+        perm[i] = p
+    if pos != len(w):  # cannot happen: every word drawn is one a draw takes
+        raise RuntimeError(f"snooker draws: {len(w) - pos} word(s) drawn but not consumed")
+    return chosen, perm
 
 
 def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -193,9 +258,9 @@ class Ensemble(emcee.EnsembleSampler):
     def compute_log_prob(self, coords):
         if not (self.vectorize and not self.params_are_named):
             return super().compute_log_prob(coords)
-        if np.any(np.isinf(coords)):
-            raise ValueError("At least one parameter value was infinite")
-        if np.any(np.isnan(coords)):
+        if not np.isfinite(coords).all():  # one pass in the usual case; then emcee's messages
+            if np.any(np.isinf(coords)):
+                raise ValueError("At least one parameter value was infinite")
             raise ValueError("At least one parameter value was NaN")
         out = self.log_prob_fn(coords)
         if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (len(coords),)):

@@ -357,6 +357,13 @@ def split_timers():
     wrap(coordinates.Coordinates, "from_sampling", "coordinates")
     wrap(coordinates.Coordinates, "log_jacobian", "coordinates")
     wrap(diagnostics.StoppingRule, "check", "convergence checks")
+    wrap(_run._VectorAcceptance, "propose", "moves: propose (holds the log-density calls)")
+    try:
+        from bayes_bw.likelihood import _compiled
+    except ImportError:  # a revision without the compiled log-density
+        pass
+    else:
+        wrap(_compiled, "prepare", "compiled coordinates, prior, substep rule (prepare)")
     wrap(_run, "run_until_rule", "sampling (wall_s)")
     S.run_until_rule = _run.run_until_rule
     for n in ("kept_draws", "in_parameters", "_run_attrs", "_build_result"):

@@ -443,17 +443,22 @@ def test_array_moves_give_emcees_chain():
 
     log_density.ndim = 7
     p0 = 0.1 * rng.standard_normal((32, 7))
+    # 26 walkers: sub-ensembles of 7 and 6 walkers (13 for DE), whose randint(n) reject some 32-bit words (the
+    # replay of the snooker's masked rejection); with 32 walkers (8 and 16) no word is rejected there
     mixtures = {"default": (_run.default_moves(), [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]),
                 "DE": (_run.DEMove(), emcee.moves.DEMove()),
-                "snooker": (_run.DESnookerMove(), emcee.moves.DESnookerMove())}
+                "snooker": (_run.DESnookerMove(), emcee.moves.DESnookerMove()),
+                "snooker, 26 walkers": (_run.DESnookerMove(), emcee.moves.DESnookerMove()),
+                "DE, 26 walkers": (_run.DEMove(), emcee.moves.DEMove())}
     for name, (ours, theirs) in mixtures.items():
         runs = []
+        nw = 26 if "26" in name else 32
         for moves, cls in ((ours, _run.Ensemble), (theirs, emcee.EnsembleSampler)):
             saved = np.random.get_state()  # noqa: NPY002
             np.random.seed(11)  # noqa: NPY002
-            sampler = cls(32, 7, log_density, moves=moves, vectorize=True)
+            sampler = cls(nw, 7, log_density, moves=moves, vectorize=True)
             np.random.set_state(saved)  # noqa: NPY002
-            state = sampler.run_mcmc(p0, 150, progress=False)
+            state = sampler.run_mcmc(p0[:nw], 150, progress=False)
             sampler.run_mcmc(state, 250, progress=False, skip_initial_state_check=True)  # continued, as the run loop
             runs.append(sampler)
         assert 0.05 < np.mean(runs[1].acceptance_fraction) < 0.95, name

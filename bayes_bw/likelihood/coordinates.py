@@ -234,6 +234,9 @@ def default_coordinates(prior, scale: DataScale | None = None, kind: str = "scal
     return Coordinates(names, out, name="scale-free")
 
 
+_UNBUILT = object()
+
+
 class SampledTarget:
     """The log-posterior in sampling coordinates: ``log p(theta(u)) + log |J(u)|`` (vectorized, picklable).
 
@@ -252,6 +255,7 @@ class SampledTarget:
         self.target = target
         self.coordinates = coordinates
         self.names = coordinates.names
+        self._compiled = _UNBUILT
 
     @property
     def ndim(self) -> int:
@@ -283,10 +287,36 @@ class SampledTarget:
         arr = np.atleast_2d(arr)
         if arr.shape[1] != self.ndim:
             raise ValueError(f"coords must have {self.ndim} columns ({', '.join(self.names)}), got {arr.shape[1]}")
+        fast = self.compiled
+        if fast is not None:
+            lp = fast(np.ascontiguousarray(arr))
+        else:
+            lp = self.reference(arr)
+        return float(lp[0]) if single else lp
+
+    @property
+    def compiled(self):
+        """The compiled log-density (:func:`~bayes_bw.likelihood._compiled.compiled_density`), None where
+        only the Python path (:meth:`reference`) applies; built at the first call."""
+        fast = getattr(self, "_compiled", _UNBUILT)
+        if fast is _UNBUILT:
+            from ._compiled import compiled_density
+
+            fast = self._compiled = compiled_density(self.target, self.coordinates)
+        return fast
+
+    def reference(self, arr) -> np.ndarray:
+        """The log-density of rows ``arr`` (W, ndim) in Python: the coordinates' map and Jacobian and the
+        target's own call (what the compiled path reproduces)."""
         th = self.coordinates.from_sampling(arr)
         lp = np.asarray(self.target(th), dtype=float) + self.coordinates.log_jacobian(arr)
         lp[~np.isfinite(lp)] = -np.inf
-        return float(lp[0]) if single else lp
+        return lp
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_compiled", None)  # rebuilt at the first call where it is unpickled
+        return state
 
     def __repr__(self) -> str:
         return f"SampledTarget({self.target!r}, {self.coordinates!r})"

@@ -1,0 +1,268 @@
+"""The sampler's log-density of a conditional likelihood in sampling coordinates, as one compiled call.
+
+:class:`~bayes_bw.likelihood.coordinates.SampledTarget` evaluates, per row of
+sampling coordinates ``u``, the map to the paper's parameters, the
+log-Jacobian, the prior (bounds that may follow the record's units, the named
+constraints), the noise model's kernel arguments, the substep rule
+(:meth:`~bayes_bw.excitation.Excitation.substeps_for` of the stick length)
+and the simulation with its Gaussian log-likelihood. In Python those are some
+forty numpy calls per half-step, more time than the simulation of 16 rows
+takes; here everything but the simulation is one compiled call
+(:func:`prepare`), and the simulation is the kernel's
+(:func:`bayes_bw.models._kernels.loglik_batch`), called as
+:meth:`~bayes_bw.models.HysteresisModel.loglik_batch` calls it.
+
+The Python implementations (:class:`~bayes_bw.likelihood.coordinates.Coordinates`,
+:class:`~bayes_bw.likelihood.base.Prior`, :class:`~bayes_bw.likelihood.LogDensity`,
+:meth:`~bayes_bw.models.HysteresisModel.loglik_batch`) stay the reference:
+the arithmetic here is theirs, operation by operation and in their order, so
+the results agree to the rounding of ``exp``, ``log`` and ``pow`` (numpy's
+vectorized versions and the C library's differ in the last bit for a few per
+cent of arguments). :func:`compiled_density` builds the compiled path only
+for the cases it reproduces (a :class:`~bayes_bw.likelihood.LogPosterior` of a
+Bouc--Wen model with the named constraints and the bundled noise models);
+every other target keeps the Python path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from ..excitation import MAX_STICK_STEP, MAX_SUBSTEPS
+from ..models import _kernels
+
+__all__ = ["CompiledDensity", "compiled_density", "prepare"]
+
+_IDENTITY, _LINEAR, _LOG = 0, 1, 2
+_KINDS = {"identity": _IDENTITY, "linear": _LINEAR, "log": _LOG}
+
+#: The kernel's parameter order; a model without c and m gets ``c = 0, m = 1`` (as ``loglik_batch`` pads them).
+_KERNEL_NAMES = ("c", "m", "alpha", "beta", "gamma", "n")
+_KERNEL_FILL = (0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _row_sum(vals, n):
+    """numpy's ``add.reduce`` of ``n`` values along a row: the first, plus the sum of the rest in order."""
+    if n == 0:
+        return 0.0
+    rest = 0.0
+    for i in range(1, n):
+        rest += vals[i]
+    return vals[0] + rest if n > 1 else vals[0]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def prepare(u, kind, tconst, tslope, tpartner, lo, hi, is_log, log_const, sconst, sslope, spartner, scaled,
+            any_scaled, con_alpha, con_beta, con_gamma, kcols, kfill, eps_col, eps_fixed, sigma_col, x_range,
+            inc_factor, s_floor, s_max):
+    """Everything of the log-density of rows ``u`` (W, ndim) but the simulation.
+
+    Returns ``(prior, jac, thk, pars, s)``: the log prior of ``theta(u)``
+    (``-inf`` outside the support), the log-Jacobian, the kernel's parameters
+    (W, 6), the noise arguments (W, 2), and the substeps of each row. The
+    arguments are the arrays :class:`CompiledDensity` builds from the
+    coordinates, the prior, the model, the noise model and the excitation.
+    """
+    w, nd = u.shape
+    prior = np.empty(w)
+    jac = np.empty(w)
+    thk = np.empty((w, 6))
+    pars = np.zeros((w, 2))
+    s = np.empty(w, dtype=np.int64)
+    th = np.empty(nd)
+    logf = np.empty(nd)
+    logs = np.empty(nd)
+    for r in range(w):
+        # Coordinates.from_sampling and log_jacobian (the partners are untransformed: u's columns)
+        acc = 0.0
+        for i in range(nd):
+            k = kind[i]
+            if k == 0:
+                th[i] = u[r, i]
+                continue
+            f = tconst[i] + tslope[i] * u[r, tpartner[i]] if tpartner[i] >= 0 else tconst[i]
+            if k == 1:
+                th[i] = u[r, i] * math.exp(f)
+                acc = acc + f
+            else:
+                th[i] = math.exp(u[r, i] + f)
+                acc = acc + (u[r, i] + f)
+        jac[r] = acc
+        # Prior.__call__: theta / f inside the boxes, the constraints, the densities
+        ok = True
+        nlog = 0
+        for i in range(nd):
+            red = th[i]
+            if any_scaled:
+                if scaled[i]:
+                    logf[i] = sconst[i] + sslope[i] * th[spartner[i]] if spartner[i] >= 0 else sconst[i] + 0.0
+                else:
+                    logf[i] = 0.0
+                red = th[i] * math.exp(-logf[i])
+            if not (red >= lo[i] and red <= hi[i]):
+                ok = False
+            if is_log[i]:
+                logs[nlog] = math.log(abs(red))
+                nlog += 1
+        if ok and con_alpha >= 0 and not th[con_alpha] > 0:
+            ok = False
+        if ok and con_beta >= 0 and not th[con_beta] + th[con_gamma] > 0:
+            ok = False
+        lp = log_const - _row_sum(logs, nlog)
+        if any_scaled:
+            lp -= _row_sum(logf, nd)
+        prior[r] = lp if ok and math.isfinite(lp) else -np.inf
+        # the kernel's parameters and noise arguments (LogPosterior.split, NoiseModel.kernel_args)
+        for j in range(6):
+            thk[r, j] = th[kcols[j]] if kcols[j] >= 0 else kfill[j]
+        if eps_col >= 0:
+            pars[r, 0] = th[eps_col]
+        elif eps_col == -2:
+            pars[r, 0] = eps_fixed
+        if sigma_col >= 0:
+            pars[r, 1] = th[sigma_col]
+        # the substep rule: Excitation.substeps_for of the stick length (hysteresis._stick_length)
+        a, bg, n = thk[r, 2], thk[r, 3] + thk[r, 4], thk[r, 5]
+        length = (a / bg) ** (1.0 / n) / a
+        if not (a > 0 and bg > 0 and n > 0 and length < np.inf):
+            length = np.inf
+        if not inc_factor > 0:
+            s[r] = s_floor
+            continue
+        scale = min(length, x_range) * inc_factor
+        need = 1.0 / scale if scale != 0.0 else np.inf
+        if need < 0:
+            need = float(s_max)
+        need = np.ceil(need)
+        s[r] = int(min(max(need, float(s_floor)), float(s_max)))
+    return prior, jac, thk, pars, s
+
+
+class CompiledDensity:
+    """The log-density of a :class:`~bayes_bw.likelihood.coordinates.SampledTarget` in one compiled call
+    plus the kernel (see the module notes); built by :func:`compiled_density`."""
+
+    def __init__(self, target, coordinates):
+        from ..models.hysteresis import RETRY_FACTOR
+
+        prior, model, exc, noise = target.prior, target.model, target.excitation, target.noise
+        names = tuple(target.names)
+        idx = {p: i for i, p in enumerate(names)}
+        tr = coordinates.transforms
+        self._retry = RETRY_FACTOR
+        self._target = target
+        ncol = len(names)
+        kcols = np.array([idx.get(p, -1) for p in _KERNEL_NAMES], dtype=np.int64)
+        eps_col = idx["eps"] if "eps" in noise.param_names and "eps" in idx else (
+            -2 if "eps" in noise.param_names else -1)
+        code, _, floor = noise.kernel_args(np.ones((1, len(noise.param_names))))
+        is_scaled = np.array([p in prior.scaled for p in names])
+        sc = [prior.scaled.get(p, (0.0, 0.0, None)) for p in names]
+        cons = set(prior.constraints)
+        self._args = (
+            np.array([_KINDS[t.kind] for t in tr], dtype=np.int64),
+            np.array([float(t.const) for t in tr]),
+            np.array([float(t.slope) for t in tr]),
+            np.array([idx[t.partner] if t.partner is not None else -1 for t in tr], dtype=np.int64),
+            np.array(prior._lo, dtype=float), np.array(prior._hi, dtype=float), np.array(prior._is_log, dtype=bool),
+            float(prior._log_const),
+            np.array([float(c[0]) for c in sc]), np.array([float(c[1]) for c in sc]),
+            np.array([idx[c[2]] if c[2] is not None else -1 for c in sc], dtype=np.int64),
+            is_scaled, bool(is_scaled.any()),
+            idx["alpha"] if "alpha>0" in cons else -1,
+            idx["beta"] if "beta+gamma>0" in cons else -1,
+            idx["gamma"] if "beta+gamma>0" in cons else -1,
+            kcols, np.array([_KERNEL_FILL[j] if kcols[j] < 0 else 0.0 for j in range(6)]),
+            int(eps_col), float(prior.eps_fixed) if prior.eps_fixed is not None else 0.0,
+            idx["sigma"] if "sigma" in noise.param_names else -1,
+            float(exc._x_range),
+            float(MAX_STICK_STEP / exc._max_increment) if exc._max_increment > 0 else 0.0,
+            int(exc.default_substeps()), int(MAX_SUBSTEPS),
+        )
+        self._code = int(model.code)
+        self._noise = (int(code), float(floor))
+        self._z0, self._first = float(target.z0), int(target.first)
+        self._z = np.ascontiguousarray(target.z, dtype=float)
+        self._substeps = None if target.substeps is None else int(target.substeps)
+        self._exc = exc
+        self.ndim = ncol
+
+    def _kernel(self, th, pars, s):
+        g = self._exc.integration_grid(s)
+        code, floor = self._noise
+        # looked up on the module at every call, as HysteresisModel.loglik_batch does
+        return _kernels.loglik_batch(self._code, th, self._z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
+                                     code, pars, floor, self._z, self._first, numba.get_num_threads())
+
+    def loglik(self, th, pars, s_rows) -> np.ndarray:
+        """:meth:`~bayes_bw.models.HysteresisModel.loglik_batch` with the substeps already computed."""
+        if self._substeps is not None:
+            ll = self._kernel(th, pars, self._substeps)
+            ll[np.isnan(ll)] = -np.inf
+            return ll
+        if s_rows.min() == s_rows.max():
+            ll = self._kernel(th, pars, int(s_rows[0]))
+        else:
+            ll = np.empty(th.shape[0])
+            for s in np.unique(s_rows):
+                rows = np.flatnonzero(s_rows == s)
+                ll[rows] = self._kernel(np.ascontiguousarray(th[rows]), np.ascontiguousarray(pars[rows]), int(s))
+        bad = np.flatnonzero(np.isnan(ll))
+        for s in np.unique(s_rows[bad]) if bad.size else ():
+            rows = bad[s_rows[bad] == s]
+            ll[rows] = self._kernel(np.ascontiguousarray(th[rows]), np.ascontiguousarray(pars[rows]),
+                                    self._retry * int(s))
+        ll[np.isnan(ll)] = -np.inf
+        return ll
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        """Log-density of rows ``u`` (W, ndim), C-contiguous float64; ``-inf`` never NaN."""
+        lp, jac, thk, pars, s = prepare(u, *self._args)
+        ok = np.isfinite(lp)
+        if ok.all():
+            lp = lp + self.loglik(thk, pars, s)
+        elif ok.any():
+            lp[ok] = lp[ok] + self.loglik(thk[ok], pars[ok], s[ok])
+        lp[~np.isfinite(lp)] = -np.inf
+        lp = lp + jac
+        lp[~np.isfinite(lp)] = -np.inf
+        return lp
+
+
+def compiled_density(target, coordinates) -> CompiledDensity | None:
+    """The compiled log-density of ``target`` in ``coordinates``, or None where only the Python path applies.
+
+    It applies to a :class:`~bayes_bw.likelihood.LogPosterior` (exactly that
+    class) of a Bouc--Wen model of :mod:`bayes_bw.models` whose prior has only
+    named constraints, with an Eq. 15, additive or mixed noise model, in
+    :class:`~bayes_bw.likelihood.coordinates.Coordinates`.
+    """
+    from ..excitation import Excitation
+    from ..models.hysteresis import BoucWen, CoupledBoucWen, GeneralizedBoucWen, HysteresisModel
+    from .base import CONSTRAINTS, Prior
+    from .conditional import LogPosterior
+    from .coordinates import Coordinates
+    from .noise import AdditiveNoise, Eq15Noise, MixedNoise
+
+    if type(target) is not LogPosterior or type(coordinates) is not Coordinates or type(target.prior) is not Prior:
+        return None
+    model = target.model
+    if type(model) not in (BoucWen, CoupledBoucWen, GeneralizedBoucWen) \
+            or type(model).loglik_batch is not HysteresisModel.loglik_batch:
+        return None
+    if type(target.excitation).substeps_for is not Excitation.substeps_for \
+            or type(target.excitation).integration_grid is not Excitation.integration_grid:
+        return None
+    if type(target.noise) not in (Eq15Noise, AdditiveNoise, MixedNoise):
+        return None
+    prior = target.prior
+    if not all(isinstance(c, str) and c in CONSTRAINTS for c in prior.constraints):
+        return None
+    if tuple(prior.names) != tuple(target.names) or tuple(coordinates.params) != tuple(target.names):
+        return None
+    return CompiledDensity(target, coordinates)
+

@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass, field
 
 import emcee
+import numba
 import numpy as np
 
 from .diagnostics import StoppingRule, arrival, integrated_time, kept_part, step_acceptance
@@ -56,11 +57,11 @@ class _VectorAcceptance:
         inds = np.arange(nwalkers) % self.nsplits
         if self.randomize_split:
             model.random.shuffle(inds)
+        groups = [np.flatnonzero(inds == j) for j in range(self.nsplits)]  # emcee's masks inds == j, as indices
         for split in range(self.nsplits):
-            S1 = inds == split
-            walkers = np.flatnonzero(S1)
+            walkers = groups[split]
             coords = state.coords
-            others = [coords[inds == j] for j in range(self.nsplits) if j != split]
+            others = [coords[g] for j, g in enumerate(groups) if j != split]
             q, factors = self.get_proposal(coords[walkers], others, model.random)
             new_log_probs, new_blobs = model.compute_log_prob_fn(q)
             k = min(walkers.size, len(factors), len(new_log_probs))  # emcee's zip stops at the shortest
@@ -71,7 +72,8 @@ class _VectorAcceptance:
                 state.coords[walkers[took]] = q[took]
                 state.log_prob[walkers[took]] = new_log_probs[took]
             else:
-                state = self.update(state, emcee.State(q, log_prob=new_log_probs, blobs=new_blobs), accepted, S1)
+                state = self.update(state, emcee.State(q, log_prob=new_log_probs, blobs=new_blobs), accepted,
+                                    inds == split)
         return state, accepted
 
 
@@ -134,41 +136,64 @@ class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
 def _snooker_draws(random, ns: int, sizes) -> tuple[np.ndarray, np.ndarray]:
     """emcee's snooker draws for ``ns`` walkers: ``(chosen (ns, 3), perm (ns, 3))`` (see :class:`DESnookerMove`).
 
-    The masked rejection replayed on 32-bit words drawn in bulk: words are
-    drawn only as many as are certainly consumed (each draw still to make
-    takes at least one), more when a rejection has used some up.
+    The masked rejection replayed (:func:`_replay_snooker`) on 32-bit words
+    drawn in bulk: words are drawn only as many as are certainly consumed
+    (each draw still to make takes at least one), more when rejections have
+    used some up, and the replay repeated on the longer buffer.
     """
-    ranges = [int(n) - 1 for n in sizes] + [2, 1]  # three randint(n_j), then random_interval(2), (1)
-    masks = [(1 << r.bit_length()) - 1 for r in ranges]  # numpy's gen_mask: the smallest 2^k - 1 >= r
-    per_walker = sum(1 for r in ranges if r > 0)
-    w = random.randint(0, 2**32, size=ns * per_walker, dtype=np.uint32).tolist()
-    chosen = np.empty((ns, 3), dtype=np.intp)
-    perm = np.empty((ns, 3), dtype=np.intp)
+    ranges = np.array([int(n) - 1 for n in sizes] + [2, 1], dtype=np.int64)  # randint(n_j); random_interval(2), (1)
+    words = random.randint(0, 2**32, size=ns * int(np.count_nonzero(ranges > 0)), dtype=np.uint32)
+    while True:
+        chosen, perm, left = _replay_snooker(words, ranges, ns)
+        if left == 0:
+            return chosen, perm
+        if left < 0:  # cannot happen: every word drawn is one a draw takes
+            raise RuntimeError("snooker draws: more words drawn than consumed")
+        words = np.concatenate([words, random.randint(0, 2**32, size=left, dtype=np.uint32)])
+
+
+@numba.njit(cache=True, nogil=True)
+def _replay_snooker(words, ranges, ns):
+    """Replay emcee's snooker draws on ``words``: ``(chosen, perm, left)``, ``left`` the draws still to make
+    when the words ran out (0: done, every word consumed; -1: words left over, which cannot happen)."""
+    chosen = np.zeros((ns, 3), dtype=np.intp)
+    perm = np.zeros((ns, 3), dtype=np.intp)
+    masks = np.empty(5, dtype=np.int64)
+    per_walker = 0
+    for st in range(5):
+        m = 0
+        while m < ranges[st]:  # numpy's gen_mask: the smallest 2^k - 1 >= the range
+            m = 2 * m + 1
+        masks[st] = m
+        per_walker += ranges[st] > 0
     pos = 0
     for i in range(ns):
-        p = [0, 1, 2]
-        for stage in range(5):
-            rng = ranges[stage]
+        p0, p1, p2 = 0, 1, 2
+        for st in range(5):
+            rng = ranges[st]
             val = 0
             if rng > 0:
-                mask = masks[stage]
                 while True:
-                    if pos == len(w):  # the draws still to make, each at least one word
-                        left = sum(1 for r in ranges[stage:] if r > 0) + (ns - i - 1) * per_walker
-                        w += random.randint(0, 2**32, size=left, dtype=np.uint32).tolist()
-                    val = w[pos] & mask
+                    if pos == words.shape[0]:
+                        left = (ns - i - 1) * per_walker
+                        for q in range(st, 5):
+                            left += ranges[q] > 0
+                        return chosen, perm, left
+                    val = np.int64(words[pos]) & masks[st]
                     pos += 1
                     if val <= rng:
                         break
-            if stage < 3:
-                chosen[i, stage] = val
-            else:
-                k = 5 - stage  # the shuffle swaps item 2, then item 1, with a drawn position at most k
-                p[k], p[val] = p[val], p[k]
-        perm[i] = p
-    if pos != len(w):  # cannot happen: every word drawn is one a draw takes
-        raise RuntimeError(f"snooker draws: {len(w) - pos} word(s) drawn but not consumed")
-    return chosen, perm
+            if st < 3:
+                chosen[i, st] = val
+            elif st == 3:  # the shuffle: item 2 swapped with a drawn position <= 2, then item 1 with one <= 1
+                if val == 0:
+                    p0, p2 = p2, p0
+                elif val == 1:
+                    p1, p2 = p2, p1
+            elif val == 0:
+                p0, p1 = p1, p0
+        perm[i, 0], perm[i, 1], perm[i, 2] = p0, p1, p2
+    return chosen, perm, 0 if pos == words.shape[0] else -1
 
 
 def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -265,7 +290,7 @@ class Ensemble(emcee.EnsembleSampler):
         out = self.log_prob_fn(coords)
         if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (len(coords),)):
             return super().compute_log_prob(coords)
-        if np.any(np.isnan(out)):
+        if np.isnan(out).any():
             raise ValueError("Probability function returned NaN")
         return out, None
 

@@ -15,7 +15,7 @@ from scipy import stats
 from bayes_bw import CANONICAL_TRUTH, GeneralizedBoucWen, _arviz, harmonic, read_csv, synthetic
 from bayes_bw.cli import main
 from bayes_bw.exceptions import ConvergenceWarning
-from bayes_bw.likelihood import LogPosterior, default_coordinates
+from bayes_bw.likelihood import LogPosterior, SampledTarget, default_coordinates
 from bayes_bw.sampler import initial_positions, sample
 
 NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
@@ -145,7 +145,8 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(data, tmp_path, monkey
     kw = dict(SHORT, seed=4, max_steps=250, log_likelihood=False)
     ref = short_run(data, **kw)
     h5 = tmp_path / "chain.h5"
-    original = LogPosterior.__call__
+    # the sampler's log-density call (the compiled path's, as in the reference run: the same log-probabilities)
+    original = SampledTarget.__call__
     calls = {"n": 0}
 
     def interrupting(self, coords):
@@ -154,10 +155,10 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(data, tmp_path, monkey
             os.kill(os.getpid(), signal.SIGINT)
         return original(self, coords)
 
-    monkeypatch.setattr(LogPosterior, "__call__", interrupting)
+    monkeypatch.setattr(SampledTarget, "__call__", interrupting)
     with pytest.raises(KeyboardInterrupt):
         sample(data, backend=h5, **kw)
-    monkeypatch.setattr(LogPosterior, "__call__", original)
+    monkeypatch.setattr(SampledTarget, "__call__", original)
     stored = emcee.backends.HDFBackend(str(h5), name="bayes_bw", read_only=True)
     # interrupted between the checks at steps 100 and 200, the completed steps kept
     assert 100 < stored.iteration < 200

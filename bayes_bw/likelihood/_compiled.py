@@ -61,9 +61,10 @@ def prepare(u, kind, tconst, tslope, tpartner, lo, hi, is_log, log_const, sconst
             inc_factor, s_floor, s_max):
     """Everything of the log-density of rows ``u`` (W, ndim) but the simulation.
 
-    Returns ``(prior, jac, thk, pars, s)``: the log prior of ``theta(u)``
+    Returns ``(prior, jac, thk, pars, s, info)``: the log prior of ``theta(u)``
     (``-inf`` outside the support), the log-Jacobian, the kernel's parameters
-    (W, 6), the noise arguments (W, 2), and the substeps of each row. The
+    (W, 6), the noise arguments (W, 2), the substeps of each row, and
+    ``(rows inside the support, min and max of their substeps)``. The
     arguments are the arrays :class:`CompiledDensity` builds from the
     coordinates, the prior, the model, the noise model and the excitation.
     """
@@ -73,6 +74,8 @@ def prepare(u, kind, tconst, tslope, tpartner, lo, hi, is_log, log_const, sconst
     thk = np.empty((w, 6))
     pars = np.zeros((w, 2))
     s = np.empty(w, dtype=np.int64)
+    info = np.zeros(3, dtype=np.int64)  # rows inside the support, min and max of their substeps
+    info[1], info[2] = s_max + 1, -1
     th = np.empty(nd)
     logf = np.empty(nd)
     logs = np.empty(nd)
@@ -139,7 +142,30 @@ def prepare(u, kind, tconst, tslope, tpartner, lo, hi, is_log, log_const, sconst
             need = float(s_max)
         need = np.ceil(need)
         s[r] = int(min(max(need, float(s_floor)), float(s_max)))
-    return prior, jac, thk, pars, s
+    for r in range(w):
+        if prior[r] > -np.inf:
+            info[0] += 1
+            info[1] = min(info[1], s[r])
+            info[2] = max(info[2], s[r])
+    return prior, jac, thk, pars, s, info
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def finish(prior, ll, jac, retry):
+    """``(prior + ll) + jac`` row by row, ``-inf`` for what is not finite (LogDensity's and SampledTarget's
+    rule, in their order): ``(lp, True)``; ``(unfinished, False)`` when ``retry`` and a row blew up (NaN, to be
+    retried on a finer grid)."""
+    w = prior.shape[0]
+    lp = np.empty(w)
+    for r in range(w):
+        if retry and np.isnan(ll[r]):
+            return lp, False
+        v = prior[r] + ll[r]
+        if not math.isfinite(v):
+            v = -np.inf
+        v = v + jac[r]
+        lp[r] = v if math.isfinite(v) else -np.inf
+    return lp, True
 
 
 class CompiledDensity:
@@ -189,10 +215,13 @@ class CompiledDensity:
         self._z = np.ascontiguousarray(target.z, dtype=float)
         self._substeps = None if target.substeps is None else int(target.substeps)
         self._exc = exc
+        self._grids = {}
         self.ndim = ncol
 
     def _kernel(self, th, pars, s):
-        g = self._exc.integration_grid(s)
+        g = self._grids.get(s)
+        if g is None:
+            g = self._grids[s] = self._exc.integration_grid(s)
         code, floor = self._noise
         # looked up on the module at every call, as HysteresisModel.loglik_batch does
         return _kernels.loglik_batch(self._code, th, self._z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
@@ -221,7 +250,13 @@ class CompiledDensity:
 
     def __call__(self, u: np.ndarray) -> np.ndarray:
         """Log-density of rows ``u`` (W, ndim), C-contiguous float64; ``-inf`` never NaN."""
-        lp, jac, thk, pars, s = prepare(u, *self._args)
+        lp, jac, thk, pars, s, info = prepare(u, *self._args)
+        fixed = self._substeps
+        if info[0] == lp.shape[0] and (fixed is not None or info[1] == info[2]):  # the usual case: one grid
+            out, done = finish(lp, self._kernel(thk, pars, int(info[1]) if fixed is None else fixed), jac,
+                               fixed is None)
+            if done:
+                return out
         ok = np.isfinite(lp)
         if ok.all():
             lp = lp + self.loglik(thk, pars, s)
@@ -231,6 +266,16 @@ class CompiledDensity:
         lp = lp + jac
         lp[~np.isfinite(lp)] = -np.inf
         return lp
+
+
+def _methods():
+    from .base import Prior
+    from .conditional import LogPosterior
+
+    return Prior.__call__, LogPosterior.log_likelihood, LogPosterior._add_log_likelihood
+
+
+_PRIOR_CALL, _LOGLIK, _ADD_LOGLIK = _methods()
 
 
 def compiled_density(target, coordinates) -> CompiledDensity | None:
@@ -250,6 +295,12 @@ def compiled_density(target, coordinates) -> CompiledDensity | None:
 
     if type(target) is not LogPosterior or type(coordinates) is not Coordinates or type(target.prior) is not Prior:
         return None
+    from .base import LogDensity
+
+    # the methods reproduced here, as defined (a replaced one, e.g. an instrumented call, keeps the Python path)
+    if LogPosterior.__call__ is not LogDensity.__call__ or type(prior := target.prior).__call__ is not _PRIOR_CALL \
+            or LogPosterior.log_likelihood is not _LOGLIK or LogPosterior._add_log_likelihood is not _ADD_LOGLIK:
+        return None
     model = target.model
     if type(model) not in (BoucWen, CoupledBoucWen, GeneralizedBoucWen) \
             or type(model).loglik_batch is not HysteresisModel.loglik_batch:
@@ -259,7 +310,6 @@ def compiled_density(target, coordinates) -> CompiledDensity | None:
         return None
     if type(target.noise) not in (Eq15Noise, AdditiveNoise, MixedNoise):
         return None
-    prior = target.prior
     if not all(isinstance(c, str) and c in CONSTRAINTS for c in prior.constraints):
         return None
     if tuple(prior.names) != tuple(target.names) or tuple(coordinates.params) != tuple(target.names):

@@ -353,17 +353,17 @@ def split_timers():
         if hasattr(_kernels, k):
             wrap(_kernels, k, "kernel (compiled calls)")
     wrap(coordinates.SampledTarget, "__call__", "log-density call (kernel, prior, coordinates, glue)")
-    wrap(base.Prior, "__call__", "prior")
-    wrap(coordinates.Coordinates, "from_sampling", "coordinates")
-    wrap(coordinates.Coordinates, "log_jacobian", "coordinates")
-    wrap(diagnostics.StoppingRule, "check", "convergence checks")
-    wrap(_run._VectorAcceptance, "propose", "moves: propose (holds the log-density calls)")
     try:
         from bayes_bw.likelihood import _compiled
-    except ImportError:  # a revision without the compiled log-density
-        pass
-    else:
+    except ImportError:  # a revision without the compiled log-density: the Python pieces
+        wrap(base.Prior, "__call__", "prior")
+        wrap(coordinates.Coordinates, "from_sampling", "coordinates")
+        wrap(coordinates.Coordinates, "log_jacobian", "coordinates")
+    else:  # (a wrapped Prior.__call__ would send the call down the Python path)
         wrap(_compiled, "prepare", "compiled coordinates, prior, substep rule (prepare)")
+        wrap(_compiled, "finish", "compiled sum of prior, likelihood, Jacobian (finish)")
+    wrap(diagnostics.StoppingRule, "check", "convergence checks")
+    wrap(_run._VectorAcceptance, "propose", "moves: propose (holds the log-density calls)")
     wrap(_run, "run_until_rule", "sampling (wall_s)")
     S.run_until_rule = _run.run_until_rule
     for n in ("kept_draws", "in_parameters", "_run_attrs", "_build_result"):

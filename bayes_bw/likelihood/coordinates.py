@@ -246,6 +246,13 @@ class SampledTarget:
         A log-posterior in the paper's parameters (its ``names`` are the
         coordinates' ``params``), e.g. a :class:`~bayes_bw.likelihood.LogPosterior`.
     coordinates : Coordinates
+
+    Notes
+    -----
+    For a :class:`~bayes_bw.likelihood.LogPosterior` the call is one compiled
+    function and the kernel (:mod:`bayes_bw.likelihood._compiled`: the same
+    values to the last bits of ``exp`` and ``log``); other targets, and
+    :meth:`reference` always, take the Python path.
     """
 
     def __init__(self, target, coordinates: Coordinates):

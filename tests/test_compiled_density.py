@@ -91,6 +91,12 @@ def test_compiled_equals_reference_default(data):
     _compare(t, np.ascontiguousarray(near))
     assert t(near[0]) == pytest.approx(float(t.reference(near[:1])[0]), rel=RTOL)
     assert isinstance(t(near[0]), float)
+    assert t(np.empty((0, 7))).shape == (0,) == t.reference(np.empty((0, 7))).shape
+    # non-finite coordinates: -inf on both paths (emcee refuses them before the call; other callers may not)
+    bad = np.ascontiguousarray(np.vstack([near[:2], near[:2]]))
+    bad[0, 0], bad[1, 3], bad[2, 6], bad[3, 5] = np.nan, np.inf, -np.inf, np.nan
+    np.testing.assert_array_equal(t.compiled(bad), t.reference(bad))
+    assert np.isneginf(t.compiled(bad)).all()
 
 
 def test_compiled_prior_and_jacobian_pieces(data):

@@ -250,6 +250,8 @@ class CompiledDensity:
 
     def __call__(self, u: np.ndarray) -> np.ndarray:
         """Log-density of rows ``u`` (W, ndim), C-contiguous float64; ``-inf`` never NaN."""
+        if u.shape[0] == 0:
+            return np.empty(0)
         lp, jac, thk, pars, s, info = prepare(u, *self._args)
         fixed = self._substeps
         if info[0] == lp.shape[0] and (fixed is not None or info[1] == info[2]):  # the usual case: one grid

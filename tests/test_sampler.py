@@ -15,7 +15,7 @@ from scipy import stats
 from bayes_bw import CANONICAL_TRUTH, GeneralizedBoucWen, _arviz, harmonic, read_csv, synthetic
 from bayes_bw.cli import main
 from bayes_bw.exceptions import ConvergenceWarning
-from bayes_bw.likelihood import LogPosterior, default_coordinates
+from bayes_bw.likelihood import LogPosterior, SampledTarget, default_coordinates
 from bayes_bw.sampler import initial_positions, sample
 
 NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
@@ -145,7 +145,8 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(data, tmp_path, monkey
     kw = dict(SHORT, seed=4, max_steps=250, log_likelihood=False)
     ref = short_run(data, **kw)
     h5 = tmp_path / "chain.h5"
-    original = LogPosterior.__call__
+    # the sampler's log-density call (the compiled path's, as in the reference run: the same log-probabilities)
+    original = SampledTarget.__call__
     calls = {"n": 0}
 
     def interrupting(self, coords):
@@ -154,10 +155,10 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(data, tmp_path, monkey
             os.kill(os.getpid(), signal.SIGINT)
         return original(self, coords)
 
-    monkeypatch.setattr(LogPosterior, "__call__", interrupting)
+    monkeypatch.setattr(SampledTarget, "__call__", interrupting)
     with pytest.raises(KeyboardInterrupt):
         sample(data, backend=h5, **kw)
-    monkeypatch.setattr(LogPosterior, "__call__", original)
+    monkeypatch.setattr(SampledTarget, "__call__", original)
     stored = emcee.backends.HDFBackend(str(h5), name="bayes_bw", read_only=True)
     # interrupted between the checks at steps 100 and 200, the completed steps kept
     assert 100 < stored.iteration < 200
@@ -443,17 +444,22 @@ def test_array_moves_give_emcees_chain():
 
     log_density.ndim = 7
     p0 = 0.1 * rng.standard_normal((32, 7))
+    # 26 walkers: sub-ensembles of 7 and 6 walkers (13 for DE), whose randint(n) reject some 32-bit words (the
+    # replay of the snooker's masked rejection); with 32 walkers (8 and 16) no word is rejected there
     mixtures = {"default": (_run.default_moves(), [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]),
                 "DE": (_run.DEMove(), emcee.moves.DEMove()),
-                "snooker": (_run.DESnookerMove(), emcee.moves.DESnookerMove())}
+                "snooker": (_run.DESnookerMove(), emcee.moves.DESnookerMove()),
+                "snooker, 26 walkers": (_run.DESnookerMove(), emcee.moves.DESnookerMove()),
+                "DE, 26 walkers": (_run.DEMove(), emcee.moves.DEMove())}
     for name, (ours, theirs) in mixtures.items():
         runs = []
+        nw = 26 if "26" in name else 32
         for moves, cls in ((ours, _run.Ensemble), (theirs, emcee.EnsembleSampler)):
             saved = np.random.get_state()  # noqa: NPY002
             np.random.seed(11)  # noqa: NPY002
-            sampler = cls(32, 7, log_density, moves=moves, vectorize=True)
+            sampler = cls(nw, 7, log_density, moves=moves, vectorize=True)
             np.random.set_state(saved)  # noqa: NPY002
-            state = sampler.run_mcmc(p0, 150, progress=False)
+            state = sampler.run_mcmc(p0[:nw], 150, progress=False)
             sampler.run_mcmc(state, 250, progress=False, skip_initial_state_check=True)  # continued, as the run loop
             runs.append(sampler)
         assert 0.05 < np.mean(runs[1].acceptance_fraction) < 0.95, name

@@ -134,6 +134,9 @@ def test_eiv_maximum_is_closer_to_the_truth_than_the_conditional_one(sweep):
         est = estimate(sweep)
     cond = np.r_[est.params.to_array(), est.sigma]
     lik = EIVLikelihood(sweep, start=est)
+    # the default input prior on a sweep: the phase resonator, by 78 log-units over the window one and
+    # 1343 over the Wiener prior in marginal likelihood at the start (measured on this record)
+    assert (lik.input_prior, lik.frequency) == ("resonator", "phase")
     eiv = lik.maximize()["point"]
     rel_c = np.abs(cond / truth - 1)
     rel_e = np.abs(eiv / truth - 1)

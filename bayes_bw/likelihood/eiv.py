@@ -70,7 +70,7 @@ from .base import Prior, as_dataset
 from .noise import SIGMA0_NOISE_REL, default_sigma0
 
 __all__ = ["EIVLikelihood", "point_set", "jerk_envelope", "local_frequency", "phase_frequency",
-           "transition", "RULES", "Q_PROFILES", "INPUT_PRIORS", "FREQUENCIES", "laplace"]
+           "transition", "RULES", "Q_PROFILES", "INPUT_PRIORS", "PRIOR_CANDIDATES", "FREQUENCIES", "laplace"]
 
 #: Sigma-point rules: the spherical-radial cubature rule (degree 3, ``2 d``
 #: points) and Gauss--Hermite product rules of order 3 and 5 (``3^d``, ``5^d``).
@@ -79,7 +79,14 @@ RULES = ("cubature", "gh3", "gh5")
 #: local angular frequency of the smoothing input model ("resonator": a
 #: sinusoid of the local frequency costs nothing), or ``omega = 0`` (the
 #: integrated Wiener process, "wiener").
-INPUT_PRIORS = ("resonator", "wiener")
+INPUT_PRIORS = ("auto", "resonator", "wiener")
+#: The candidates of ``input_prior="auto"`` (with ``q="ml"``): the resonator with
+#: the phase frequency, the resonator with the window frequency, the Wiener
+#: prior; the one of highest marginal likelihood at the starting estimate (each
+#: with its own maximum-marginal-likelihood q) is used. On swept sines that is
+#: the phase resonator; on broadband (rail-profile) records the window resonator
+#: (docs/eiv.md, "Broadband inputs").
+PRIOR_CANDIDATES = (("resonator", "phase"), ("resonator", "window"), ("wiener", "none"))
 #: Time profiles of the input-prior intensity: constant, or following the
 #: local jerk power of the smoothing input model (:func:`jerk_envelope`).
 Q_PROFILES = ("constant", "envelope")
@@ -289,11 +296,20 @@ class EIVLikelihood:
     prediction_rule, update_rule : {"cubature", "gh3", "gh5"}
         Sigma points of the prediction (in 3 dimensions) and of the update
         with z (in 2), see :func:`point_set`.
-    frequency : {"phase", "window"} or array of shape (N,)
+    input_prior : {"auto", "resonator", "wiener"}
+        The input prior (:data:`INPUT_PRIORS`). ``"auto"`` (default): with
+        ``q="ml"`` and no ``frequency`` given, the candidate of
+        :data:`PRIOR_CANDIDATES` of highest marginal likelihood at ``start``
+        (each with its own maximum-marginal-likelihood q), recorded in
+        ``q_info["prior_choice"]`` and ``describe()["prior_choice"]``; with a
+        ``frequency`` given, the resonator at that frequency; with a given
+        ``q``, the phase resonator.
+    frequency : {"phase", "window"}, array of shape (N,) or None
         The resonator's local angular frequency ``omega(t)`` (rad/s):
-        :func:`phase_frequency` of the smoothing input model (default),
-        :func:`local_frequency` over 0.5 s (biased at low frequencies), or
-        given. Ignored with ``input_prior="wiener"``.
+        :func:`phase_frequency` of the smoothing input model (the default of
+        ``input_prior="resonator"``), :func:`local_frequency` over 0.5 s
+        (biased at low frequencies on sweeps), or given. Ignored with
+        ``input_prior="wiener"``.
 
     Attributes
     ----------
@@ -321,7 +337,7 @@ class EIVLikelihood:
                  eps: float | None = None, q="ml", start=None, sigma0: float | None = None,
                  sigma0_x: float | None = None, z0: float = 0.0, prediction_rule: str = "cubature",
                  update_rule: str = "cubature", initial_state=None, q_profile: str = "constant",
-                 input_prior: str = "resonator", iterations: int = 0, frequency="phase",
+                 input_prior: str = "auto", iterations: int = 0, frequency=None,
                  prior: Prior | None = None):
         self.data = data = as_dataset(data)
         self.model = model = get_model(model)
@@ -372,9 +388,10 @@ class EIVLikelihood:
         self.q_scale = jerk_envelope(exc.xdot, exc.xddot, self.dt) if q_profile == "envelope" else np.ones(t.size)
         if input_prior not in INPUT_PRIORS:
             raise ValueError(f"input_prior must be one of {', '.join(INPUT_PRIORS)}, got {input_prior!r}")
-        self.input_prior = input_prior
-        self.frequency = self._initial_frequency(frequency, exc, t.size)
-        self._F, self._Q = transition(self.omega, self.dt, self.q_scale)
+        choose = input_prior == "auto" and frequency is None and isinstance(q, str) and q == "ml"
+        if input_prior == "auto":
+            input_prior = "resonator"
+        self._set_input_prior(input_prior, "phase" if frequency is None else frequency, exc)
         # the starting point: floors and q
 
         self.start = self._start_point(start)
@@ -390,10 +407,36 @@ class EIVLikelihood:
         if isinstance(q, str):
             if q != "ml":
                 raise ValueError(f"q must be a positive float or 'ml', got {q!r}")
-            self.q, self.q_info = self.fit_q(self.start)
+            if choose:
+                self._choose_input_prior(exc)
+            else:
+                self.q, self.q_info = self.fit_q(self.start)
         else:
             self.q = as_float("q", q, positive=True)
             self.q_info = {"method": "fixed"}
+
+    def _set_input_prior(self, input_prior: str, frequency, exc) -> None:
+        """Set the input prior, ``omega`` and the interval transitions ``_F``, ``_Q``."""
+        self.input_prior = input_prior
+        self.frequency = self._initial_frequency(frequency, exc, self._x.size)
+        self._F, self._Q = transition(self.omega, self.dt, self.q_scale)
+
+    def _choose_input_prior(self, exc) -> None:
+        """The candidate of :data:`PRIOR_CANDIDATES` of highest marginal likelihood at the start, with its q."""
+        found = []
+        for prior, freq in PRIOR_CANDIDATES:
+            self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc)
+            q, info = self.fit_q(self.start)
+            found.append((info["log_likelihood"], prior, freq, q, info))
+        ll = [f[0] if np.isfinite(f[0]) else -np.inf for f in found]
+        best, prior, freq, q, info = found[int(np.argmax(ll))]
+        self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc)
+        self.q = q
+        self.q_info = {**info, "prior_choice": {
+            "method": "maximum marginal likelihood at the starting estimate, each candidate with its own q",
+            "input_prior": prior, "frequency": freq,
+            "candidates": [{"input_prior": p, "frequency": f, "q": qq, "log_likelihood": v}
+                           for v, p, f, qq, _ in found]}}
 
     def _initial_frequency(self, frequency, exc, n) -> str:
         """Set ``self.omega`` (the resonator's local frequency, rad/s); return the method's name."""
@@ -543,6 +586,7 @@ class EIVLikelihood:
             "q_profile": self.q_profile,
             "input_prior": self.input_prior,
             "frequency": self.frequency,
+            "prior_choice": (self.q_info or {}).get("prior_choice"),
             "sigma0": self.sigma0,
             "sigma0_x": self.sigma0_x,
             "prediction_rule": self.prediction_rule,

@@ -89,8 +89,12 @@ class EIVPosterior(Likelihood):
             raise ValueError("the errors-in-variables likelihood needs the Eq. 15 noise model and no warm-up")
         if sigma0_x is None and eps_ref is not None and eps_ref > 0:
             sigma0_x = SIGMA0_NOISE_REL * float(eps_ref) * math.sqrt(float(np.mean(np.square(data.x))))
+        chosen = (q_info or {}).get("prior_choice") or {}  # resuming: the input prior the run chose
+        kind = {"input_prior": chosen["input_prior"]} if "input_prior" in chosen else {}
+        if chosen.get("frequency") in ("phase", "window"):
+            kind["frequency"] = chosen["frequency"]
         filt = EIVLikelihood(data, conditional.model, prior=conditional.prior, start=start,
-                             sigma0=conditional.sigma0, sigma0_x=sigma0_x, z0=conditional.z0, q=q)
+                             sigma0=conditional.sigma0, sigma0_x=sigma0_x, z0=conditional.z0, q=q, **kind)
         if q_info is not None:
             filt.q_info = dict(q_info)
         return cls(conditional, filt)

@@ -13,7 +13,8 @@ Run ``python benchmarks/eiv_rail.py --record rail --seeds 0,1,2,3,4,5 --variants
 Variants: ``cond`` (the conditional likelihood), ``phase``, ``window`` (the
 resonator with :func:`~bayes_bw.likelihood.eiv.phase_frequency` /
 :func:`~bayes_bw.likelihood.eiv.local_frequency`), ``wiener`` (the integrated
-Wiener prior), ``auto`` (the constructor's default choice). Protocol of
+Wiener prior), ``auto`` (the constructor's default choice). ``--floor-eps``: the
+filter's variance floors from that noise level instead of the two-stage estimate's. Protocol of
 docs/eiv.md: maximum by Powell from the two-stage estimate, q by maximum
 marginal likelihood there, Laplace z-scores ``(max - truth) / sd``, the gap
 ``log L(max) - log L(truth)`` (chi^2_7 / 2: mean 3.5, 99 % 9.2), the mean
@@ -39,6 +40,7 @@ from bayes_bw import rail_unevenness, swept_sine, synthetic  # noqa: E402
 from bayes_bw.estimate import estimate  # noqa: E402
 from bayes_bw.likelihood import LogPosterior  # noqa: E402
 from bayes_bw.likelihood.eiv import EIVLikelihood, laplace  # noqa: E402
+from bayes_bw.likelihood.noise import SIGMA0_NOISE_REL, default_sigma0  # noqa: E402
 
 SIDECARS = Path(__file__).resolve().parent.parent / "bayes_bw" / "datasets"
 NAMES = {"rail": "rail_unevenness", "table6": "swept_sine_table6"}
@@ -79,10 +81,13 @@ def conditional(data, est, truth):
             "seconds": time.perf_counter() - t0}
 
 
-def filter_run(data, est, truth, variant):
+def filter_run(data, est, truth, variant, floor_eps=None):
     t0 = time.perf_counter()
     kw = {"phase": dict(frequency="phase"), "window": dict(frequency="window"),
           "wiener": dict(input_prior="wiener"), "auto": {}}[variant]
+    if floor_eps is not None:  # both floors from this noise level instead of the two-stage estimate's
+        kw["sigma0"] = default_sigma0(data.z, floor_eps)
+        kw["sigma0_x"] = SIGMA0_NOISE_REL * floor_eps * float(np.sqrt(np.mean(np.square(data.x))))
     lik = EIVLikelihood(data, start=est, **kw)
     setup = time.perf_counter() - t0
     m = lik.maximize()
@@ -92,7 +97,8 @@ def filter_run(data, est, truth, variant):
     ll_truth = float(lik.log_likelihood(truth[None])[0])
     d = lik.describe()
     return {"q": lik.q, "ll_start": lik.q_info.get("log_likelihood"), "input_prior": lik.input_prior,
-            "frequency": lik.frequency, "choice": d.get("prior_choice"),
+            "frequency": lik.frequency, "choice": d.get("prior_choice"), "floor_eps": floor_eps,
+            "eps_ref": lik.eps_ref, "sigma0": lik.sigma0, "sigma0_x": lik.sigma0_x,
             "max": m["point"].tolist(), "sd": sd.tolist(), "rel_err": (m["point"] / truth - 1).tolist(),
             "z": ((m["point"] - truth) / sd).tolist(), "hessian_not_nd": neg, "ll_max": m["log_likelihood"],
             "ll_truth": ll_truth, "gap": m["log_likelihood"] - ll_truth,
@@ -107,6 +113,8 @@ def main(argv=None):
     ap.add_argument("--noise", type=float, default=0.02)
     ap.add_argument("--variants", default="cond,phase,window,wiener")
     ap.add_argument("--tag", default="")
+    ap.add_argument("--floor-eps", type=float, default=None,
+                    help="set the filter's variance floors from this eps instead of the two-stage estimate's")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
@@ -115,7 +123,7 @@ def main(argv=None):
         est = estimate(data)
         for v in args.variants.split(","):
             load0 = os.getloadavg()[0]
-            res = conditional(data, est, truth) if v == "cond" else filter_run(data, est, truth, v)
+            res = conditional(data, est, truth) if v == "cond" else filter_run(data, est, truth, v, args.floor_eps)
             line = json.dumps({"record": args.record, "seed": s, "noise": args.noise, "variant": v,
                                "tag": args.tag, "truth": truth.tolist(),
                                "load": [load0, os.getloadavg()[0]], **res})

@@ -14,9 +14,11 @@ State ``s = (x, xdot, xddot, z_BW)``.
 
 * Input prior: the resonator ``d(xddot)/dt = -omega(t)^2 xdot + w(t)`` with
   white noise of intensity ``q`` and ``omega(t)`` the local frequency of the
-  smoothing input model (:func:`phase_frequency`), or the integrated Wiener
-  process (``omega = 0``; Särkkä 2013, Sect. 4.3 and 6.6). Over a sample
-  interval ``dt`` the input part is linear-Gaussian (:func:`transition`).
+  smoothing input model (:func:`phase_frequency` or :func:`local_frequency`),
+  or the integrated Wiener process (``omega = 0``; Särkkä 2013, Sect. 4.3 and
+  6.6); by default the one of highest marginal likelihood at the start
+  (:data:`PRIOR_CANDIDATES`). Over a sample interval ``dt`` the input part is
+  linear-Gaussian (:func:`transition`).
 * ``z_BW`` follows Eq. 2 / Eq. 6b along the input path. Over one interval the
   path of a sigma point is ``xdot(t) = xdot + xddot t``; since the Bouc--Wen
   part is rate independent, ``z_BW`` is integrated in the displacement

@@ -2,7 +2,8 @@
 
 Run ``python benchmarks/eiv_rail_summary.py [FILE]``. Per record, noise and variant: one row per seed
 (q, marginal log L at the start, log L at the truth, z, gap, innovations' mean square at the truth,
-seconds, load), then the rms of z over the seeds and the mean gap. The conditional likelihood's eps
+seconds, load), then the rms of z over the seeds and the mean gap; the bundled records' runs
+(``--tag bundled``) apart. The conditional likelihood's eps
 enters as |eps| (its likelihood depends on eps^2).
 """
 
@@ -23,10 +24,11 @@ def main(argv=None):
     rows = [json.loads(line) for line in open(argv[0] if argv else DEFAULT)]
     groups = defaultdict(dict)
     for d in rows:  # the last run of each (record, noise, variant, floor, seed) counts
-        key = (d["record"], d["noise"], d["variant"], d.get("floor_eps"))
+        key = (d["record"], d["noise"], d["variant"], d.get("floor_eps"), d.get("tag") == "bundled")
         groups[key][d["seed"]] = d
-    for key in sorted(groups, key=lambda k: (k[0], k[1], k[3] or 0, k[2])):
-        print(f"\n{key[0]}, noise {key[1]}, {key[2]}" + (f", floors from eps {key[3]}" if key[3] else ""))
+    for key in sorted(groups, key=lambda k: (k[0], k[1], k[4], k[3] or 0, k[2])):
+        print(f"\n{key[0]}, noise {key[1]}, {key[2]}" + (f", floors from eps {key[3]}" if key[3] else "")
+              + (", the bundled record" if key[4] else ""))
         zs, gaps = [], []
         for s, d in sorted(groups[key].items()):
             mx = np.array(d["max"])

@@ -26,10 +26,37 @@ from bayes_bw.datasets import load_dataset  # noqa: E402
 from bayes_bw.sampler import sample  # noqa: E402
 
 
+def one_prior(data, truth, args, load0, t0):
+    from bayes_bw.eiv_posterior import sample_eiv
+    from bayes_bw.estimate import estimate
+    from bayes_bw.likelihood.eiv import EIVLikelihood, laplace
+
+    kw = {"wiener": dict(input_prior="wiener")}.get(args.prior, dict(frequency=args.prior))
+    lik = EIVLikelihood(data, start=estimate(data), **kw)
+    m = lik.maximize()
+    cov = laplace(lik.log_likelihood, m["point"])
+    run = sample_eiv(lik, start=m["point"], cov=cov, seed=args.seed)
+    flat = run.draws.reshape(-1, run.draws.shape[-1])
+    mean, sd = flat.mean(axis=0), flat.std(axis=0)
+    out = {"name": args.name, "seed": args.seed, "likelihood": "eiv", "prior": args.prior, "q": lik.q,
+           "wall_s": run.wall_s, "total_s": time.perf_counter() - t0, "steps": run.n_steps,
+           "ess_bulk_min": run.ess_bulk, "rhat_max": run.r_hat, "converged": run.converged,
+           "cover90": hdi_covers(run.draws, truth), "z": ((mean - truth) / sd).tolist(), "mean": mean.tolist(),
+           "sd": sd.tolist(), "truth": truth.tolist(), "load": [load0, os.getloadavg()[0]]}
+    line = json.dumps(out, default=str)
+    print(line, flush=True)
+    if args.out:
+        with open(args.out, "a") as fh:
+            fh.write(line + "\n")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--name", default="rail_unevenness")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--prior", default="default", choices=["default", "phase", "window", "wiener"],
+                    help="default: sample() as is; otherwise sample_eiv with that input prior, started at its "
+                         "maximum with its Laplace covariance")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")
@@ -42,6 +69,8 @@ def main(argv=None):
     truth = np.r_[list(tr["params"].values()), tr["eps"]]
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
+    if args.prior != "default":
+        return one_prior(data, truth, args, load0, t0)
     res = sample(data, seed=args.seed, log_likelihood=False, progress=False)
     total = time.perf_counter() - t0
     summ = res.summary()

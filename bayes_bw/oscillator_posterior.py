@@ -48,39 +48,98 @@ __all__ = ["OscillatorLogPosterior", "OscillatorChain", "sample_oscillator", "sa
            "OscillatorPosterior", "predictive_band", "OSCILLATOR_RUN_FILES", "N_PREDICTIVE"]
 
 
+#: Noise models of the oscillator likelihood (``noise=``, ``--noise``): ``fixed`` keeps the sd of the fit.
+OSCILLATOR_NOISE = ("additive", "fixed", "mixed", "eq15")
+
+
+def oscillator_noise_model(noise, y, noise_sd: float):
+    """The :class:`~bayes_bw.likelihood.noise.NoiseModel` of ``noise`` for a measured ``y`` (None for ``fixed``).
+
+    ``additive`` and ``mixed`` scale the log-uniform prior of ``sigma`` to
+    the rms of y; ``eq15`` (``eps |y|``) takes the package's variance floor,
+    ``SIGMA0_NOISE_REL eps_ref rms(y)`` with ``eps_ref = noise_sd / rms(y)``
+    (:func:`~bayes_bw.likelihood.noise.default_sigma0`).
+    """
+    from .likelihood.noise import NOISE_MODELS, NoiseModel, default_sigma0
+
+    if isinstance(noise, NoiseModel):
+        return noise
+    if noise is None or noise == "fixed":
+        return None
+    if not isinstance(noise, str) or noise not in OSCILLATOR_NOISE:
+        raise ValueError(f"noise must be one of {', '.join(map(repr, OSCILLATOR_NOISE))}, got {noise!r}")
+    rms = float(np.sqrt(np.mean(np.asarray(y, dtype=float) ** 2)))
+    if not (math.isfinite(rms) and rms > 0):
+        raise ValueError("the record's y is all zero: no noise scale for the prior of the noise parameters")
+    if noise == "eq15":
+        return NOISE_MODELS["eq15"](default_sigma0(y, float(noise_sd) / rms))
+    return NOISE_MODELS[noise](rms)
+
+
 class OscillatorLogPosterior:
-    """``log p(theta | y)`` up to a constant, for rows of free parameters.
+    """``log p(theta | y)`` up to a constant, for rows of sampled coordinates.
 
     Parameters
     ----------
     record : ForceRecord
     model : str
     free : sequence of str
-        Names of the sampled parameters (columns of ``thetas``).
+        Names of the sampled model parameters (the first columns of ``thetas``).
     fixed : dict
         Values of the others.
     bounds : dict
         ``name -> (lo, hi)`` of the uniform prior of each free parameter.
     noise_sd : float
+        The sd of the ``fixed`` noise (and the noise level the ``eq15`` floor is scaled to).
     sim_kw : dict
         ``interpolation``, ``upsample``, ``substeps`` of the simulation.
+    noise : str or NoiseModel, optional
+        ``None``/``"fixed"`` (default): white noise of sd ``noise_sd``;
+        ``"additive"``, ``"mixed"``, ``"eq15"``: the noise models of
+        :mod:`bayes_bw.likelihood.noise` applied to y, their parameters
+        (:attr:`noise_names`) sampled as the last columns of ``thetas`` with
+        the models' log-uniform priors.
+    drop_periods : int
+        Whole periods at the start of the record left out of the likelihood
+        (the response is still simulated from rest over the whole record):
+        for a record whose start is not the rest state the model assumes.
     """
 
-    def __init__(self, record: ForceRecord, model, free, fixed, bounds, noise_sd, sim_kw):
+    def __init__(self, record: ForceRecord, model, free, fixed, bounds, noise_sd, sim_kw, *, noise=None,
+                 drop_periods: int = 0):
         self.record = record
         self.osc = get_oscillator(model)
         self.free = tuple(free)
         self.fixed = dict(fixed)
-        self.lo = np.array([bounds[k][0] for k in self.free])
-        self.hi = np.array([bounds[k][1] for k in self.free])
         self.noise_sd = float(noise_sd)
         self.sim_kw = dict(sim_kw)
-        n = record.n_samples
+        self.drop_periods = as_int("drop_periods", drop_periods, minimum=0)
+        self.skip = 0
+        if self.drop_periods:
+            ps = record.period_samples
+            if not ps or record.n_periods <= self.drop_periods:
+                raise ValueError(f"drop_periods={self.drop_periods} needs a periodic record of more whole periods, "
+                                 f"got {record.n_periods} (period_samples {ps})")
+            self.skip = self.drop_periods * int(ps)
+        self.noise = oscillator_noise_model(noise, record.y, self.noise_sd)
+        self.noise_name = "fixed" if self.noise is None else self.noise.name
+        self.noise_names = () if self.noise is None else tuple(self.noise.param_names)
+        self.noise_priors = {} if self.noise is None else self.noise.default_priors()
+        self.coords = self.free + self.noise_names
+        self.lo = np.array([bounds[k][0] for k in self.free] + [self.noise_priors[k][0] for k in self.noise_names])
+        self.hi = np.array([bounds[k][1] for k in self.free] + [self.noise_priors[k][1] for k in self.noise_names])
+        self._y = record.y[self.skip:]
+        n = self._y.size
         self._const = -n * math.log(self.noise_sd) - 0.5 * n * math.log(2 * math.pi)
 
     @property
     def ndim(self) -> int:
-        return len(self.free)
+        return len(self.coords)
+
+    @property
+    def n_compared(self) -> int:
+        """Samples of the record in the likelihood."""
+        return int(self._y.size)
 
     def full_rows(self, thetas) -> np.ndarray:
         th = np.atleast_2d(thetas)
@@ -89,6 +148,10 @@ class OscillatorLogPosterior:
             rows[:, j] = self.fixed[k] if k in self.fixed else th[:, self.free.index(k)]
         return rows
 
+    def noise_pars(self, thetas) -> np.ndarray:
+        """The noise-parameter columns of ``thetas``, shape (W, p) (p = 0 for ``fixed``)."""
+        return np.atleast_2d(thetas)[:, len(self.free):len(self.coords)]
+
     def __call__(self, thetas) -> np.ndarray:
         th = np.atleast_2d(np.asarray(thetas, dtype=float))
         out = np.full(th.shape[0], -np.inf)
@@ -96,8 +159,15 @@ class OscillatorLogPosterior:
         if not ok.any():
             return out
         y = self.osc.simulate_batch(self.full_rows(th[ok]), self.record.u, self.record.dt, **self.sim_kw)
-        r = y - self.record.y[None]
-        ll = -0.5 * np.sum(r * r, axis=1) / self.noise_sd**2 + self._const
+        y = y[:, self.skip:]
+        if self.noise is None:
+            r = y - self._y[None]
+            ll = -0.5 * np.sum(r * r, axis=1) / self.noise_sd**2 + self._const
+        else:
+            pars = self.noise_pars(th[ok])
+            with np.errstate(invalid="ignore", over="ignore"):
+                ll = np.sum(self.noise.log_density(self._y, y, pars), axis=1)
+            ll = ll - np.sum(np.log(pars), axis=1)  # log-uniform priors of the noise parameters
         out[ok] = np.where(np.isfinite(ll), ll, -np.inf)
         return out
 
@@ -132,8 +202,8 @@ class OscillatorChain:
         return float(np.quantile(d, q)), float(np.quantile(d, 1 - q))
 
 
-def _setup(record: ForceRecord, fit: OscillatorFit, walkers, bounds):
-    """The log-posterior of the fit's free parameters and the checked walker count."""
+def _setup(record: ForceRecord, fit: OscillatorFit, walkers, bounds, noise=None, drop_periods: int = 0):
+    """The log-posterior of the fit's free parameters (and the noise's) and the checked walker count."""
     if not isinstance(record, ForceRecord):
         raise TypeError(f"record must be a ForceRecord (columns t, u, y), got {type(record).__name__}")
     if not isinstance(fit, OscillatorFit):
@@ -153,26 +223,42 @@ def _setup(record: ForceRecord, fit: OscillatorFit, walkers, bounds):
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"bounds of {k!r} must be finite with low < high, got {b[k]!r}")
     sim_kw = {k: fit.settings[k] for k in ("interpolation", "upsample", "substeps") if k in fit.settings}
-    logp = OscillatorLogPosterior(record, osc, free, fit.fixed, b, fit.noise_sd, sim_kw)
-    if walkers < 2 * len(free):
-        raise ValueError(f"walkers must be at least twice the {len(free)} free parameters, got {walkers}")
+    logp = OscillatorLogPosterior(record, osc, free, fit.fixed, b, fit.noise_sd, sim_kw, noise=noise,
+                                  drop_periods=drop_periods)
+    if walkers < 2 * logp.ndim:
+        raise ValueError(f"walkers must be at least twice the {logp.ndim} sampled coordinates, got {walkers}")
     return logp, walkers
+
+
+def _noise_start(fit: OscillatorFit, logp: OscillatorLogPosterior, walkers: int, rng) -> np.ndarray:
+    """Start columns of the noise parameters: their moment estimates at the fit, spread by their rough sds."""
+    if logp.noise is None:
+        return np.empty((walkers, 0))
+    y = logp.osc.simulate(logp.osc.params(fit.params), logp.record.u, logp.record.dt, **logp.sim_kw).y[logp.skip:]
+    value, sd = logp.noise.moment_start(logp._y, y)
+    k = len(logp.free)
+    lo, hi = logp.lo[k:], logp.hi[k:]
+    value = np.clip(value, lo * 1.01, hi / 1.01)
+    return np.clip(value[None] + sd[None] * rng.standard_normal((walkers, value.size)), lo * 1.001, hi / 1.001)
 
 
 def _laplace_start(fit: OscillatorFit, free, walkers: int, rng, logp) -> np.ndarray:
     """Walkers drawn from the fit's Gaussian approximation (redrawn, a few times, where the prior is zero)."""
     mean = np.array([fit.params[k] for k in free])
+    k = len(free)
+    lo, hi = logp.lo[:k], logp.hi[:k]
     p0 = rng.multivariate_normal(mean, np.asarray(fit.covariance), size=walkers)
     for _ in range(20):
-        bad = ~np.all((p0 >= logp.lo) & (p0 <= logp.hi), axis=1)
+        bad = ~np.all((p0 >= lo) & (p0 <= hi), axis=1)
         if not bad.any():
             break
         p0[bad] = rng.multivariate_normal(mean, np.asarray(fit.covariance), size=int(bad.sum()))
-    return np.clip(p0, logp.lo, logp.hi)
+    return np.column_stack([np.clip(p0, lo, hi), _noise_start(fit, logp, walkers, rng)])
 
 
 def sample_oscillator(record: ForceRecord, fit: OscillatorFit, *, walkers: int = 16, steps: int = 500,
-                      seed: int = 0, bounds: dict | None = None) -> OscillatorChain:
+                      seed: int = 0, bounds: dict | None = None, noise="fixed",
+                      drop_periods: int = 0) -> OscillatorChain:
     """Sample the posterior with emcee, the walkers started from the fit's Laplace approximation.
 
     Parameters
@@ -187,25 +273,32 @@ def sample_oscillator(record: ForceRecord, fit: OscillatorFit, *, walkers: int =
         emcee 3.1 copies when the sampler is built).
     bounds : dict, optional
         Uniform prior bounds (default the model's).
+    noise : str
+        ``"fixed"`` (default here): white noise of the fit's sd ``fit.noise_sd``;
+        ``"additive"``, ``"mixed"``, ``"eq15"``: sampled noise parameters (the
+        last columns of the chain), see :class:`OscillatorLogPosterior`.
+    drop_periods : int
+        Whole periods at the start left out of the likelihood.
     """
     import emcee
 
     steps = as_int("steps", steps, minimum=1)
-    logp, walkers = _setup(record, fit, walkers, bounds)
+    logp, walkers = _setup(record, fit, walkers, bounds, noise, drop_periods)
     free = logp.free
     rng = np.random.default_rng(seed)
     mean = np.array([fit.params[k] for k in free])
     p0 = rng.multivariate_normal(mean, np.asarray(fit.covariance), size=walkers)
+    p0 = np.column_stack([p0, _noise_start(fit, logp, walkers, rng)])
     # emcee copies numpy's global random state when the sampler is built: seed it there, then restore it
     saved = np.random.get_state()  # noqa: NPY002 -- emcee reads the legacy global generator
     try:
         np.random.seed(seed)  # noqa: NPY002
-        sampler = emcee.EnsembleSampler(walkers, len(free), logp, vectorize=True,
+        sampler = emcee.EnsembleSampler(walkers, logp.ndim, logp, vectorize=True,
                                         moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)])
     finally:
         np.random.set_state(saved)  # noqa: NPY002
     sampler.run_mcmc(p0, steps, progress=False)
-    return OscillatorChain(names=free, chain=sampler.get_chain(), log_prob=sampler.get_log_prob(),
+    return OscillatorChain(names=logp.coords, chain=sampler.get_chain(), log_prob=sampler.get_log_prob(),
                            acceptance=float(np.mean(sampler.acceptance_fraction)))
 
 
@@ -221,16 +314,33 @@ N_PREDICTIVE = 400
 N_LOOP_DRAWS = 20
 
 
-def likelihood_record(noise_sd: float) -> dict:
-    """The likelihood as the report shows it (``name``, ``formula``, ``noise``)."""
-    return {"name": "additive, known sd",
-            "formula": f"y_i = y(t_i; theta) + e_i, e_i ~ N(0, sigma^2) independent, sigma = {noise_sd:.4g} fixed "
-                       "(the period-to-period estimate of the fit); y(t; theta) simulated from rest",
-            "noise": "additive"}
+def likelihood_record(logp) -> dict:
+    """The likelihood as the report shows it (``name``, ``formula``, ``noise``) of an :class:`OscillatorLogPosterior`.
+
+    (A float is read as the sd of ``fixed`` noise on the whole record.)
+    """
+    if not isinstance(logp, OscillatorLogPosterior):
+        noise, sd, skip, drop = None, float(logp), 0, 0
+    else:
+        noise, sd, skip, drop = logp.noise, logp.noise_sd, logp.skip, logp.drop_periods
+    where = ("y(t; theta) simulated from rest" + (f"; the first {drop} period(s) ({skip} samples) left out of the "
+                                                  "likelihood" if drop else ", every sample compared"))
+    if noise is None:
+        return {"name": "additive, known sd",
+                "formula": f"y_i = y(t_i; theta) + e_i, e_i ~ N(0, sigma^2) independent, sigma = {sd:.4g} fixed "
+                           f"(the period-to-period estimate of the fit); {where}",
+                "noise": "fixed"}
+    priors = "; ".join(f"{k} log-uniform on [{lo:.3g}, {hi:.3g}]" for k, (lo, hi, _) in noise.default_priors().items())
+    floor = f", sigma0 = {noise.sigma0:.4g}" if noise.name == "eq15" else ""
+    names = {"additive": "additive, sd sampled", "mixed": "mixed (relative and additive), sampled",
+             "eq15": "relative (Eq. 15) with a floor, eps sampled"}
+    return {"name": names[noise.name], "formula": f"{noise.formula('y')} independent{floor}; {priors}; {where}",
+            "noise": noise.name}
 
 
-def predictive_band(osc, rows, u, dt, noise_sd: float, *, periodic: bool = False, sim_kw: dict | None = None,
-                    seed: int | None = 0, prob: float = 0.9, noise: bool = True):
+def predictive_band(osc, rows, u, dt, noise_sd, *, periodic: bool = False, sim_kw: dict | None = None,
+                    seed: int | None = 0, prob: float = 0.9, noise: bool = True, noise_model=None,
+                    noise_pars=None):
     """The posterior-predictive band of y for the input ``u``.
 
     Parameters
@@ -241,9 +351,13 @@ def predictive_band(osc, rows, u, dt, noise_sd: float, *, periodic: bool = False
     u : ndarray, shape (N,)
         Input force (with ``periodic``, one period of a periodic input).
     dt : float
-    noise_sd : float
+    noise_sd : float or ndarray, shape (P,)
         Sd of the additive noise of the likelihood, added to every simulated
-        y (``noise=False``: the band of the noise-free response).
+        y (``noise=False``: the band of the noise-free response); one per row
+        for a sampled sd.
+    noise_model, noise_pars : NoiseModel and ndarray (P, p), optional
+        A sampled noise model and the noise parameters of each row: the noise
+        of each draw is drawn from it (``noise_sd`` is then not used).
     periodic : bool
         Band of the periodic steady state instead of the response from rest.
     sim_kw : dict
@@ -270,12 +384,18 @@ def predictive_band(osc, rows, u, dt, noise_sd: float, *, periodic: bool = False
         ys = periodic_steady_state_batch(osc, rows, u, dt, **kw)
     else:
         ys = osc.simulate_batch(rows, u, dt, **kw)
-    ys = ys[np.all(np.isfinite(ys), axis=1)]
+    finite = np.all(np.isfinite(ys), axis=1)
+    ys = ys[finite]
     if ys.shape[0] < 10:
         raise ValueError(f"only {ys.shape[0]} of {rows.shape[0]} posterior draws give a finite response to this "
                          "input; no predictive band")
-    if noise:
-        ys = ys + float(noise_sd) * np.random.default_rng(seed).standard_normal(ys.shape)
+    if noise and noise_model is not None:
+        pars = np.atleast_2d(np.asarray(noise_pars, dtype=float))[finite]
+        ys = noise_model.draw(ys, pars, np.random.default_rng(seed))
+    elif noise:
+        sd = np.asarray(noise_sd, dtype=float)
+        sd = sd[finite][:, None] if sd.ndim else float(sd)
+        ys = ys + sd * np.random.default_rng(seed).standard_normal(ys.shape)
     lo, hi = np.quantile(ys, [0.5 * (1 - prob), 0.5 * (1 + prob)], axis=0)
     return lo, hi, int(ys.shape[0])
 
@@ -339,15 +459,8 @@ class OscillatorPosterior(PosteriorDraws):
         return self.model.params(self.log_posterior.full_rows(self.flat_samples().mean(axis=0))[0])
 
     def truth_vector(self) -> np.ndarray | None:
-        """True values of the sampled parameters when the record carries a truth of this model, else None."""
-        truth = self.record.truth if isinstance(self.record.truth, dict) else {}
-        params = truth.get("params")
-        if truth.get("model") != self.model.name or not isinstance(params, dict):
-            return None
-        try:
-            return np.array([float(params[k]) for k in self.names])
-        except (KeyError, TypeError, ValueError):
-            return None
+        """True values of the sampled coordinates when the record carries a truth of this model, else None."""
+        return truth_of(self.record.truth, self.model.name, self.names, self.log_posterior.noise_name)
 
     def summary(self, hdi_prob: float = HDI_PROB):
         """arviz summary of the sampled parameters with ``tau`` and ``acceptance`` columns."""
@@ -368,14 +481,19 @@ class OscillatorPosterior(PosteriorDraws):
             "acceptance": float(np.mean(self.acceptance)), "converged": bool(self.converged),
             "message": self.message, "wall_s": float(self.wall_s), "noise_sd": float(self.log_posterior.noise_sd),
             "seed": self.seed, "simulation": dict(self.log_posterior.sim_kw), "data": self.record.name,
+            "noise": noise_attrs(self.log_posterior), "drop_periods": int(self.log_posterior.drop_periods),
         }
 
-    def parameter_rows(self, n_draws: int | None = N_PREDICTIVE, seed: int | None = 0) -> np.ndarray:
-        """Full parameter rows of a seeded random subset of ``n_draws`` kept draws (all when None)."""
+    def draw_subset(self, n_draws: int | None = N_PREDICTIVE, seed: int | None = 0) -> np.ndarray:
+        """A seeded random subset of ``n_draws`` kept draws (all when None), rows of every sampled coordinate."""
         flat = self.flat_samples()
         if n_draws is not None and n_draws < flat.shape[0]:
             flat = flat[np.random.default_rng(seed).choice(flat.shape[0], n_draws, replace=False)]
-        return self.log_posterior.full_rows(flat)
+        return flat
+
+    def parameter_rows(self, n_draws: int | None = N_PREDICTIVE, seed: int | None = 0) -> np.ndarray:
+        """Full parameter rows of a seeded random subset of ``n_draws`` kept draws (all when None)."""
+        return self.log_posterior.full_rows(self.draw_subset(n_draws, seed))
 
     def save(self, directory, *, plots: bool = True, hdi_prob: float = HDI_PROB, finish=None) -> dict:
         """Write the run directory: posterior.nc, summary.json/.csv, estimate.json and the plots.
@@ -425,8 +543,9 @@ class OscillatorPosterior(PosteriorDraws):
         lp = self.log_posterior
         rec = self.record
         y_mean = self.model.simulate(self.posterior_mean(), rec.u, rec.dt, **lp.sim_kw).y
-        lo, hi, _ = predictive_band(self.model, self.parameter_rows(), rec.u, rec.dt, lp.noise_sd,
-                                    sim_kw=lp.sim_kw, seed=0)  # the draws and noise of the report's band
+        sub = self.draw_subset()
+        lo, hi, _ = predictive_band(self.model, lp.full_rows(sub), rec.u, rec.dt, lp.noise_sd, sim_kw=lp.sim_kw,
+                                    seed=0, noise_model=lp.noise, noise_pars=lp.noise_pars(sub))  # as the report
         loops = loop_curves(self.model, self.parameter_rows(N_LOOP_DRAWS, seed=1), rec, lp.sim_kw)
         mean_loop = loop_curves(self.model, lp.full_rows(self.flat_samples().mean(axis=0)), rec, lp.sim_kw)[0]
         figs = {"corner": ("corner.png", corner_plot(self, truths=truths)),
@@ -439,6 +558,29 @@ class OscillatorPosterior(PosteriorDraws):
     def __repr__(self) -> str:
         return (f"OscillatorPosterior(model={self.model.name!r}, n_walkers={self.n_walkers}, "
                 f"n_steps={self.n_steps}, tau={np.max(self.tau):.1f}, converged={self.converged})")
+
+
+def truth_of(truth, model: str, names, noise: str) -> np.ndarray | None:
+    """The truth of the coordinates ``names`` from a record's ``truth`` (NaN where it gives none), or None.
+
+    The sigma of ``additive`` noise is the truth's ``noise_sd`` (of white noise
+    on y); the noise parameters of ``mixed`` and ``eq15`` have no true value
+    under that noise and are NaN.
+    """
+    truth = truth if isinstance(truth, dict) else {}
+    params = truth.get("params")
+    if truth.get("model") != model or not isinstance(params, dict):
+        return None
+    out = []
+    for k in names:
+        if k not in params and k not in ("sigma", "eps"):
+            return None
+        v = params.get(k, truth.get("noise_sd") if (k == "sigma" and noise == "additive") else math.nan)
+        try:
+            out.append(float(v))
+        except (TypeError, ValueError):
+            return None
+    return np.array(out)
 
 
 def loop_curves(osc, rows, record: ForceRecord, sim_kw: dict) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -459,6 +601,19 @@ def loop_curves(osc, rows, record: ForceRecord, sim_kw: dict) -> list[tuple[np.n
     return out
 
 
+def noise_attrs(logp: OscillatorLogPosterior) -> dict:
+    """The noise model of a run as stored (``noise`` of posterior.nc and summary.json)."""
+    out = {"name": logp.noise_name, "parameters": list(logp.noise_names)}
+    if logp.noise is None:
+        out["sd"] = float(logp.noise_sd)
+    else:
+        out["priors"] = {k: {"low": float(lo), "high": float(hi), "kind": kind}
+                         for k, (lo, hi, kind) in logp.noise_priors.items()}
+        out["scale" if logp.noise.name != "eq15" else "sigma0"] = float(
+            logp.noise.sigma0 if logp.noise.name == "eq15" else logp.noise.scale)
+    return out
+
+
 def _run_attrs(logp: OscillatorLogPosterior, fit: OscillatorFit, kept, sampler, log, rule, *, converged: bool,
                message: str, seed, hdi_prob: float) -> dict:
     from ._version import __version__
@@ -472,9 +627,11 @@ def _run_attrs(logp: OscillatorLogPosterior, fit: OscillatorFit, kept, sampler, 
         "burn": kept.burn, "thin": kept.thin, "n_steps": kept.n_steps, "n_walkers": int(kept.chain.shape[1]),
         "acceptance": np.asarray(sampler.acceptance_fraction, dtype=float), "converged": converged,
         "message": message, "wall_s": log.wall_s, "noise_sd": logp.noise_sd, "simulation": dict(logp.sim_kw),
-        "prior": {"bounds": {k: {"low": float(lo), "high": float(hi), "kind": "uniform"}
-                             for k, lo, hi in zip(logp.free, logp.lo, logp.hi)}, "constraints": []},
-        "likelihood": likelihood_record(logp.noise_sd), "start": "estimate", "seed": seed,
+        "prior": {"bounds": {k: {"low": float(lo), "high": float(hi),
+                                 "kind": "uniform" if k in logp.free else "loguniform"}
+                             for k, lo, hi in zip(logp.coords, logp.lo, logp.hi)}, "constraints": []},
+        "likelihood": likelihood_record(logp), "noise": noise_attrs(logp), "noise_names": list(logp.noise_names),
+        "drop_periods": logp.drop_periods, "start": "estimate", "seed": seed,
         "hdi_prob": hdi_prob, "data_name": rec.name, "period_samples": rec.period_samples, "truth": rec.truth,
         "units": rec.units, "stopping_rule": rule.describe(), "fit_success": bool(fit.success),
     }
@@ -484,7 +641,8 @@ def sample_oscillator_posterior(record: ForceRecord, fit: OscillatorFit, *, walk
                                 max_steps: int = 20000, seed: int = 0, bounds: dict | None = None,
                                 check_every: int = 100, n_tau: float = 50.0, tau_rtol: float = 0.05,
                                 max_rhat: float | None = 1.01, min_ess: float | None = 1000.0,
-                                progress=False, hdi_prob: float = HDI_PROB) -> OscillatorPosterior:
+                                progress=False, hdi_prob: float = HDI_PROB, noise="additive",
+                                drop_periods: int = 0) -> OscillatorPosterior:
     """Sample the posterior until the stopping rule is met (or ``max_steps``), walkers from the fit's Laplace
     approximation.
 
@@ -505,6 +663,14 @@ def sample_oscillator_posterior(record: ForceRecord, fit: OscillatorFit, *, walk
         Uniform prior bounds ``name -> (lo, hi)`` (default the model's).
     progress : bool or None
         A progress bar (None: when stderr is a terminal).
+    noise : str
+        ``"additive"`` (default): white noise whose sd ``sigma`` is sampled
+        (log-uniform on ``[1e-4, 1] rms(y)``); ``"fixed"``: sd fixed at the
+        fit's period-to-period estimate; ``"mixed"``: variance
+        ``eps^2 y^2 + sigma^2``; ``"eq15"``: ``max(eps^2 y^2, sigma0^2)``
+        (see :class:`OscillatorLogPosterior`).
+    drop_periods : int
+        Whole periods at the start left out of the likelihood.
 
     Returns
     -------
@@ -517,7 +683,7 @@ def sample_oscillator_posterior(record: ForceRecord, fit: OscillatorFit, *, walk
 
     rule = StoppingRule.validated(max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
                                   max_rhat=max_rhat, min_ess=min_ess)
-    logp, walkers = _setup(record, fit, walkers, bounds)
+    logp, walkers = _setup(record, fit, walkers, bounds, noise, drop_periods)
     seed = as_int("seed", seed, minimum=0)
     ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
     p0 = _laplace_start(fit, logp.free, walkers, np.random.default_rng(ss_start), logp)
@@ -529,11 +695,11 @@ def sample_oscillator_posterior(record: ForceRecord, fit: OscillatorFit, *, walk
     attrs = _run_attrs(logp, fit, kept, sampler, log, rule, converged=log.done, message=message, seed=seed,
                        hdi_prob=hdi_prob)
     attrs["moves"] = [f"{type(m).__name__}:{w:g}" for m, w in moves]
-    idata = _arviz.build_force_inference_data(names=logp.free, draws=kept.draws, log_prob=kept.lp_draws,
+    idata = _arviz.build_force_inference_data(names=logp.coords, draws=kept.draws, log_prob=kept.lp_draws,
                                               acceptance=kept.acceptance(p0), y_obs=record.y, t=record.t,
                                               u=record.u, attrs=attrs)
     return OscillatorPosterior(
-        idata=idata, names=logp.free, model=logp.osc, log_posterior=logp, chain=kept.chain,
+        idata=idata, names=logp.coords, model=logp.osc, log_posterior=logp, chain=kept.chain,
         log_prob=kept.log_prob, tau=kept.tau, burn=kept.burn, thin=kept.thin, n_steps=kept.n_steps,
         n_walkers=walkers, acceptance=np.asarray(sampler.acceptance_fraction, dtype=float), converged=log.done,
         message=message, wall_s=log.wall_s, record=record, fit=fit, seed=seed, tau_history=log.history)

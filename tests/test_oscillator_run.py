@@ -3,9 +3,10 @@
 The records are two periods of a 512-sample multisine of the benchmark's class
 (5-150 Hz, rms 50 N at 750 Hz), simulated at 3.75 kHz (5 integration points
 per sample, which the fits use too, for speed) with the benchmark's noise sd
-8e-6 m on y. One run directory (three free parameters, 8 walkers, 150 steps:
-not converged by design, exit status 3) serves the tests of its files, its
-reload, the report and the predictions.
+8e-6 m on y. One run directory (three free parameters and the sampled sd of
+the default additive noise, 8 walkers, 150 steps: not converged by design,
+exit status 3) serves the tests of its files, its reload, the report and the
+predictions.
 """
 
 from __future__ import annotations
@@ -82,35 +83,37 @@ def test_fit_writes_a_complete_run_directory(run, files):
     for name in ("corner.png", "trace.png", "predictive.png", "loop.png"):
         assert (out / name).read_bytes().startswith(b"\x89PNG\r\n\x1a\n"), name
     idata = _arviz.from_netcdf(out / "posterior.nc")
-    assert set(idata.posterior.data_vars) == {"alpha", "beta", "gamma"}
+    assert set(idata.posterior.data_vars) == {"alpha", "beta", "gamma", "sigma"}
     assert {"lp", "acceptance_rate"} <= set(idata.sample_stats.data_vars)
     rec = _record(4, "est")
     np.testing.assert_array_equal(idata.observed_data["y"].values, rec.y)
     np.testing.assert_array_equal(idata.constant_data["u"].values, rec.u)
     summ = json.loads((out / "summary.json").read_text())
     assert summ["converged"] is False and summ["fixed"] == {"mass": 2.0, "damping": 10.0, "stiffness": 5e4, "n": 1.0}
+    assert summ["noise"]["name"] == "additive" and summ["noise"]["parameters"] == ["sigma"]
     draws = _arviz.posterior_array(idata, ["alpha", "beta", "gamma"]).reshape(-1, 3)
     for j, k in enumerate(("alpha", "beta", "gamma")):
         row = summ["params"][k]
         assert row["mean"] == pytest.approx(draws[:, j].mean(), rel=1e-12)
         assert row["hdi_low"] < row["mean"] < row["hdi_high"] and row["ess_bulk"] > 0 and row["r_hat"] > 0.9
-    assert [r[0] for r in csv.reader(open(out / "summary.csv"))][1:] == ["alpha", "beta", "gamma"]
+    assert [r[0] for r in csv.reader(open(out / "summary.csv"))][1:] == ["alpha", "beta", "gamma", "sigma"]
     est = json.loads((out / "estimate.json").read_text())
     assert est["kind"] == "oscillator-estimate" and est["settings"]["upsample"] == R
     html = (out / "report.html").read_text()
     assert "Posterior predictive of y and the hysteresis loop" in html and "not converged" in html
     assert html.count("data:image/png;base64,") >= 8
     assert "Two-stage estimate</h2>" not in html  # the oscillator's own estimate section
+    assert "additive, sd sampled" in html and "y~_k ~ N(y_k(theta), sigma^2)" in html  # the likelihood line
 
 
 def test_run_directory_reloads_and_reports(run, files, capsys):
     out, _ = run
     r = load_oscillator_run(out)
     idata = _arviz.from_netcdf(out / "posterior.nc")
-    assert r.names == ("alpha", "beta", "gamma") and r.fixed["mass"] == 2.0
+    assert r.names == ("alpha", "beta", "gamma", "sigma") and r.fixed["mass"] == 2.0 and r.noise_name == "additive"
     np.testing.assert_array_equal(r.draws, _arviz.posterior_array(idata, r.names))
     assert r.sim_kw == {"interpolation": "fourier", "upsample": R, "substeps": 1}
-    np.testing.assert_array_equal(r.truth, [hb.TRUTH[k] for k in r.names])
+    np.testing.assert_array_equal(r.truth, [hb.TRUTH[k] for k in r.names[:3]] + [hb.NOISE_SD])
     assert main(["report", str(out), "-o", str(files["dir"] / "again.html"), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     checks = {c["check"]: c["ok"] for c in rep["checks"]}
@@ -120,14 +123,17 @@ def test_run_directory_reloads_and_reports(run, files, capsys):
 def test_predict_band_is_ordered_and_covers_a_held_out_record(run, files, capsys):
     """The band of a held-out record (same input, new noise) covers about 90 % of its samples.
 
-    Tolerance: for a correct model the fraction inside is binomial, sd
-    sqrt(0.09 / 1024) = 0.0094; the band's noise sd is the fit's period-to-
-    period estimate from 512 pairs, relative sd 1/sqrt(2 * 512) = 0.031,
-    which moves the coverage by 2 * 1.645 * phi(1.645) = 0.34 per unit, sd
-    0.0106; the quantiles of 400 draws per sample add independent errors that
-    average out over the samples. Combined sd 0.014: 4 sd = 0.057. The band's
-    mean half-width is 1.645 sigma (8e-6 m) within 15 % (4.8 sd of the
-    noise estimate; the parameter uncertainty widens it by well under 1 %).
+    The run samples the noise sd (additive noise), and the band draws each
+    posterior draw's noise with that draw's sigma. Tolerance: for a correct
+    model the fraction inside is binomial, sd sqrt(0.09 / 1024) = 0.0094;
+    the posterior of sigma from the 1024 residuals has relative sd
+    1/sqrt(2 * 1024) = 0.022 around an estimate off the truth by as much, which
+    moves the coverage by 2 * 1.645 * phi(1.645) = 0.34 per unit, sd 0.0075;
+    the quantiles of 400 draws per sample add independent errors that average
+    out over the samples. Combined sd 0.012: 4 sd = 0.048. The band's mean
+    half-width is 1.645 sigma (8e-6 m) within 10 % (4.5 sd of the sigma
+    estimate; the spread of the sigma draws and the parameter uncertainty
+    widen it by well under 1 %).
     """
     out, _ = run
     pred = files["dir"] / "pred.csv"
@@ -138,9 +144,9 @@ def test_predict_band_is_ordered_and_covers_a_held_out_record(run, files, capsys
     np.testing.assert_array_equal(p["t"], test.t)
     assert np.all(p["y_lo"] <= p["y"]) and np.all(p["y"] <= p["y_hi"])
     inside = float(np.mean((test.y >= p["y_lo"]) & (test.y <= p["y_hi"])))
-    assert abs(inside - 0.9) <= 0.057, inside
+    assert abs(inside - 0.9) <= 0.048, inside
     half = float(np.mean(p["y_hi"] - p["y_lo"])) / 2
-    assert abs(half / (1.645 * hb.NOISE_SD) - 1) < 0.15, half
+    assert abs(half / (1.645 * hb.NOISE_SD) - 1) < 0.10, half
     assert main(["validate", str(out), str(files["test"]), "--json"]) == 0
     v = json.loads(capsys.readouterr().out)
     assert v["band_coverage"] == pytest.approx(inside, abs=1e-12)  # the same draws and noise (seed 0)
@@ -220,6 +226,10 @@ def _nan_draw(idata):
     idata.posterior["beta"].values[0, 0] = math.nan
 
 
+def _negative_sigma(idata):
+    idata.posterior["sigma"].values[0, 0] = -1e-6
+
+
 @pytest.mark.parametrize("change, message", [
     (_set_attr("noise_sd", -1.0), "'noise_sd' must be a finite number > 0"),
     (_set_attr("names", '["alpha", "c"]'), "'names' must list distinct parameters"),
@@ -227,6 +237,12 @@ def _nan_draw(idata):
     (_set_attr("fixed", '{"mass": 2}'), "'fixed' must give the values of exactly"),
     (_set_attr("model", "oscillator-xyz"), "unknown oscillator model"),
     (_nan_draw, "the draws must be finite"),
+    (_set_attr("noise", '{"name": "gauss", "parameters": []}'), "'noise' must be an object whose name is one of"),
+    (_set_attr("noise", '{"name": "mixed", "parameters": ["eps", "sigma"], "scale": 1e-3}'),
+     "the mixed noise samples exactly ['eps', 'sigma']"),
+    (_set_attr("noise", '{"name": "additive", "parameters": ["sigma"], "scale": -1.0}'),
+     "the scale of the additive noise must be a finite number > 0"),
+    (_negative_sigma, "the draws of the noise parameters ['sigma'] must be > 0"),
 ])
 def test_untrusted_run_directory_is_refused_in_one_line(run, files, tmp_path, capsys, change, message):
     d = _tampered(run, tmp_path, "bad", change)
@@ -245,7 +261,13 @@ def test_untrusted_run_directory_is_refused_in_one_line(run, files, tmp_path, ca
     (["estimate", "{est}", "--model", "oscillator-bw", "--multistart"], "--multistart does not apply"),
     (["estimate", "harmonic_3hz_5pct", "--fix", "m=0.6"], "--fix applies to the oscillator models only"),
     (["fit", "{est}", "--model", "oscillator-bw", "--prior", "c=0:1", "-o", "{tmp}/r"], "'c' is not a parameter"),
-    (["fit", "{est}", "--model", "oscillator-bw", "--walkers", "10", "-o", "{tmp}/r"], "at least twice the 7"),
+    (["fit", "{est}", "--model", "oscillator-bw", "--walkers", "14", "-o", "{tmp}/r"],
+     "at least twice the 8 sampled coordinates (7 free parameters, 1 of the additive noise)"),
+    (["fit", "{est}", "--model", "oscillator-bw", "--noise", "gauss", "-o", "{tmp}/r"], "--noise: invalid choice"),
+    (["fit", "harmonic_3hz_5pct", "--noise", "fixed", "-o", "{tmp}/r"], "--noise fixed applies to the oscillator"),
+    (["fit", "{est}", "--model", "oscillator-bw", "--drop-periods", "2", "-o", "{tmp}/r"],
+     "--drop-periods 2: needs a periodic record of more than 2 whole periods"),
+    (["fit", "harmonic_3hz_5pct", "--drop-periods", "1", "-o", "{tmp}/r"], "--drop-periods applies to the oscillator"),
     (["predict", "{tmp}", "{est}", "-o", "{tmp}/p.csv"], "has no posterior.nc"),
     (["validate", "{est}", "{est}"], "is not valid JSON"),
 ])

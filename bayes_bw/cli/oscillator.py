@@ -29,8 +29,9 @@ examples:
 
 #: Band of ``predict`` / ``validate`` from a run directory.
 BAND_HELP = ("y is the response at the posterior mean and y_lo, y_hi the 5 %% and 95 %% quantiles of the "
-             "posterior predictive: the simulated y of --draws posterior draws plus the likelihood's white noise "
-             "of the run's noise sd, the band a new measurement falls in")
+             "posterior predictive: the simulated y of --draws posterior draws plus the likelihood's noise, "
+             "drawn with each draw's sampled noise parameters (or the run's fixed sd), the band a new "
+             "measurement falls in")
 
 
 def _add_oscillator_commands(sub):
@@ -332,7 +333,7 @@ def _run_validate(args) -> int:
 # fit --model oscillator-*: estimate, posterior until the stopping rule, run directory, report
 # --------------------------------------------------------------------------
 #: Options of ``fit`` that the oscillator models do not take: dest -> default.
-HYSTERESIS_FIT_OPTIONS = {"eps": None, "backend": None, "predictive": False, "warmup": 0.0, "noise": "eq15",
+HYSTERESIS_FIT_OPTIONS = {"eps": None, "backend": None, "predictive": False, "warmup": 0.0,
                           "constraint": "bounded", "no_constraints": False, "coordinates": "scale-free",
                           "m0": 0.4, "n0": 1.0}
 
@@ -351,6 +352,12 @@ def _oscillator_bounds(args, model) -> dict:
     return bounds
 
 
+def _likelihood_line(res) -> str:
+    from ..oscillator_posterior import likelihood_record
+
+    return likelihood_record(res.log_posterior)["formula"]
+
+
 def run_oscillator_fit(args, rec) -> int:
     """``bayes-bw fit DATA --model oscillator-*``: the estimate, the posterior, the run directory and its report."""
     from .._staging import check_output_dir
@@ -364,16 +371,24 @@ def run_oscillator_fit(args, rec) -> int:
     out = check_output_dir(args.output)
     bounds = _oscillator_bounds(args, args.model)
     fix = parse_fix(args.fix)
+    noise = args.noise or "additive"
+    n_noise = {"fixed": 0, "additive": 1, "eq15": 1, "mixed": 2}[noise]
     n_free = get_oscillator(args.model).n_params - len(fix)
-    if args.walkers < 2 * n_free:
-        raise UsageError(f"--walkers must be at least twice the {n_free} free parameters, got {args.walkers}")
+    if args.walkers < 2 * (n_free + n_noise):
+        raise UsageError(f"--walkers must be at least twice the {n_free + n_noise} sampled coordinates ({n_free} "
+                         f"free parameters, {n_noise} of the {noise} noise), got {args.walkers}")
+    drop = int(getattr(args, "drop_periods", 0) or 0)
+    if drop and (not rec.period_samples or rec.n_periods <= drop):
+        raise UsageError(f"--drop-periods {drop}: needs a periodic record of more than {drop} whole periods, "
+                         f"{args.data} holds {rec.n_periods} (period_samples {rec.period_samples})")
     fit = _oscillator_fit(args, rec, bounds)
     if not args.json:
         state = "converged" if fit.success else f"did not converge ({fit.message})"
         print(f"output-error estimate {state}: " + ", ".join(f"{k}={v:.5g}" for k, v in fit.params.items())
               + f"; noise sd {fit.noise_sd:.3g}")
     res = sample_oscillator_posterior(rec, fit, walkers=args.walkers, max_steps=args.max_steps, seed=args.seed,
-                                      bounds=bounds, progress=False if args.no_progress else None)
+                                      bounds=bounds, progress=False if args.no_progress else None, noise=noise,
+                                      drop_periods=drop)
     report_rc: list = []
     paths = res.save(out, plots=not args.no_plots, finish=lambda staging: _fit_report(args, None, staging, out,
                                                                                         report_rc))
@@ -384,6 +399,7 @@ def run_oscillator_fit(args, rec) -> int:
         return rc
     print(f"bayes_bw {__version__} -- posterior of the {res.model.name} model, {rec.n_samples} samples ({rec.name})")
     print(f"  {res.message}")
+    print(f"  likelihood ({res.log_posterior.noise_name} noise): {_likelihood_line(res)}")
     print(f"  {res.n_walkers} walkers x {res.n_steps} steps in {res.wall_s:.1f} s; burn-in {res.burn}, thin "
           f"{res.thin}, {summary['n_draws']} draws; acceptance {summary['acceptance']:.2f}")
     print(f"  {'':10s} {'mean':>12s} {'sd':>10s} {'90% HDI':>27s} {'ESS bulk':>9s} {'R-hat':>7s}")

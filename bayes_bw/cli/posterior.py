@@ -77,11 +77,18 @@ def _parse_priors(items) -> dict[str, tuple[float, float]]:
     return out
 
 
-def _add_noise_option(p):
-    p.add_argument("--noise", default="eq15", choices=["eq15", "additive", "mixed"],
-                   help="noise model: eq15 = the paper's relative noise, variance max(eps^2 z^2, sigma0^2); "
-                   "additive = constant sd sigma (sensor noise); mixed = eps^2 z^2 + sigma^2. Choose by the "
-                   "residuals against |z| in the report")
+def _add_noise_option(p, oscillators: bool = False):
+    if not oscillators:
+        p.add_argument("--noise", default="eq15", choices=["eq15", "additive", "mixed"],
+                       help="noise model: eq15 = the paper's relative noise, variance max(eps^2 z^2, sigma0^2); "
+                       "additive = constant sd sigma (sensor noise); mixed = eps^2 z^2 + sigma^2. Choose by the "
+                       "residuals against |z| in the report")
+        return
+    p.add_argument("--noise", default=None, choices=["eq15", "additive", "mixed", "fixed"],
+                   help="noise model (default eq15; additive for the oscillator models): eq15 = the paper's "
+                   "relative noise, variance max(eps^2 z^2, sigma0^2); additive = constant sd sigma (sensor noise), "
+                   "sampled; mixed = eps^2 z^2 + sigma^2; fixed (oscillator models only) = white noise of the "
+                   "estimate's period-to-period sd, not sampled. Choose by the residuals against |z| in the report")
 
 
 def _add_posterior_options(p, oscillators: bool = False):
@@ -92,11 +99,15 @@ def _add_posterior_options(p, oscillators: bool = False):
     if oscillators:
         p.add_argument("--model", default="present", choices=sorted(MODELS) + sorted(OSCILLATORS),
                        help="model (Eq. 6, Eq. 5 or Eq. 2); oscillator-*: a force-driven oscillator on a t, u, y "
-                       "record (posterior under additive noise of the estimate's sd; --eps, --noise, --backend, "
+                       "record (posterior under --noise applied to y; --eps, --backend, "
                        "--warmup, --constraint, --coordinates, --predictive, --m0, --n0 do not apply)")
         from .oscillator import add_oscillator_fit_options
 
         add_oscillator_fit_options(p, only=" (oscillator models)")
+        p.add_argument("--drop-periods", type=_int_type(0, 1000), default=0, metavar="K",
+                       help="leave the first K whole periods of a periodic record out of the likelihood (the "
+                       "response is still simulated from rest): for a record that does not start at rest "
+                       "(oscillator models)")
     else:
         p.add_argument("--model", default="present", choices=sorted(MODELS), help="model (Eq. 6, Eq. 5 or Eq. 2)")
     p.add_argument("--seed", type=_SEED, default=0,
@@ -123,7 +134,7 @@ def _add_posterior_options(p, oscillators: bool = False):
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: on a terminal only)")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of a table")
-    _add_noise_option(p)
+    _add_noise_option(p, oscillators)
     p.add_argument("--likelihood", default="auto", choices=["auto", "conditional", "eiv"],
                    help="conditional = given the input model built from the measured x; eiv = errors in "
                    "variables, the true input latent (present and bw models, eq15 noise); auto = conditional when "
@@ -238,6 +249,11 @@ def _run_fit(args) -> int:
 
     _check_chain_size(args)
     _parse_priors(args.prior)  # bad --prior before the estimate, not after
+    if not is_oscillator_model(args.model):
+        if args.noise == "fixed":
+            raise UsageError(f"--noise fixed applies to the oscillator models only, not to {args.model} "
+                             "(choose eq15, additive or mixed)")
+        args.noise = args.noise or "eq15"
     if args.likelihood == "eiv":  # settings the filter does not support, before the estimate
         from ..likelihood.selection import eiv_unsupported
 
@@ -253,7 +269,7 @@ def _run_fit(args) -> int:
     check_record_for_model(data, args.model, args.data)
     if is_oscillator_model(args.model):
         return run_oscillator_fit(args, data)
-    reject_options(args, {"fix": None, "upsample": None, "max_nfev": None},
+    reject_options(args, {"fix": None, "upsample": None, "max_nfev": None, "drop_periods": 0},
                    f"applies to the oscillator models only, not to {args.model}")
     est = estimate(data, model=args.model, m0=args.m0, n0=args.n0, noise=args.noise)
     if not args.json:

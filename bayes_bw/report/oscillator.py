@@ -5,8 +5,11 @@
 reads it back into an :class:`OscillatorRunRecord` (a :class:`~bayes_bw.report.RunRecord`,
 so the diagnostics and the report's sections work on it unchanged), treating
 every file as untrusted: the run attributes of ``posterior.nc`` must name a
-known oscillator, its sampled and fixed parameters, a positive noise sd and
-valid simulation settings; the draws and the record must be finite arrays of
+known oscillator, its sampled and fixed parameters, a positive noise sd, a
+known noise model (``fixed``, ``additive``, ``mixed``, ``eq15``) with exactly
+its parameters and a positive prior scale or floor, and valid simulation
+settings (a run written before runs stored their noise model is read as
+``fixed``); the draws and the record must be finite arrays of
 the right shapes. :func:`build_oscillator_context` fills the report's template
 (``templates/report.html.j2``, the same page as every run) with the
 oscillator's data, estimate, predictive band of y and z--y loop; the summary,
@@ -49,25 +52,39 @@ class OscillatorRunRecord(RunRecord):
     """An oscillator run directory, read back (``data`` is the :class:`~bayes_bw.force_record.ForceRecord`).
 
     Extra attributes: ``fixed`` (values of the parameters not sampled),
-    ``noise_sd`` (the likelihood's), ``sim_kw`` (``interpolation``,
-    ``upsample``, ``substeps``) and ``fit`` (``estimate.json`` as written, or None).
+    ``noise_sd`` (the sd of ``fixed`` noise; the fit's estimate otherwise),
+    ``noise`` (the :class:`~bayes_bw.likelihood.noise.NoiseModel` whose
+    parameters, the last of ``names``, were sampled, or None for ``fixed``),
+    ``sim_kw`` (``interpolation``, ``upsample``, ``substeps``) and ``fit``
+    (``estimate.json`` as written, or None).
     """
 
     fixed: dict | None = None
     noise_sd: float = math.nan
     sim_kw: dict | None = None
     fit: dict | None = None
+    noise: object = None
+
+    @property
+    def noise_name(self) -> str:
+        return "fixed" if self.noise is None else self.noise.name
+
+    @property
+    def n_theta(self) -> int:
+        """Sampled model parameters (the first of ``names``)."""
+        return len(self.names) - (0 if self.noise is None else len(self.noise.param_names))
 
     @property
     def truth(self) -> np.ndarray | None:
-        t = self.data.truth if isinstance(self.data.truth, dict) else {}
-        params = t.get("params")
-        if t.get("model") != self.model.name or not isinstance(params, dict):
-            return None
-        try:
-            return np.array([float(params[k]) for k in self.names])
-        except (KeyError, TypeError, ValueError):
-            return None
+        from ..oscillator_posterior import truth_of
+
+        return truth_of(self.data.truth, self.model.name, self.names, self.noise_name)
+
+    def sigma_shown(self) -> float:
+        """The noise sd to show: the posterior mean of a sampled ``sigma``, else the fixed (or estimated) sd."""
+        if "sigma" in self.names:
+            return float(np.mean(self.draws[..., self.names.index("sigma")]))
+        return self.noise_sd
 
     def full_rows(self, flat: np.ndarray) -> np.ndarray:
         """Rows of every parameter (``model.param_names`` order) from rows of the sampled ones."""
@@ -81,17 +98,22 @@ class OscillatorRunRecord(RunRecord):
         """The posterior mean of the sampled parameters with the fixed ones, as validated Parameters."""
         return self.model.params(self.full_rows(self.draws.reshape(-1, len(self.names)).mean(axis=0))[0])
 
-    def parameter_rows(self, n_draws: int | None = 400, seed: int | None = 0) -> np.ndarray:
-        """Full rows of a seeded random subset of ``n_draws`` kept draws (all when None)."""
+    def draw_subset(self, n_draws: int | None = 400, seed: int | None = 0) -> np.ndarray:
+        """A seeded random subset of ``n_draws`` kept draws (all when None), rows of every sampled coordinate."""
         flat = self.draws.reshape(-1, len(self.names))
         if n_draws is not None and n_draws < flat.shape[0]:
             flat = flat[np.random.default_rng(seed).choice(flat.shape[0], n_draws, replace=False)]
-        return self.full_rows(flat)
+        return flat
+
+    def parameter_rows(self, n_draws: int | None = 400, seed: int | None = 0) -> np.ndarray:
+        """Full rows of a seeded random subset of ``n_draws`` kept draws (all when None)."""
+        return self.full_rows(self.draw_subset(n_draws, seed))
 
     def predict(self, u, dt, *, periodic: bool = False, interpolation: str | None = None,
                 n_draws: int | None = 400, seed: int | None = 0, prob: float = PROB):
         """``(y, lo, hi, n_used)``: y at the posterior mean and the ``prob`` posterior-predictive band
-        (simulated y of ``n_draws`` kept draws plus the likelihood's noise of sd ``noise_sd``)."""
+        (simulated y of ``n_draws`` kept draws plus the likelihood's noise: drawn with each draw's sampled
+        noise parameters, or of sd ``noise_sd`` when it was fixed)."""
         from ..oscillator_fit import predict
         from ..oscillator_posterior import predictive_band
 
@@ -102,8 +124,10 @@ class OscillatorRunRecord(RunRecord):
             kw["interpolation"] = "fourier"
         y = predict(self.posterior_mean_params(), u, dt, periodic=periodic, model=self.model.name,
                     interpolation=kw["interpolation"], upsample=kw["upsample"], substeps=kw["substeps"])
-        lo, hi, used = predictive_band(self.model, self.parameter_rows(n_draws, seed), u, dt, self.noise_sd,
-                                       periodic=periodic, sim_kw=kw, seed=seed, prob=prob)
+        sub = self.draw_subset(n_draws, seed)
+        lo, hi, used = predictive_band(self.model, self.full_rows(sub), u, dt, self.noise_sd, periodic=periodic,
+                                       sim_kw=kw, seed=seed, prob=prob, noise_model=self.noise,
+                                       noise_pars=sub[:, self.n_theta:])
         return y, lo, hi, used
 
     def predictive_stats(self) -> dict | None:
@@ -164,6 +188,33 @@ def _check_settings(attrs: dict, model, path) -> tuple[tuple, dict, float, dict]
                          f"upsample (1-{MAX_UPSAMPLE}) and substeps (1-{MAX_SUBSTEPS}), got {sim!r:.200}")
     sim_kw = {"interpolation": sim["interpolation"], "upsample": sim["upsample"], "substeps": sim["substeps"]}
     return tuple(names), {k: float(v) for k, v in fixed.items()}, float(sd), sim_kw
+
+
+def _check_noise(attrs: dict, names: tuple, path):
+    """The validated noise model of the run attributes (None for ``fixed``) and the names of its parameters."""
+    from ..likelihood.noise import NOISE_MODELS
+    from ..oscillator_posterior import OSCILLATOR_NOISE
+
+    raw = attrs.get("noise")
+    if raw is None and "noise_names" not in attrs:
+        return None, ()  # written before runs stored their noise model: the fixed sd
+    if not isinstance(raw, dict) or raw.get("name") not in OSCILLATOR_NOISE:
+        raise ValueError(f"{str(path)!r}: 'noise' must be an object whose name is one of "
+                         f"{', '.join(OSCILLATOR_NOISE)}, got {raw!r:.200}")
+    name = raw["name"]
+    expected = [] if name == "fixed" else list(NOISE_MODELS[name].param_names)
+    if raw.get("parameters") != expected or attrs.get("noise_names") != expected:
+        raise ValueError(f"{str(path)!r}: the {name} noise samples exactly {expected}, got parameters "
+                         f"{raw.get('parameters')!r:.100} and noise_names {attrs.get('noise_names')!r:.100}")
+    if set(expected) & set(names):
+        raise ValueError(f"{str(path)!r}: 'names' must not hold the noise parameters {expected}")
+    if name == "fixed":
+        return None, ()
+    key = "sigma0" if name == "eq15" else "scale"
+    v = raw.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{str(path)!r}: the {key} of the {name} noise must be a finite number > 0, got {v!r:.100}")
+    return NOISE_MODELS[name](float(v)), tuple(expected)
 
 
 def _read_record(idata, attrs: dict, nc: Path) -> ForceRecord:
@@ -232,6 +283,8 @@ def load_oscillator_run(run_dir, *, shown_as=None) -> OscillatorRunRecord:
     except (TypeError, ValueError) as err:
         raise ValueError(f"{str(nc)!r}: unknown oscillator model: {err}") from None
     names, fixed, sd, sim_kw = _check_settings(attrs, model, nc)
+    noise, noise_names = _check_noise(attrs, names, nc)
+    names = names + noise_names
     try:
         draws = np.asarray(_arviz.posterior_array(idata, names), dtype=float)
     except KeyError as err:
@@ -239,6 +292,8 @@ def load_oscillator_run(run_dir, *, shown_as=None) -> OscillatorRunRecord:
     if draws.ndim != 3 or min(draws.shape) < 1 or draws.shape[2] != len(names) or not np.all(np.isfinite(draws)):
         raise ValueError(f"{str(nc)!r}: the draws must be finite, shape (walkers, draws, {len(names)}), "
                          f"got shape {draws.shape}")
+    if noise_names and not np.all(draws[..., len(names) - len(noise_names):] > 0):
+        raise ValueError(f"{str(nc)!r}: the draws of the noise parameters {list(noise_names)} must be > 0")
     record = _read_record(idata, attrs, nc)
     summ_path = directory / "summary.json"
     summary = (_check_summary(_read_json_object(summ_path), names, summ_path) if summ_path.is_file()
@@ -249,7 +304,7 @@ def load_oscillator_run(run_dir, *, shown_as=None) -> OscillatorRunRecord:
     return OscillatorRunRecord(directory=directory, idata=idata, attrs=attrs, names=names, model=model,
                                summary=summary, estimate=view, data=record, data_source="the run directory",
                                draws=draws, files=files, shown_as=Path(shown_as) if shown_as is not None else None,
-                               fixed=fixed, noise_sd=sd, sim_kw=sim_kw, fit=fit)
+                               fixed=fixed, noise_sd=sd, sim_kw=sim_kw, fit=fit, noise=noise)
 
 
 # --------------------------------------------------------------------------
@@ -307,7 +362,8 @@ def _estimate(run: OscillatorRunRecord) -> dict:
     items = [
         _kv("status", f"— {run.estimate.get('message', '')}",
             status=("pass", "converged") if run.estimate.get("converged") else ("fail", "did not converge")),
-        _kv("noise sd", f"{num(fit.get('noise_sd'), 3)} (period-to-period estimate; the likelihood's sd)"),
+        _kv("noise sd", f"{num(fit.get('noise_sd'), 3)} (period-to-period estimate; "
+            + ("the likelihood's sd)" if run.noise is None else f"the {run.noise_name} noise is sampled)")),
         _kv("rms residual", f"{num(fit.get('rms_residual'), 3)} (simulated y against the measured y)"),
         _kv("cost", f"{fit.get('nfev', '?')} Jacobian evaluations"),
     ]
@@ -326,7 +382,8 @@ def _loop(run: OscillatorRunRecord, stats: dict | None) -> dict:
         out["unavailable"] = run.note or "the posterior predictive could not be simulated"
         return out
     out["facts"] = [
-        _kv("rms residual", f"— measured y against y at the posterior mean (noise sd {num(run.noise_sd, 3)})",
+        _kv("rms residual", f"— measured y against y at the posterior mean (noise sd {num(run.sigma_shown(), 3)}"
+                            f"{'' if run.noise is None else ', posterior mean'})",
             strong=num(stats["rms"], 3)),
         _kv("predictive coverage", f"{pc(stats['coverage'], 1)} of the {stats['n']} measured y inside the 90 % "
                                    f"band ({stats['n_pred']} posterior draws, noise included)"),
@@ -346,7 +403,8 @@ def _glance(run: OscillatorRunRecord, diags, stats) -> list[dict]:
         {"k": "warnings", "v": str(warns), "cls": "warnv" if warns else "okv"},
         {"k": "chain", "v": "converged" if conv else "not converged", "cls": "okv" if conv else "warnv"},
         {"k": "rms residual of y", "v": num(stats["rms"], 3) if stats else NA, "cls": ""},
-        {"k": "noise sd", "v": num(run.noise_sd, 3), "cls": ""},
+        {"k": "noise sd" if "sigma" in run.names or run.noise is None else "noise",
+         "v": num(run.sigma_shown(), 3) if "sigma" in run.names or run.noise is None else run.noise_name, "cls": ""},
         {"k": "draws", "v": str(run.draws.shape[0] * run.draws.shape[1]), "cls": ""},
     ]
 

@@ -1,18 +1,39 @@
 """The posterior of a force-driven oscillator's parameters, sampled with emcee.
 
-Likelihood: the record's y is the simulated response from rest plus white
-Gaussian noise of known sd (the period-to-period estimate of
-:func:`bayes_bw.oscillator_fit.fit_oscillator`),
+Likelihood: the record's y is the simulated response from rest plus
+independent Gaussian noise whose model is chosen with ``noise=``:
 
-.. math:: \\log p(y | \\theta) = -\\frac{1}{2 \\sigma^2} \\sum_i (y_i - y_i(\\theta))^2
-          - N \\log \\sigma - \\frac{N}{2} \\log 2\\pi;
+* ``"fixed"``: white noise of known sd, the period-to-period estimate of
+  :func:`bayes_bw.oscillator_fit.fit_oscillator`,
 
-prior: uniform on the model's bounds (or the ones given). The log-posterior
+  .. math:: \\log p(y | \\theta) = -\\frac{1}{2 \\sigma^2} \\sum_i (y_i - y_i(\\theta))^2
+            - N \\log \\sigma - \\frac{N}{2} \\log 2\\pi
+
+  (the default of :func:`sample_oscillator`, whose chains it keeps);
+* ``"additive"`` (the default of :func:`sample_oscillator_posterior` and
+  ``bayes-bw fit``): the same with sigma sampled, log-uniform prior on
+  ``[1e-4, 1] rms(y)``;
+* ``"mixed"``: variance ``eps^2 y_i(theta)^2 + sigma^2``, both sampled;
+* ``"eq15"``: variance ``max(eps^2 y_i(theta)^2, sigma0^2)``, eps sampled, the
+  package's floor ``sigma0 = 0.06 eps_ref rms(y)`` with ``eps_ref`` the fit's
+  noise sd over rms(y).
+
+The sampled noise models are those of :mod:`bayes_bw.likelihood.noise` applied
+to y (their densities, priors, moment starts and predictive draws); their
+parameters are the last coordinates. ``drop_periods=K`` leaves the first K
+whole periods out of the likelihood, the response still simulated from rest:
+for a record that does not start at rest. A record that does (the benchmark's
+estimation records) is best compared whole: see the README for the measured
+difference.
+
+Prior: uniform on the model's bounds (or the ones given). The log-posterior
 is a picklable callable vectorized over walkers: one
 :meth:`~bayes_bw.models.Oscillator.simulate_batch` call per ensemble step. A
 simulation that blows up gets ``-inf``.
 
-The walkers start from the fit's Gaussian (Laplace) approximation. On the
+The walkers start from the fit's Gaussian (Laplace) approximation, the noise
+parameters from their moment estimates at the fit (spread by their rough
+sds, e.g. ``sigma / sqrt(2N)``). On the
 benchmark the posterior is nearly Gaussian (standard errors of a few tenths
 of a percent), so the chain mostly checks that approximation; a run costs
 one simulation of the record per walker and step.
@@ -25,7 +46,8 @@ drops the burn-in and thins as the hysteresis sampler does, and returns an
 :class:`OscillatorPosterior` whose :meth:`~OscillatorPosterior.save` writes a
 run directory (``bayes-bw fit --model oscillator-bw``). :func:`predictive_band`
 is the 90 % posterior-predictive band of y for any input: the simulated y of
-posterior draws plus the white noise of the likelihood (sd ``noise_sd``).
+posterior draws plus the noise of the likelihood, drawn with each draw's
+sampled noise parameters (or the fixed sd).
 """
 
 from __future__ import annotations
@@ -45,7 +67,8 @@ from .oscillator_fit import OscillatorFit
 from .results import HDI_PROB, PosteriorDraws
 
 __all__ = ["OscillatorLogPosterior", "OscillatorChain", "sample_oscillator", "sample_oscillator_posterior",
-           "OscillatorPosterior", "predictive_band", "OSCILLATOR_RUN_FILES", "N_PREDICTIVE"]
+           "OscillatorPosterior", "predictive_band", "OSCILLATOR_RUN_FILES", "N_PREDICTIVE", "OSCILLATOR_NOISE",
+           "oscillator_noise_model"]
 
 
 #: Noise models of the oscillator likelihood (``noise=``, ``--noise``): ``fixed`` keeps the sd of the fit.

@@ -21,6 +21,8 @@ examples:
   bayes-bw estimate bench/estimation.csv --model oscillator-bw -o est.json
   bayes-bw estimate est.csv --model oscillator-bw --fix mass=2,n=1 --json
   bayes-bw fit bench/estimation.csv --model oscillator-bw -o run     # posterior, plots, run/report.html
+  bayes-bw fit est.csv --model oscillator-bw --noise fixed -o run    # noise sd fixed at the estimate's
+  bayes-bw fit est.csv --model oscillator-bw --drop-periods 1 -o run # a record that does not start at rest
   bayes-bw predict est.json test.csv -o pred.csv --periodic          # t, y
   bayes-bw predict run test.csv -o pred.csv --periodic               # t, y, y_lo, y_hi (90 % band)
   bayes-bw validate run test.csv --plot error.png

@@ -48,6 +48,7 @@ examples:
   bayes-bw fit data.csv -o run --m0 0.6 --n0 2     # two-stage start from another initial guess
   bayes-bw fit table5_3hz -o run --json            # a bundled dataset; summary.json on stdout
   bayes-bw fit est.csv --model oscillator-bw -o run   # a force-input record (t, u, y); predictive.png, loop.png
+  bayes-bw fit est.csv --model oscillator-bw --noise mixed -o run   # noise eps^2 y^2 + sigma^2 (default additive)
 
 exit status: 0 converged, 3 the chain stopped at --max-steps without meeting the stopping rule (files written,
 the summary and the report say so), 2 bad input.

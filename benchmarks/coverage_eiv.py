@@ -1,0 +1,239 @@
+"""Calibration of the errors-in-variables posterior on a non-periodic record with noise on x.
+
+The setting: the present model with the Section 3.4 truth
+(``CANONICAL_TRUTH``), a swept sine 1--8 Hz at 200 Hz (amplitude 1 at 1 Hz,
+-30 dB/decade; ``swept_sine(1, 8, DURATION)``, default ``DURATION`` = 8 s,
+1600 samples; ``benchmarks/bench_eiv.py`` uses 20 s, which costs about 500 s
+per errors-in-variables posterior on the loaded machine, too slow for
+replicates -- gamma's information sits in the first two cycles, which every
+duration keeps) and Eq. 15 noise 2 % on x and z. ``R`` records (noise seeds
+``SEED0 + i``, sampler seed i) are each sampled twice from the sampler's
+default start: with ``likelihood="eiv"`` (the filter,
+:mod:`bayes_bw.likelihood.eiv`) and with ``likelihood="conditional"`` (the
+negative control: the input model built from the noisy x taken as exact).
+For every coordinate (c, m, alpha, beta, gamma, n, eps) the central 50 % and
+90 % intervals (quantiles 0.25/0.75 and 0.05/0.95 of the kept draws) are
+checked for the truth, and ``z = (posterior mean - truth) / posterior sd`` is
+stored.
+
+Acceptance (issue "An honest posterior when the input is measured with noise")
+-------------------------------------------------------------------------------
+1. Counts inside a family-wise binomial band, as in
+   ``tests/test_calibration_table6.py``: for calibrated intervals one cell's
+   count (coordinate x level) is Binomial(R, p), p = 0.5 or 0.9 (the records
+   are independent). The 7 x 2 = 14 cells of one likelihood share a
+   family-wise false-alarm rate ``ALPHA_FAMILY`` = 0.01: Bonferroni gives the
+   per-cell two-sided level a = 0.01 / 14 = 7.14e-4 and the band
+   ``[lo, hi]``, ``lo = binom.ppf(a / 2, R, p)``, ``hi = binom.isf(a / 2, R, p)``.
+   At R = 40: [28, 40] for 90 % and [10, 30] for 50 %; at R = 30: [20, 30]
+   and [6, 24]; at R = 20: [12, 20] and [3, 17] (``band`` recomputes them for
+   whatever R was reached). Power of one cell at R = 40: a true 90 %-interval
+   coverage of 70 % is flagged with probability 0.56, of 60 % with 0.96.
+2. ``rms z <= 1.3`` per parameter. For an unbiased posterior whose sd is the
+   sampling sd, z is about standard normal and rms z about
+   sqrt(chi2_R / R): at R = 40 its 99.5 % quantile is 1.30 (at R = 20 1.42),
+   so the threshold of the issue is a one-sided 0.5 % test per parameter at
+   R = 40 (3.5 % over seven); at smaller R it is stricter than that.
+The negative control must fail the same test (some cell below its band, or
+some rms z above 1.3).
+
+Chain length: the relaxed stopping rule of ``tests/test_calibration_table6.py``
+(``n_tau`` 30, bulk ESS >= 300, no R-hat condition, at most ``--max-steps``
+steps; its docstring gives the argument: coverage needs unbiased intervals,
+and the expected mass inside an empirical 90 % interval of 300 effective
+draws is 0.894, far inside the band). Runs that stop at ``--max-steps`` are
+kept (dropping them would select on the data) and flagged.
+
+One JSON line per record and likelihood is appended to ``--out`` (default
+``benchmarks/results/coverage_eiv.jsonl``): the intervals, mean, sd, hits,
+z, steps, converged, ESS, R-hat, wall and CPU time of the sampling call
+(estimate, filter maximum and q fit included), the load average. Runs
+already in the file (same setting, seed and likelihood) are skipped, so an
+interrupted study resumes where it stopped. ``--summary`` prints the counts
+against the band and the rms z of the records in the file (and writes
+nothing). Records run in ``--workers`` processes (one numba thread each).
+
+Usage::
+
+    nice -n 5 python benchmarks/coverage_eiv.py --reps 40 --workers 2
+    python benchmarks/coverage_eiv.py --summary
+    python benchmarks/coverage_eiv.py --reps 1 --workers 1 --out /tmp/one.jsonl   # cost of one record
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import binom
+
+NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
+LEVELS = (0.5, 0.9)
+LIKELIHOODS = ("eiv", "conditional")
+EPS = 0.02
+SEED0 = 11000
+DURATION = 8.0
+ALPHA_FAMILY = 0.01
+RMS_Z_MAX = 1.3
+RUN = dict(n_walkers=32, check_every=100, n_tau=30.0, tau_rtol=0.05, max_rhat=None, min_ess=300.0,
+           progress=False, log_likelihood=False)
+RESULTS = Path(__file__).resolve().parent / "results" / "coverage_eiv.jsonl"
+
+
+def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:
+    """Acceptance band ``[lo, hi]`` of a Binomial(n_rep, p) count at two-sided level ``alpha_cell``."""
+    return int(binom.ppf(alpha_cell / 2, n_rep, p)), int(binom.isf(alpha_cell / 2, n_rep, p))
+
+
+def setting(args) -> dict:
+    return {"truth": "CANONICAL_TRUTH", "excitation": ["swept_sine", 1.0, 8.0, args.duration, 200.0],
+            "eps": EPS, "max_steps": args.max_steps, "run": RUN}
+
+
+def one(i: int, seed0: int, duration: float, max_steps: int, likelihood: str) -> dict:
+    """Sample record i under one likelihood (runs in a worker process)."""
+    import warnings
+
+    from bayes_bw import CANONICAL_TRUTH, _arviz, swept_sine, synthetic
+    from bayes_bw.exceptions import ConvergenceWarning
+    from bayes_bw.sampler import sample
+
+    data = synthetic("present", CANONICAL_TRUTH, swept_sine(1.0, 8.0, duration, 200.0), noise=EPS,
+                     seed=seed0 + i)
+    true = np.array([CANONICAL_TRUTH[k] for k in NAMES[:6]] + [EPS])
+    w0, c0 = time.perf_counter(), time.process_time()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        res = sample(data, seed=i, max_steps=max_steps, likelihood=likelihood, **RUN)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    assert tuple(res.names) == NAMES, res.names
+    flat = res.flat_samples()
+    qs = np.quantile(flat, [0.05, 0.25, 0.75, 0.95], axis=0)
+    mean, sd = flat.mean(axis=0), flat.std(axis=0)
+    summ = res.summary()
+    attrs = _arviz.attrs(res.idata)
+    eiv = attrs.get("eiv") or {}
+    return {
+        "i": i, "seed": seed0 + i, "likelihood": likelihood, "used": str(res.likelihood),
+        "q": eiv.get("q"),
+        "truth": dict(zip(NAMES, true.tolist())),
+        "interval50": {k: [float(qs[1, j]), float(qs[2, j])] for j, k in enumerate(NAMES)},
+        "interval90": {k: [float(qs[0, j]), float(qs[3, j])] for j, k in enumerate(NAMES)},
+        "hit50": {k: bool(qs[1, j] <= true[j] <= qs[2, j]) for j, k in enumerate(NAMES)},
+        "hit90": {k: bool(qs[0, j] <= true[j] <= qs[3, j]) for j, k in enumerate(NAMES)},
+        "mean": dict(zip(NAMES, mean.tolist())), "sd": dict(zip(NAMES, sd.tolist())),
+        "z": {k: float((mean[j] - true[j]) / sd[j]) for j, k in enumerate(NAMES)},
+        "steps": int(res.n_steps), "converged": bool(res.converged), "n_draws": int(flat.shape[0]),
+        "ess_bulk_min": float(summ["ess_bulk"].min()), "r_hat_max": float(summ["r_hat"].max()),
+        "wall_s": wall, "cpu_s": cpu, "load": list(os.getloadavg()), "pid": os.getpid(),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def read_rows(path: Path, want: dict | None = None) -> list[dict]:
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            if want is None or r.get("setting") == want:
+                rows.append(r)
+    return rows
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Counts against the family-wise band and rms z, per likelihood (records present under both only)."""
+    by = {lk: {r["i"]: r for r in rows if r["likelihood"] == lk} for lk in LIKELIHOODS}
+    common = sorted(set(by["eiv"]) & set(by["conditional"]))
+    a = ALPHA_FAMILY / (len(NAMES) * len(LEVELS))
+    out = {"R": len(common), "records": common, "alpha_cell": a}
+    if not common:
+        return out
+    for lk in LIKELIHOODS:
+        rs = [by[lk][i] for i in common]
+        cell, ok = {}, True
+        for level in LEVELS:
+            lo, hi = band(len(rs), level, a)
+            counts = {k: sum(r[f"hit{int(level * 100)}"][k] for r in rs) for k in NAMES}
+            inside = {k: bool(lo <= v <= hi) for k, v in counts.items()}
+            ok &= all(inside.values())
+            cell[f"{int(level * 100)}"] = {"band": [lo, hi], "counts": counts, "inside": inside}
+        rmsz = {k: float(np.sqrt(np.mean([r["z"][k] ** 2 for r in rs]))) for k in NAMES}
+        rms_ok = all(v <= RMS_Z_MAX for v in rmsz.values())
+        out[lk] = {"cells": cell, "counts_inside": bool(ok), "rms_z": rmsz, "rms_z_ok": bool(rms_ok),
+                   "passes": bool(ok and rms_ok), "converged": sum(r["converged"] for r in rs),
+                   "steps": [r["steps"] for r in rs], "wall_s_median": float(np.median([r["wall_s"] for r in rs])),
+                   "cpu_s_median": float(np.median([r["cpu_s"] for r in rs])),
+                   "ess_min": float(min(r["ess_bulk_min"] for r in rs))}
+    return out
+
+
+def print_summary(s: dict) -> None:
+    print(f"R = {s['R']} records with both likelihoods, per-cell alpha {s['alpha_cell']:.3g}")
+    for lk in LIKELIHOODS:
+        if lk not in s:
+            continue
+        d = s[lk]
+        print(f"{lk}: {d['converged']}/{s['R']} met the relaxed rule, steps {min(d['steps'])}-{max(d['steps'])}, "
+              f"median wall {d['wall_s_median']:.0f} s, CPU {d['cpu_s_median']:.0f} s, min ESS {d['ess_min']:.0f}")
+        for lev, c in d["cells"].items():
+            print(f"  {lev} %: band {c['band']}  " + " ".join(
+                f"{k}={v}{'' if c['inside'][k] else '*'}" for k, v in c["counts"].items()))
+        print("  rms z: " + " ".join(f"{k}={v:.2f}{'' if v <= RMS_Z_MAX else '*'}" for k, v in d["rms_z"].items()))
+        print(f"  counts inside: {d['counts_inside']}, rms z <= {RMS_Z_MAX}: {d['rms_z_ok']} -> passes: {d['passes']}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=40)
+    ap.add_argument("--first", type=int, default=0, help="first record index")
+    ap.add_argument("--max-steps", type=int, default=3000)
+    ap.add_argument("--duration", type=float, default=DURATION)
+    ap.add_argument("--seed0", type=int, default=SEED0, help="record i has noise seed SEED0 + i")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--likelihoods", default=",".join(LIKELIHOODS))
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--summary", action="store_true", help="print the summary of --out and exit")
+    args = ap.parse_args(argv)
+    want = setting(args) | {"seed0": args.seed0}
+    if args.summary:
+        s = summarize(read_rows(args.out, want))
+        print_summary(s)
+        return 0 if s.get("eiv", {}).get("passes") else 1
+    done = {(r["i"], r["likelihood"]) for r in read_rows(args.out, want)}
+    # records in order, EIV first within a record: a stopped study holds complete pairs
+    todo = [(i, lk) for i in range(args.first, args.first + args.reps) for lk in args.likelihoods.split(",")
+            if (i, lk) not in done]
+    print(f"{len(done)} runs in {args.out}, {len(todo)} to do; load {os.getloadavg()}", flush=True)
+    os.environ["NUMBA_NUM_THREADS"] = "1"  # one thread per worker process
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        futs = {pool.submit(one, i, args.seed0, args.duration, args.max_steps, lk): (i, lk) for i, lk in todo}
+        for f in as_completed(futs):
+            i, lk = futs[f]
+            try:
+                row = f.result()
+            except Exception as exc:  # keep the study going; the failure is recorded
+                row = {"i": i, "likelihood": lk, "failed": f"{type(exc).__name__}: {exc}"}
+                print(f"record {i} {lk}: FAILED {row['failed']}", flush=True)
+                continue
+            row["setting"] = want
+            with open(args.out, "a") as fh:
+                fh.write(json.dumps(row) + "\n")
+            print(f"record {i:2d} {lk:11s}: {row['steps']} steps, conv {row['converged']}, "
+                  f"ESS {row['ess_bulk_min']:.0f}, {row['wall_s']:.0f} s wall, {row['cpu_s']:.0f} s CPU, "
+                  f"90 % {''.join('x' if row['hit90'][k] else '.' for k in NAMES)}, "
+                  "z " + " ".join(f"{row['z'][k]:+.1f}" for k in NAMES), flush=True)
+    print_summary(summarize(read_rows(args.out, want)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

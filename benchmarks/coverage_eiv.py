@@ -28,12 +28,14 @@ Acceptance (issue "An honest posterior when the input is measured with noise")
    At R = 40: [28, 40] for 90 % and [10, 30] for 50 %; at R = 30: [20, 30]
    and [6, 24]; at R = 20: [12, 20] and [3, 17] (``band`` recomputes them for
    whatever R was reached). Power of one cell at R = 40: a true 90 %-interval
-   coverage of 70 % is flagged with probability 0.56, of 60 % with 0.96.
+   coverage of 70 % is flagged with probability 0.42, of 60 % with 0.87.
 2. ``rms z <= 1.3`` per parameter. For an unbiased posterior whose sd is the
    sampling sd, z is about standard normal and rms z about
-   sqrt(chi2_R / R): at R = 40 its 99.5 % quantile is 1.30 (at R = 20 1.42),
-   so the threshold of the issue is a one-sided 0.5 % test per parameter at
-   R = 40 (3.5 % over seven); at smaller R it is stricter than that.
+   sqrt(chi2_R / R): P(rms z > 1.3) = P(chi2_R > 1.69 R) is 0.41 % at R = 40
+   (2.9 % over seven independent parameters), 1.05 % at R = 30 and 2.75 %
+   at R = 20 (its 99.5 % quantile is 1.29, 1.34 and 1.41), so the issue's
+   fixed threshold is a one-sided test that gets less strict as R grows
+   and flags a correct posterior more often at small R.
 The negative control must fail the same test (some cell below its band, or
 some rms z above 1.3).
 

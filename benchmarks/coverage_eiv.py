@@ -34,8 +34,8 @@ Acceptance (issue "An honest posterior when the input is measured with noise")
    sqrt(chi2_R / R): P(rms z > 1.3) = P(chi2_R > 1.69 R) is 0.41 % at R = 40
    (2.9 % over seven independent parameters), 1.05 % at R = 30 and 2.75 %
    at R = 20 (its 99.5 % quantile is 1.29, 1.34 and 1.41), so the issue's
-   fixed threshold is a one-sided test that gets less strict as R grows
-   and flags a correct posterior more often at small R.
+   fixed threshold is a one-sided test whose false-alarm rate falls as R
+   grows.
 The negative control must fail the same test (some cell below its band, or
 some rms z above 1.3).
 

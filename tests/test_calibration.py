@@ -61,8 +61,10 @@ computed in its task (:mod:`bayes_bw.batch.studies`: posterior quantiles
 import os
 import tempfile
 
+import _coverage
 import numpy as np
 import pytest
+from _coverage import band, collect
 from scipy.stats import binom, norm
 
 from bayes_bw import CANONICAL_TRUTH
@@ -71,7 +73,7 @@ from bayes_bw.batch import run_batch, synthetic_records
 pytestmark = pytest.mark.calibration
 
 NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
-LEVELS = (0.5, 0.9)
+LEVELS = _coverage.LEVELS
 #: Replicates per setting.
 R = 60
 #: Family-wise false-alarm rate of one setting (14 cells, Bonferroni).
@@ -95,15 +97,17 @@ SETTINGS = {
 }
 
 
-def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:
-    """Acceptance band ``[lo, hi]`` of a Binomial(n_rep, p) count at two-sided level ``alpha_cell``."""
-    lo = int(binom.ppf(alpha_cell / 2, n_rep, p))
-    hi = int(binom.isf(alpha_cell / 2, n_rep, p))
-    return lo, hi
-
-
 def alpha_cell(n_cells: int) -> float:
     return ALPHA_FAMILY / n_cells
+
+
+def outside_band(hits: np.ndarray) -> np.ndarray:
+    """Int (ndim, levels): -1 below its band, +1 above, 0 inside."""
+    return _coverage.outside_band(hits, ALPHA_FAMILY)
+
+
+def coverage_table(hits: np.ndarray, names, title: str) -> str:
+    return _coverage.coverage_table(hits, names, title, ALPHA_FAMILY)
 
 
 def replicate_records(setting: str, n_rep: int, eps_fixed: float | None = None, eps: float = EPS,
@@ -113,29 +117,6 @@ def replicate_records(setting: str, n_rep: int, eps_fixed: float | None = None, 
     tag = setting if eps_fixed is None else f"{setting}_eps_fixed"
     return synthetic_records(tag, truth, {"kind": "harmonic", "amplitude": amp, "frequency": freq}, noise=eps,
                              seeds=range(seed0, seed0 + n_rep), options={} if eps_fixed is None else {"eps": eps_fixed})
-
-
-def collect(rows, names) -> tuple[np.ndarray, dict]:
-    """Hits and diagnostics of the batch rows of one setting.
-
-    Returns
-    -------
-    hits : ndarray of bool, shape (n_rep, ndim, len(LEVELS))
-    info : dict
-        ``names``, ``ess_min`` (n_rep,), ``converged`` (n_rep,), ``wall_s`` (n_rep,).
-    """
-    failed = [(r["name"], r["reason"]) for r in rows if r["status"] == "failed"]
-    assert not failed, failed
-    hits = np.zeros((len(rows), len(names), len(LEVELS)), dtype=bool)
-    for i, r in enumerate(rows):
-        cov = r["analysis"]["coverage"]
-        assert tuple(cov["names"]) == names
-        for j, level in enumerate(LEVELS):
-            hits[i, :, j] = [cov["hits"][f"{level:g}"][k] for k in names]
-    info = dict(names=names, ess_min=np.array([r["ess_bulk_min"] for r in rows]),
-                converged=np.array([r["status"] == "converged" for r in rows]),
-                wall_s=np.array([r["wall_s"] for r in rows]))
-    return hits, info
 
 
 def run_replicates(setting: str, n_rep: int, eps_fixed: float | None = None, eps: float = EPS,
@@ -178,29 +159,6 @@ def replicates(tmp_path_factory):
     rows = {r["name"]: r for r in res.rows}
     return {key: collect([rows[rec.name] for rec in recs], NAMES if key[1] is None else NAMES[:6])
             for key, recs in groups.items()}
-
-
-def coverage_table(hits: np.ndarray, names, title: str) -> str:
-    n_rep = hits.shape[0]
-    a = alpha_cell(len(names) * len(LEVELS))
-    lines = [f"{title}: R = {n_rep}, per-cell alpha = {a:.3g}"]
-    for j, level in enumerate(LEVELS):
-        lo, hi = band(n_rep, level, a)
-        cells = " ".join(f"{n}={hits[:, i, j].sum()}" for i, n in enumerate(names))
-        lines.append(f"  {int(level * 100)} %: band [{lo}, {hi}]  {cells}")
-    return "\n".join(lines)
-
-
-def outside_band(hits: np.ndarray) -> np.ndarray:
-    """Boolean (ndim, levels): the count lies outside its band."""
-    n_rep, ndim, _ = hits.shape
-    a = alpha_cell(ndim * len(LEVELS))
-    out = np.zeros((ndim, len(LEVELS)), dtype=bool)
-    for j, level in enumerate(LEVELS):
-        lo, hi = band(n_rep, level, a)
-        k = hits[:, :, j].sum(axis=0)
-        out[:, j] = (k < lo) | (k > hi)
-    return out
 
 
 def test_band_power():

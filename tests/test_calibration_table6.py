@@ -96,8 +96,10 @@ start; idle, it has not been measured (docs/calibration.md, section 4).
 
 import os
 
+import _coverage
 import numpy as np
 import pytest
+from _coverage import band, collect
 from scipy.stats import binom, norm
 
 from bayes_bw.batch import run_batch, synthetic_records
@@ -105,7 +107,7 @@ from bayes_bw.batch import run_batch, synthetic_records
 pytestmark = pytest.mark.calibration
 
 NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
-LEVELS = (0.5, 0.9)
+LEVELS = _coverage.LEVELS
 #: Paper Table 6 (present model).
 TABLE6 = dict(c=0.0055, m=0.7700, alpha=0.9614, beta=1.1226, gamma=-0.6724, n=2.8639)
 #: x0 = 2, 3 Hz (10 cycles at 200 Hz, the default of a harmonic excitation).
@@ -125,52 +127,17 @@ RUN = dict(n_walkers=32, max_steps=MAX_STEPS, check_every=100, n_tau=30.0, tau_r
            max_rhat=None, min_ess=300.0, log_likelihood=False)
 
 
-def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:
-    """Acceptance band ``[lo, hi]`` of a Binomial(n_rep, p) count at two-sided level ``alpha_cell``."""
-    return int(binom.ppf(alpha_cell / 2, n_rep, p)), int(binom.isf(alpha_cell / 2, n_rep, p))
-
-
 def alpha_cell(n_cells: int) -> float:
     return ALPHA_FAMILY / n_cells
 
 
 def outside_band(hits: np.ndarray) -> np.ndarray:
-    """Boolean (ndim, levels): the count lies outside its band (-1 below, +1 above, 0 inside)."""
-    n_rep, ndim, _ = hits.shape
-    a = alpha_cell(ndim * len(LEVELS))
-    out = np.zeros((ndim, len(LEVELS)), dtype=int)
-    for j, level in enumerate(LEVELS):
-        lo, hi = band(n_rep, level, a)
-        k = hits[:, :, j].sum(axis=0)
-        out[:, j] = np.where(k < lo, -1, np.where(k > hi, 1, 0))
-    return out
+    """Int (ndim, levels): -1 below its band, +1 above, 0 inside."""
+    return _coverage.outside_band(hits, ALPHA_FAMILY)
 
 
 def coverage_table(hits: np.ndarray, names, title: str) -> str:
-    n_rep = hits.shape[0]
-    a = alpha_cell(len(names) * len(LEVELS))
-    lines = [f"{title}: R = {n_rep}, per-cell alpha = {a:.3g}"]
-    for j, level in enumerate(LEVELS):
-        lo, hi = band(n_rep, level, a)
-        cells = " ".join(f"{n}={hits[:, i, j].sum()}" for i, n in enumerate(names))
-        lines.append(f"  {int(level * 100)} %: band [{lo}, {hi}]  {cells}")
-    return "\n".join(lines)
-
-
-def collect(rows, names) -> tuple[np.ndarray, dict]:
-    """Hits (n_rep, ndim, levels) and diagnostics of the batch rows of one setting."""
-    failed = [(r["name"], r["reason"]) for r in rows if r["status"] == "failed"]
-    assert not failed, failed
-    hits = np.zeros((len(rows), len(names), len(LEVELS)), dtype=bool)
-    for i, r in enumerate(rows):
-        cov = r["analysis"]["coverage"]
-        assert tuple(cov["names"]) == names
-        for j, level in enumerate(LEVELS):
-            hits[i, :, j] = [cov["hits"][f"{level:g}"][k] for k in names]
-    info = dict(names=names, ess_min=np.array([r["ess_bulk_min"] for r in rows]),
-                converged=np.array([r["status"] == "converged" for r in rows]),
-                wall_s=np.array([r["wall_s"] for r in rows]))
-    return hits, info
+    return _coverage.coverage_table(hits, names, title, ALPHA_FAMILY)
 
 
 @pytest.fixture(scope="module")

@@ -277,6 +277,10 @@ def test_real_hdf5_write_beyond_the_file_size_limit_is_one_line_not_a_segfault(d
 
     path = data.to_csv(tmp_path / "d.csv")
     limit = 150_000  # the data files are ~40 kB; the chain (100 steps ~ 230 kB) and posterior.nc are larger
+    # numba writes its on-disk cache on first compilation, and a cache file can exceed the limit: run the
+    # same command once without it, so the limited process only reads the cache (a no-op when warm)
+    assert main(["sample", str(path), "-o", str(tmp_path / "warm"), "--no-progress", "--no-plots",
+                 "--max-steps", "20"]) in (0, 3)
 
     def limited():
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)

@@ -58,6 +58,8 @@ nothing). Records run in ``--workers`` processes (one numba thread each).
 Usage::
 
     nice -n 5 python benchmarks/coverage_eiv.py --reps 40 --workers 2
+    nice -n 10 python benchmarks/coverage_eiv.py --tag amfm --likelihoods eiv \
+        --out benchmarks/results/coverage_eiv_amfm.jsonl      # the AM-FM resonator (docs/eiv.md)
     python benchmarks/coverage_eiv.py --summary
     python benchmarks/coverage_eiv.py --reps 1 --workers 1 --out /tmp/one.jsonl   # cost of one record
 """
@@ -94,8 +96,11 @@ def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:
 
 
 def setting(args) -> dict:
-    return {"truth": "CANONICAL_TRUTH", "excitation": ["swept_sine", 1.0, 8.0, args.duration, 200.0],
-            "eps": EPS, "max_steps": args.max_steps, "run": RUN}
+    out = {"truth": "CANONICAL_TRUTH", "excitation": ["swept_sine", 1.0, 8.0, args.duration, 200.0],
+           "eps": EPS, "max_steps": args.max_steps, "run": RUN}
+    if args.tag:  # a new version of the likelihood: its runs are kept apart from the earlier ones
+        out["tag"] = args.tag
+    return out
 
 
 def one(i: int, seed0: int, duration: float, max_steps: int, likelihood: str) -> dict:
@@ -202,6 +207,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--likelihoods", default=",".join(LIKELIHOODS))
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--tag", default="", help="a name for the likelihood's version, stored in the setting "
+                    "(runs of another tag are not mixed in); 'amfm': the AM-FM resonator among the input priors")
     ap.add_argument("--summary", action="store_true", help="print the summary of --out and exit")
     args = ap.parse_args(argv)
     want = setting(args) | {"seed0": args.seed0}

@@ -134,9 +134,10 @@ def test_eiv_maximum_is_closer_to_the_truth_than_the_conditional_one(sweep):
         est = estimate(sweep)
     cond = np.r_[est.params.to_array(), est.sigma]
     lik = EIVLikelihood(sweep, start=est)
-    # the default input prior on a sweep: the phase resonator, by 78 log-units over the window one and
-    # 1343 over the Wiener prior in marginal likelihood at the start (measured on this record)
-    assert (lik.input_prior, lik.frequency) == ("resonator", "phase")
+    # the default input prior on a sweep: the AM-FM resonator, by 342 log-units over the phase resonator,
+    # 420 over the window one and 1685 over the Wiener prior in marginal likelihood at the start (measured
+    # on this record)
+    assert (lik.input_prior, lik.frequency) == ("resonator", "amfm")
     eiv = lik.maximize()["point"]
     rel_c = np.abs(cond / truth - 1)
     rel_e = np.abs(eiv / truth - 1)
@@ -224,3 +225,73 @@ def test_z_innovations_of_the_first_second_have_unit_variance_at_the_truth(sweep
     ms = float(np.mean(inn["z"][first] ** 2 / inn["var_z"][first]))
     bound = 4 * np.sqrt(2 / first.sum())
     assert bool(abs(ms - 1) < bound) is fits, ms
+
+
+def test_general_transition_is_the_resonator_and_the_exponential_of_its_generator():
+    """With a2 = 0 and a1 = -omega^2 the Van Loan transition of d(xddot)/dt = a2 xddot + a1 xdot + w
+    equals the closed-form resonator; with a2 != 0, F equals expm(A dt) and Q the integral
+    int_0^dt e^(A s) e3 e3^T e^(A^T s) ds by adaptive quadrature (both computed here independently)."""
+    from scipy.linalg import expm
+
+    from bayes_bw.likelihood.eiv import general_transition, transition
+
+    dt = 0.005
+    omega = np.array([0.0, 6.3, 50.0, 180.0, 0.0])
+    scale = np.array([1.0, 2.0, 0.5, 3.0, 1.0])
+    F, Q = general_transition(-(omega**2), np.zeros(omega.size), dt, scale)
+    F0, Q0 = transition(omega, dt, scale)
+    np.testing.assert_allclose(F, F0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(Q, Q0, rtol=0, atol=1e-12 * np.abs(Q0).max())
+    a1, a2 = np.array([-40.0, -2500.0, -1.0]), np.array([-2.6, 3.0, -40.0])
+    F, Q = general_transition(a1, a2, dt)
+    for k in range(2):
+        A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, a1[k], a2[k]]])
+        np.testing.assert_allclose(F[k], expm(A * dt), rtol=0, atol=1e-13)
+        Qk = integrate.quad_vec(lambda s, A=A: expm(A * s)[:, 2:3] @ expm(A * s)[:, 2:3].T, 0.0, dt,
+                                epsabs=1e-20, epsrel=1e-11)[0]
+        np.testing.assert_allclose(Q[k], Qk, rtol=0, atol=1e-9 * np.abs(Qk).max())
+
+
+def test_amfm_coefficients_make_the_sweep_a_solution():
+    """The AM-FM resonator built from the sweep's exact amplitude rate r = -1.5 f'/f and frequency
+    2 pi f(t) carries the noise-free input over 0.5 s (100 steps, from every 50th sample) to within
+    3 % of its rms (measured 1.3 % at most, from the coefficients held constant over each step); the
+    plain resonator at the true frequency misses the falling amplitude of the first cycles (measured
+    12.9 % at most; r / omega = -0.17 at 1 Hz)."""
+    from bayes_bw.likelihood.eiv import amfm_coefficients, general_transition, transition
+
+    exc = swept_sine(1.0, 8.0, 10.0, 200.0)
+    t = np.asarray(exc.t)
+    k, f = 0.7, 1.0 + 0.7 * np.asarray(exc.t)
+    lam = {"rate": -1.5 * k / f, "omega": 2 * np.pi * f, "drate": 1.5 * k**2 / f**2,
+           "domega": np.full(t.size, 2 * np.pi * k), "ddrate": -3 * k**3 / f**3, "ddomega": np.zeros(t.size)}
+    S = np.stack([exc.x, exc.xdot, exc.xddot], axis=1)
+
+    def worst(F):
+        errs = []
+        for k0 in range(0, t.size - 101, 50):
+            s = S[k0].copy()
+            for j in range(100):
+                s = F[k0 + j] @ s
+            errs.append(abs(s[0] - S[k0 + 100, 0]) / np.sqrt(np.mean(S[k0 : k0 + 101, 0] ** 2)))
+        return max(errs)
+
+    assert worst(general_transition(*amfm_coefficients(lam), 0.005)[0]) < 0.03
+    assert worst(transition(2 * np.pi * f, 0.005)[0]) > 0.10
+
+
+def test_amfm_fit_follows_the_sweep(sweep):
+    """The AM-FM fit of the 2 % sweep's measured x against its instantaneous frequency 2 pi (1 + 7 t / 10)
+    and amplitude rate -1.5 f'/f: the frequency within 0.2 % rms and 2 % everywhere (measured 0.044 %
+    and 0.45 %; phase_frequency of the input model is 1 % rms at best, 12 % near the end), the
+    rate within 0.1 / s rms (measured 0.018; the rate is -1.05 / s at the start)."""
+    from bayes_bw.likelihood.eiv import amfm_fit
+
+    t = np.asarray(sweep.t)
+    f = 1.0 + 0.7 * t
+    fit = amfm_fit(sweep.x, float(t[1] - t[0]))
+    rel = fit["omega"] / (2 * np.pi * f) - 1
+    assert np.sqrt(np.mean(rel**2)) < 0.002 and np.max(np.abs(rel)) < 0.02
+    assert np.sqrt(np.mean((fit["rate"] + 1.05 / f) ** 2)) < 0.1
+    with pytest.raises(ValueError, match="amfm_fit: x has 10 samples"):
+        amfm_fit(sweep.x[:10], 0.005)

@@ -5,8 +5,10 @@ The record is the short fixed-seed sweep of tests/test_likelihood_choice.py: a
 3.4 truth, Eq. 15 noise of 2 % on x and z, seed 0. Measured on it: the
 conditional two-stage estimate is off by beta -15 %, n -4.8 % with z-scores
 -14.6 and -11.1 against its own standard errors, and eps 0.042 for a true
-0.02; the filter's maximum by beta -6.7 %, n -1.9 % with Laplace z-scores -1.9
-and -1.8, and eps 0.0199 (z -0.4).
+0.02; the filter's maximum (the AM-FM resonator, the default's choice here) by
+beta -3.6 %, n -1.3 % with Laplace z-scores -1.7 and -1.7, and eps 0.0199
+(z -0.3) (with the phase resonator before it: beta -6.7 %, n -1.9 %, z -1.9
+and -1.8).
 """
 
 from __future__ import annotations

@@ -1,0 +1,152 @@
+"""The AM-FM resonator of the errors-in-variables likelihood's input prior (:mod:`bayes_bw.likelihood.eiv`).
+
+A swept sine is an amplitude- and frequency-modulated sinusoid
+``x0 + A(t) cos phi(t)``. The resonator ``d(xddot)/dt = -omega^2 xdot + w``
+is exact only for a constant amplitude and frequency; the AM-FM resonator
+``d(xddot)/dt = a2(t) xddot + a1(t) xdot + w`` is exact for the fitted
+modulation law: :func:`amfm_fit` fits it to the measured x,
+:func:`amfm_coefficients` gives ``a1``, ``a2``, and :func:`general_transition`
+discretises the prior per sample interval (docs/eiv.md, "The (c, m) bias of
+the fast sweep").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+from scipy import optimize
+
+from .._validation import as_int
+
+__all__ = ["AMFM_CYCLES", "AMFM_DEGREE", "amfm_fit", "amfm_coefficients", "general_transition"]
+
+#: Knot spacing (cycles of the fitted phase) and degree of the splines of :func:`amfm_fit`.
+AMFM_CYCLES = 3.0
+AMFM_DEGREE = 4
+
+
+def _rms(a) -> float:
+    return float(np.sqrt(np.mean(np.asarray(a, dtype=float) ** 2)))
+
+
+def amfm_fit(x, dt: float, cycles: float = AMFM_CYCLES, degree: int = AMFM_DEGREE, max_nfev: int = 200) -> dict:
+    """Least-squares AM-FM model ``x ~ x0 + exp(a(t)) cos(phi(t))`` of a record, ``a`` and ``phi`` splines.
+
+    ``a`` (log amplitude) and ``phi`` (phase) are B-splines of degree
+    ``degree`` with interior knots every ``cycles`` cycles of the phase,
+    fitted to ``x`` itself (not to its analytic signal, whose phase and
+    amplitude are unreliable within about a period of either end) by
+    Levenberg--Marquardt with the analytic Jacobian, started from the
+    analytic signal's log amplitude and unwrapped phase projected on splines
+    of twice the knot spacing and fitted on that coarser basis first.
+
+    Returns a dict: arrays of shape (N,) ``rate = a'``, ``omega = phi'``
+    (rad/s) and their first and second derivatives ``drate``, ``domega``,
+    ``ddrate``, ``ddomega``; floats ``rms`` (of the residual) and ``x0``.
+    On the 8 s, 1--8 Hz sweep at 2 % noise the rms error of ``omega`` is
+    about 0.04 % (1.3 % for :func:`bayes_bw.likelihood.eiv.phase_frequency`; docs/eiv.md).
+    """
+    from scipy.interpolate import BSpline
+    from scipy.signal import hilbert
+
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    k = as_int("degree", degree, minimum=2)
+    t = np.arange(n) * float(dt)
+    pad = min(200, n - 1)
+    xm = float(np.mean(x))
+    s = hilbert(np.pad(x - xm, pad, mode="reflect", reflect_type="odd"))[pad : pad + n]
+    ph = np.unwrap(np.angle(s))
+    la = np.log(np.maximum(np.abs(s), 1e-12 * max(float(np.max(np.abs(s))), 1e-300)))
+
+    def basis(cyc):
+        nint = max(1, int((ph[-1] - ph[0]) / (2 * math.pi * cyc)))
+        lev = ph[0] + (ph[-1] - ph[0]) * np.arange(1, nint) / nint
+        knots = np.r_[[t[0]] * (k + 1), np.interp(lev, ph, t), [t[-1]] * (k + 1)]
+        return knots, BSpline.design_matrix(t, knots, k).toarray()
+
+    def fit(B, ca, cp, x0):
+        nb = B.shape[1]
+
+        def res(p):
+            return p[-1] + np.exp(B @ p[:nb]) * np.cos(B @ p[nb : 2 * nb]) - x
+
+        def jac(p):
+            e, P = np.exp(B @ p[:nb]), B @ p[nb : 2 * nb]
+            return np.hstack([(e * np.cos(P))[:, None] * B, (-e * np.sin(P))[:, None] * B, np.ones((n, 1))])
+
+        r = optimize.least_squares(res, np.r_[ca, cp, x0], jac=jac, method="lm", max_nfev=max_nfev)
+        return r.x[:nb], r.x[nb : 2 * nb], float(r.x[-1]), r.fun
+
+    if n < 4 * (k + 2):
+        raise ValueError(f"amfm_fit: x has {n} samples; the AM-FM fit of degree {k} needs at least {4 * (k + 2)}")
+    knots, B = basis(2.0 * cycles)
+    ca, cp = np.linalg.lstsq(B, la, rcond=None)[0], np.linalg.lstsq(B, ph, rcond=None)[0]
+    ca, cp, x0, _ = fit(B, ca, cp, xm)
+    a, p = B @ ca, B @ cp
+    knots, B = basis(cycles)
+    ca, cp = np.linalg.lstsq(B, a, rcond=None)[0], np.linalg.lstsq(B, p, rcond=None)[0]
+    ca, cp, x0, fun = fit(B, ca, cp, x0)
+    sa, sp = BSpline(knots, ca, k), BSpline(knots, cp, k)
+    out = {"x0": x0, "rms": _rms(fun)}
+    for j, name in ((1, ""), (2, "d"), (3, "dd")):
+        out[name + "rate"] = sa.derivative(j)(t)
+        out[name + "omega"] = sp.derivative(j)(t)
+    return out
+
+
+def amfm_coefficients(fit: Mapping) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients ``(a1, a2)`` of ``d(xddot)/dt = a2 xddot + a1 xdot`` that an AM-FM signal solves exactly.
+
+    With ``lam = rate + i omega`` (:func:`amfm_fit`) the analytic signal
+    ``S = exp(a + i phi)`` has ``S' = lam S``, ``S'' = (lam' + lam^2) S`` and
+    ``S''' = (lam'' + 3 lam lam' + lam^3) S``; the real ``a1``, ``a2`` with
+    ``S''' = a2 S'' + a1 S'`` solve that complex equation (two real
+    equations), and then ``x0 + Re S`` solves it too. A constant ``lam =
+    i omega`` gives the resonator (``a1 = -omega^2``, ``a2 = 0``), a constant
+    amplitude rate ``r`` the damped one (``a1 = -(r^2 + omega^2)``, ``a2 = 2 r``).
+    """
+    lam = np.asarray(fit["rate"]) + 1j * np.asarray(fit["omega"])
+    dlam = np.asarray(fit["drate"]) + 1j * np.asarray(fit["domega"])
+    ddlam = np.asarray(fit["ddrate"]) + 1j * np.asarray(fit["ddomega"])
+    u = dlam + lam**2
+    v = ddlam + 3.0 * lam * dlam + lam**3
+    det = u.real * lam.imag - u.imag * lam.real
+    with np.errstate(all="ignore"):
+        a2 = (v.real * lam.imag - v.imag * lam.real) / det
+        a1 = (u.real * v.imag - u.imag * v.real) / det
+    return a1, a2
+
+
+def general_transition(a1, a2, dt: float, q_scale=None) -> tuple[np.ndarray, np.ndarray]:
+    """Transition ``F_k`` and process noise ``Q_k`` (per unit q) of ``d(xddot)/dt = a2 xddot + a1 xdot + w``.
+
+    The coefficients are held at their values at ``t_k`` over ``[t_k, t_k+1]``;
+    ``F`` and ``Q`` from Van Loan's matrix exponential (Särkkä 2013, Sect. 4.3),
+    all intervals in one batched call. With ``a2 = 0`` and ``a1 = -omega^2`` it
+    equals :func:`transition`. Returns arrays of shape ``(N - 1, 3, 3)``.
+    """
+    from scipy.linalg import expm
+
+    a1 = np.asarray(a1, dtype=float)
+    a2 = np.asarray(a2, dtype=float)
+    n = a1.size - 1
+    scale = np.ones(a1.size) if q_scale is None else np.asarray(q_scale, dtype=float)
+    A = np.zeros((n, 3, 3))
+    A[:, 0, 1] = 1.0
+    A[:, 1, 2] = 1.0
+    A[:, 2, 1] = a1[:-1]
+    A[:, 2, 2] = a2[:-1]
+    M = np.zeros((n, 6, 6))
+    M[:, :3, :3] = -A
+    M[:, 2, 5] = 1.0  # the noise enters d(xddot)/dt: G G^T = e3 e3^T
+    M[:, 3:, 3:] = np.transpose(A, (0, 2, 1))
+    E = expm(M * float(dt))
+    F = np.transpose(E[:, 3:, 3:], (0, 2, 1))
+    Q = F @ E[:, :3, 3:]
+    Q = 0.5 * (Q + np.transpose(Q, (0, 2, 1))) * scale[:-1, None, None]
+    F[:, 0, 0], F[:, 1, 0], F[:, 2, 0] = 1.0, 0.0, 0.0  # exact: nothing acts on x
+    return np.ascontiguousarray(F), np.ascontiguousarray(Q)
+

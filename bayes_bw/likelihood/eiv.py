@@ -68,11 +68,13 @@ from .._validation import as_float, as_int
 from ..input_model import relative_input_noise
 from ..models import _kernels, get_model
 from . import _eiv_kernels
+from ._amfm import AMFM_CYCLES, AMFM_DEGREE, amfm_coefficients, amfm_fit, general_transition
 from .base import Prior, as_dataset
 from .noise import SIGMA0_NOISE_REL, default_sigma0
 
 __all__ = ["EIVLikelihood", "point_set", "jerk_envelope", "local_frequency", "phase_frequency",
-           "transition", "RULES", "Q_PROFILES", "INPUT_PRIORS", "PRIOR_CANDIDATES", "FREQUENCIES", "laplace"]
+           "amfm_fit", "amfm_coefficients", "transition", "general_transition", "RULES", "Q_PROFILES",
+           "INPUT_PRIORS", "PRIOR_CANDIDATES", "FREQUENCIES", "laplace", "AMFM_CYCLES", "AMFM_DEGREE"]
 
 #: Sigma-point rules: the spherical-radial cubature rule (degree 3, ``2 d``
 #: points) and Gauss--Hermite product rules of order 3 and 5 (``3^d``, ``5^d``).
@@ -82,13 +84,14 @@ RULES = ("cubature", "gh3", "gh5")
 #: sinusoid of the local frequency costs nothing), or ``omega = 0`` (the
 #: integrated Wiener process, "wiener").
 INPUT_PRIORS = ("auto", "resonator", "wiener")
-#: The candidates of ``input_prior="auto"`` (with ``q="ml"``): the resonator with
-#: the phase frequency, the resonator with the window frequency, the Wiener
-#: prior; the one of highest marginal likelihood at the starting estimate (each
-#: with its own maximum-marginal-likelihood q) is used. On swept sines that is
-#: the phase resonator; on broadband (rail-profile) records the window resonator
+#: The candidates of ``input_prior="auto"`` (with ``q="ml"``): the generalised
+#: resonator of the AM-FM fit, the resonator with the phase frequency, the
+#: resonator with the window frequency, the Wiener prior; the one of highest
+#: marginal likelihood at the starting estimate (each with its own
+#: maximum-marginal-likelihood q) is used. On swept sines that is
+#: the AM-FM resonator; on broadband (rail-profile) records the window resonator
 #: (docs/eiv.md, "Broadband inputs").
-PRIOR_CANDIDATES = (("resonator", "phase"), ("resonator", "window"), ("wiener", "none"))
+PRIOR_CANDIDATES = (("resonator", "amfm"), ("resonator", "phase"), ("resonator", "window"), ("wiener", "none"))
 #: Time profiles of the input-prior intensity: constant, or following the
 #: local jerk power of the smoothing input model (:func:`jerk_envelope`).
 Q_PROFILES = ("constant", "envelope")
@@ -96,8 +99,12 @@ Q_PROFILES = ("constant", "envelope")
 #: the rate of the phase of its analytic signal (:func:`phase_frequency`,
 #: "phase", the default), or ``sqrt(<xddot^2> / <xdot^2>)`` over a 0.5 s
 #: window (:func:`local_frequency`, "window"; up to 2.6 times too high at 1 Hz,
-#: where the window is shorter than the period, which biased gamma: docs/eiv.md).
-FREQUENCIES = ("phase", "window")
+#: where the window is shorter than the period, which biased gamma: docs/eiv.md),
+#: or "amfm": the generalised resonator ``d(xddot)/dt = a2(t) xddot + a1(t) xdot + w``
+#: whose noise-free paths include the AM-FM signal ``x0 + A(t) cos phi(t)`` fitted
+#: to the measured x (:func:`amfm_fit`, :func:`amfm_coefficients`: the amplitude's
+#: rate and the frequency's drift, which the plain resonator leaves to the white noise).
+FREQUENCIES = ("phase", "window", "amfm")
 #: Window of the phase difference of :func:`phase_frequency`, in local periods.
 PHASE_CYCLES = 1.0
 #: Length, in local periods, of the ends of the record where :func:`phase_frequency`
@@ -421,13 +428,20 @@ class EIVLikelihood:
         """Set the input prior, ``omega`` and the interval transitions ``_F``, ``_Q``."""
         self.input_prior = input_prior
         self.frequency = self._initial_frequency(frequency, exc, self._x.size)
-        self._F, self._Q = transition(self.omega, self.dt, self.q_scale)
+        if self.frequency == "amfm":
+            self._F, self._Q = general_transition(*self._amfm_coef, self.dt, self.q_scale)
+        else:
+            self._F, self._Q = transition(self.omega, self.dt, self.q_scale)
 
     def _choose_input_prior(self, exc) -> None:
         """The candidate of :data:`PRIOR_CANDIDATES` of highest marginal likelihood at the start, with its q."""
         found = []
         for prior, freq in PRIOR_CANDIDATES:
-            self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc)
+            try:
+                self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc)
+            except ValueError:  # a candidate that does not apply to this record (a degenerate AM-FM fit)
+                found.append((-np.inf, prior, freq, float("nan"), {}))
+                continue
             q, info = self.fit_q(self.start)
             found.append((info["log_likelihood"], prior, freq, q, info))
         ll = [f[0] if np.isfinite(f[0]) else -np.inf for f in found]
@@ -437,8 +451,8 @@ class EIVLikelihood:
         self.q_info = {**info, "prior_choice": {
             "method": "maximum marginal likelihood at the starting estimate, each candidate with its own q",
             "input_prior": prior, "frequency": freq,
-            "candidates": [{"input_prior": p, "frequency": f, "q": qq, "log_likelihood": v}
-                           for v, p, f, qq, _ in found]}}
+            "candidates": [{"input_prior": p, "frequency": f, "q": qq if np.isfinite(v) else None,
+                            "log_likelihood": v if np.isfinite(v) else None} for v, p, f, qq, _ in found]}}
 
     def _initial_frequency(self, frequency, exc, n) -> str:
         """Set ``self.omega`` (the resonator's local frequency, rad/s); return the method's name."""
@@ -449,6 +463,15 @@ class EIVLikelihood:
             if frequency not in FREQUENCIES:
                 raise ValueError(f"frequency must be one of {', '.join(FREQUENCIES)} or an array of shape "
                                  f"({n},), got {frequency!r}")
+            if frequency == "amfm":
+                fit = amfm_fit(self._x, self.dt)
+                a1, a2 = amfm_coefficients(fit)
+                if not (np.all(np.isfinite(a1)) and np.all(np.isfinite(a2))):
+                    raise ValueError("frequency='amfm': the AM-FM fit of x gives a degenerate oscillator "
+                                     "(non-finite coefficients); use 'phase' or 'window'")
+                self._amfm_coef = (a1, a2)
+                self.omega = np.ascontiguousarray(np.abs(fit["omega"]))
+                return frequency
             self.omega = (local_frequency(exc.xdot, exc.xddot, self.dt) if frequency == "window"
                           else phase_frequency(exc.x, self.dt))
             return frequency

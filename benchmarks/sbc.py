@@ -167,7 +167,7 @@ def uniformity(records: list[dict], bins: int, seed: int = 0) -> dict:
     return out
 
 
-def plot(records: list[dict], bins: int, png: Path) -> None:
+def plot(records: list[dict], bins: int, png: Path, what: str = "bayes_bw.sample") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -200,7 +200,7 @@ def plot(records: list[dict], bins: int, png: Path) -> None:
     axes[0, 0].set_ylabel("count")
     axes[1, 0].set_ylabel("ECDF - uniform")
     axes[1, 0].legend(fontsize=6, loc="lower left")
-    fig.suptitle(f"SBC of bayes_bw.sample: N = {N} prior draws, L = {L} posterior draws")
+    fig.suptitle(f"SBC of {what}: N = {N} prior draws, L = {L} posterior draws")
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
     plt.close(fig)

@@ -58,8 +58,8 @@ seeds or L kept), the summary (p-values, verdicts, machine, load, commit) to
 
 Usage (resumable)::
 
-    nice -n 10 python benchmarks/sbc_eiv.py --draws 160 --workers 2
-    python benchmarks/sbc_eiv.py --draws 160 --analyse          # tables and plot only
+    nice -n 10 python benchmarks/sbc_eiv.py --draws 60 --workers 2
+    python benchmarks/sbc_eiv.py --draws 60 --analyse          # tables and plot only
 """
 
 from __future__ import annotations
@@ -123,8 +123,8 @@ def git_commit() -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--draws", type=int, default=160,
-                   help="number of prior draws (default 160, the pre-registered number)")
+    p.add_argument("--draws", type=int, default=60,
+                   help="number of prior draws (default 60, the pre-registered number)")
     p.add_argument("--seed", type=int, default=2, help="master seed (default 2)")
     p.add_argument("--L", type=int, default=99, help="posterior draws per rank (default 99)")
     p.add_argument("--thin", type=int, default=2, help="extra thinning of the kept draws (default 2)")

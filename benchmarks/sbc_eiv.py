@@ -56,6 +56,28 @@ The ranks are written to ``--out`` (JSON lines, one per draw, lines of other
 seeds or L kept), the summary (p-values, verdicts, machine, load, commit) to
 ``--summary`` and the rank histograms and ECDF differences to ``--png``.
 
+Pre-registration and result
+---------------------------
+160 draws were planned from the CPU budget (45 core-minutes, about 7 s of
+CPU per draw measured on single records); when the machine's load (18-50
+from other jobs) made the wall time the limit, the number was fixed at 60
+(``--draws`` default) before any rank had been looked at (9 draws were done
+then; they are part of the 60). Result (seed 2, N = 60, L = 99, 10 bins;
+``results/sbc_eiv_summary.json``, ``results/sbc_eiv.png``): chi-square
+p = 0.0012 (c), 0.0070 (m), 0.50 (alpha), 0.95 (beta), 0.091 (gamma),
+0.35 (n), 0.0012 (eps): c, m and eps rejected at 0.0071. The truth ranks
+high in c and eps (the posterior sits below it) and low in m, the direction
+of the mean z of ``tests/test_calibration_eiv.py`` (-0.79, +0.88, -0.43).
+53 of the 60 two-stage estimates lay outside the box (the conditional
+estimate's eps, about twice the true noise level on a sweep, among the
+causes) and were clipped to just inside it, so those chains started around
+the clipped estimate rather than the filter's maximum, with q fitted there;
+of the other 7, 6 started around the two-stage estimate because the filter's
+maximum lay outside the box, 1 at the maximum. KS p-values: 0.0003 (c),
+0.0009 (m), < 1e-4 (eps), 0.07-0.52 for the others. 14 of 60 stopped at
+3000 steps without meeting the relaxed rule (kept). Whether the start
+contributes to the c, m and eps results is not separated.
+
 Usage (resumable)::
 
     nice -n 10 python benchmarks/sbc_eiv.py --draws 60 --workers 2

@@ -75,7 +75,7 @@ records sampled with ``OPTIONS["eiv"] = {"likelihood": "eiv", "eps": EPS / 2}``,
 eps fixed at half its true value instead of sampled;
 family-wise band of R = 10, [5, 10] at 90 %): the assertion fails, alpha rms
 z 1.91, n rms z 1.98 and n 4 of 10 at 90 % (c, m, beta, gamma: rms z
-2.1-2.8).
+2.1-2.8); ``benchmarks/calibration_eiv_misspecified.py`` repeats it.
 
 Negative control
 ----------------

@@ -13,6 +13,44 @@
   :func:`in_parameters` maps them from the sampling coordinates the walkers
   moved in to the paper's parameters (tau, burn-in and thinning stay those
   of the sampling coordinates).
+
+Compiled blocks of steps
+------------------------
+:class:`Ensemble` runs its steps in blocks (:func:`run_block`) when it can
+(:func:`block_plan`): its moves are this module's DE and DE snooker moves and
+its log-density a compiled one
+(:class:`~bayes_bw.likelihood._compiled.CompiledDensity`). For a block of up
+to :data:`BLOCK` steps,
+
+1. every random number the steps consume is drawn first, by the same
+   ``RandomState`` calls in the same order as emcee's loop makes them (the
+   move of each step, the shuffle into sub-ensembles, the DE pair indices and
+   scale factors or the snooker draws, the uniforms of the accept/reject
+   step, whose ``log`` numpy takes as in emcee): none depends on a
+   log-density, so drawing them ahead leaves the generator where emcee's
+   loop leaves it;
+2. one compiled call (:func:`_advance`) runs the DE half-steps: the proposal
+   (emcee's operations, no fused multiply-add), the log-density
+   (:func:`~bayes_bw.likelihood._compiled.density_one_grid`: the same numbers
+   as the Python call), the accept/reject comparison and the update;
+3. it hands back to Python a DE half-step whose log-density needs the Python
+   path (a row outside the support, rows on different grids, a blow-up to
+   retry; when all rows need one other grid, the half-step is re-run compiled
+   on it), and every snooker step, which runs as :class:`DESnookerMove` does
+   (numpy's ``dot`` and ``log``, whose rounding a compiled loop would not
+   reproduce on every machine), its log-density compiled.
+
+Same seed, same chain as emcee's ``EnsembleSampler`` with emcee's moves, bit
+for bit, log-probabilities, acceptances and final random state included
+(``tests/test_sampler.py``). What it saves is the Python of every half-step:
+before, numpy calls, emcee's bookkeeping and the kernel's parallel region
+took about as much CPU time as the kernel's 16 rows (0.35 ms on the canonical
+case). A Ctrl-C during a block stops the run at the block's first step (every
+step's random state is kept for a file backend, so a resumed run continues
+the same chain).
+
+Size: about 800 lines, the run loop and the compiled blocks of steps; the
+blocks replay the moves' own draws and arithmetic, which live here.
 """
 
 from __future__ import annotations
@@ -28,6 +66,8 @@ import numba
 import numpy as np
 
 from .diagnostics import StoppingRule, arrival, integrated_time, kept_part, step_acceptance
+from .likelihood import SampledTarget
+from .likelihood._compiled import CompiledDensity, density_one_grid
 
 __all__ = ["DEMove", "DESnookerMove", "default_moves", "moves_with_weights", "Ensemble", "seeded_ensemble",
            "DeferredInterrupt", "progress_bar", "rule_progress", "RunLog", "run_until_rule", "KeptDraws", "kept_draws",
@@ -119,18 +159,23 @@ class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
     """
 
     def get_proposal(self, s, c, random):
-        ns, ndim = s.shape
-        chosen, perm = _snooker_draws(random, ns, [len(cj) for cj in c])
-        offsets = np.cumsum([0] + [len(cj) for cj in c])[:-1]
-        rows = offsets[perm] + np.take_along_axis(chosen, perm, axis=1)
-        picks = np.concatenate(c, axis=0)[rows]  # (ns, 3, ndim): picks[i, k] = c[perm[k]][chosen[perm[k]]]
-        z, z1, z2 = picks[:, 0], picks[:, 1], picks[:, 2]
-        delta = s - z
-        norm = np.sqrt(_row_dots(delta, delta))  # np.linalg.norm of a vector is sqrt(x.dot(x))
-        u = delta / np.sqrt(norm)[:, None]
-        q = s + u * self.gammas * (_row_dots(u, z1) - _row_dots(u, z2))[:, None]
-        metropolis = np.log(np.sqrt(_row_dots(q - z, q - z))) - np.log(norm)
-        return q, 0.5 * (ndim - 1.0) * metropolis
+        chosen, perm = _snooker_draws(random, s.shape[0], [len(cj) for cj in c])
+        return _snooker_proposal(s, c, chosen, perm, self.gammas)
+
+
+def _snooker_proposal(s, c, chosen, perm, gammas):
+    """The snooker proposal and its log factor from the draws ``(chosen, perm)`` of :func:`_snooker_draws`."""
+    ndim = s.shape[1]
+    offsets = np.cumsum([0] + [len(cj) for cj in c])[:-1]
+    rows = offsets[perm] + np.take_along_axis(chosen, perm, axis=1)
+    picks = np.concatenate(c, axis=0)[rows]  # (ns, 3, ndim): picks[i, k] = c[perm[k]][chosen[perm[k]]]
+    z, z1, z2 = picks[:, 0], picks[:, 1], picks[:, 2]
+    delta = s - z
+    norm = np.sqrt(_row_dots(delta, delta))  # np.linalg.norm of a vector is sqrt(x.dot(x))
+    u = delta / np.sqrt(norm)[:, None]
+    q = s + u * gammas * (_row_dots(u, z1) - _row_dots(u, z2))[:, None]
+    metropolis = np.log(np.sqrt(_row_dots(q - z, q - z))) - np.log(norm)
+    return q, 0.5 * (ndim - 1.0) * metropolis
 
 
 def _snooker_draws(random, ns: int, sizes) -> tuple[np.ndarray, np.ndarray]:
@@ -273,12 +318,33 @@ class Ensemble(emcee.EnsembleSampler):
         cdf = np.cumsum(self._weights, dtype=float)
         cdf /= cdf[-1]
         every_step = type(self.backend) is not emcee.backends.Backend
+        plan = block_plan(self, state)
+        if plan is not None:
+            yield from self._blocks(plan, state, int(iterations), every_step)
+            return
         for i in range(int(iterations)):
             move = self._moves[int(cdf.searchsorted(self._random.random_sample(), side="right"))]
             state, accepted = move.propose(model, state)
             state.random_state = self.random_state if every_step or i == iterations - 1 else None
             self.backend.save_step(state, accepted)
             yield state
+
+    def _blocks(self, plan, state, iterations: int, every_step: bool):
+        """The steps of ``sample`` in compiled blocks (:mod:`bayes_bw._steps`): the same chain, states and
+        backend records as the step-by-step loop."""
+        coords = np.array(state.coords, dtype=float)
+        log_prob = np.array(state.log_prob, dtype=float)
+        done = 0
+        while done < iterations:
+            n = min(BLOCK, iterations - done)
+            chain, lps, acc, states = run_block(plan, coords, log_prob, n, every_step)
+            for i in range(n):
+                last = done + i == iterations - 1
+                rs = states[i] if every_step else (self.random_state if last else None)
+                step = emcee.State(chain[i], log_prob=lps[i], random_state=rs)
+                self.backend.save_step(step, acc[i])
+                yield step
+            done += n
 
     def compute_log_prob(self, coords):
         if not (self.vectorize and not self.params_are_named):
@@ -304,6 +370,253 @@ def seeded_ensemble(n_walkers: int, log_density, moves, seed_seq: np.random.Seed
         return Ensemble(n_walkers, log_density.ndim, log_density, moves=moves, vectorize=True, backend=backend)
     finally:
         np.random.set_state(saved)  # noqa: NPY002
+
+
+# --------------------------------------------------------------------------
+# Compiled blocks of steps
+# --------------------------------------------------------------------------
+# (see the module notes)
+_SAMPLED_CALL = SampledTarget.__call__
+
+#: Steps drawn and run per compiled call (at most; the run loop asks for the steps to its next check).
+BLOCK = 100
+
+#: The kind of a step in a block: DE (compiled) or a step Python takes (the snooker move).
+_DE, _PYTHON_STEP = 0, 1
+#: Why :func:`_advance` stopped at a half-step (a positive value: the substeps of the grid its rows need).
+_WHY_STEP, _WHY_NONFINITE, _WHY_DENSITY = -3, -2, -1
+
+
+class BlockPlan:
+    """What the blocks of an :class:`Ensemble` need: its moves, generator and compiled density.
+
+    Built by :func:`block_plan`; holds the move mixture's cumulative weights,
+    the sub-ensemble layout of each move, the DE pair tables, work arrays and
+    the arguments of :func:`~bayes_bw.likelihood._compiled.density_one_grid`
+    for the current grid.
+    """
+
+    def __init__(self, sampler, density: CompiledDensity, coords: np.ndarray):
+        self.sampler = sampler
+        self.random = sampler._random
+        self.density = density
+        self.moves = list(sampler._moves)
+        self.cdf = np.cumsum(sampler._weights, dtype=float)
+        self.cdf /= self.cdf[-1]
+        nw, nd = coords.shape
+        self.is_de = [type(m) is DEMove for m in self.moves]
+        self.inds = [np.arange(nw) % m.nsplits for m in self.moves]
+        for m, de in zip(self.moves, self.is_de):
+            if de:
+                m.setup(coords)  # emcee sets g0 at every step, from ndim only
+        self.nsz = np.array([np.count_nonzero(np.arange(nw) % 2 == j) for j in range(2)], dtype=np.int64)
+        self.pairs = [_nondiagonal_pairs(int(self.nsz[1 - j])) for j in range(2)]
+        ns_max = int(self.nsz.max())
+        self.q = np.empty((ns_max, nd))
+        self.out = np.empty(ns_max)
+        self.grid_s = density.substeps_of(coords)
+        self.dargs = density.one_grid_args(self.grid_s)
+
+    def use_grid(self, s: int) -> None:
+        self.grid_s = int(s)
+        self.dargs = self.density.one_grid_args(self.grid_s)
+
+    def log_prob(self, q: np.ndarray) -> np.ndarray:
+        """Log-density of rows ``q``: compiled on the current grid, else the sampler's own call (which also
+        raises emcee's errors for a non-finite position)."""
+        q = np.ascontiguousarray(q)
+        out = np.empty(q.shape[0])
+        if q.shape[0] and np.isfinite(q).all():
+            res = density_one_grid(q, *self.dargs, out)
+            if res > 0:
+                self.use_grid(res)
+                res = density_one_grid(q, *self.dargs, out)
+            if res == 0:
+                return out
+        return self.sampler.compute_log_prob(q)[0]
+
+
+def block_plan(sampler, state) -> BlockPlan | None:
+    """The plan of compiled blocks for ``sampler`` (an :class:`Ensemble`) at ``state``, or None
+    where its steps keep the step-by-step loop: a move other than this package's DE and DE snooker moves, DE
+    with other than two sub-ensembles, too few walkers for a move (emcee's error), blobs, named parameters or
+    a log-density without a compiled form."""
+    from emcee.ensemble import _FunctionWrapper
+
+    fn = sampler.log_prob_fn
+    if not (sampler.vectorize and not sampler.params_are_named and state.blobs is None
+            and isinstance(fn, _FunctionWrapper) and not fn.args and not fn.kwargs):
+        return None
+    nw, nd = np.shape(state.coords)
+    for m in sampler._moves:
+        if type(m) not in (DEMove, DESnookerMove) or (type(m) is DEMove and m.nsplits != 2):
+            return None
+        if nw < 2 * nd and not m.live_dangerously:
+            return None
+    if not any(type(m) is DEMove for m in sampler._moves):
+        return None
+    if type(fn.f) is not SampledTarget or SampledTarget.__call__ is not _SAMPLED_CALL:  # (a replaced call: its own)
+        return None
+    density = fn.f.compiled
+    if not isinstance(density, CompiledDensity) or density.ndim != nd:
+        return None
+    return BlockPlan(sampler, density, np.asarray(state.coords, dtype=float))
+
+
+def _draw(plan: BlockPlan, n: int, every_step: bool):
+    """The random draws of ``n`` steps, in emcee's order (see the notes above); the arithmetic on them (the
+    sub-ensembles, the pairs' walkers, DE's scale factors, the log of the uniforms) is done on the whole block
+    afterwards, element by element as emcee does it."""
+    random = plan.random
+    nw = plan.inds[0].size
+    n0, n1 = int(plan.nsz[0]), int(plan.nsz[1])
+    ns_max = plan.q.shape[0]
+    kinds = np.zeros(n, dtype=np.int64)
+    shuffled = np.zeros((n, nw), dtype=np.int64)
+    raw = np.zeros((n, 2, ns_max), dtype=np.int64)
+    normal = np.zeros((n, 2, ns_max))
+    uniform = np.ones((n, 2, ns_max))
+    g0, sigma = np.zeros(n), np.zeros(n)
+    python_steps: dict = {}
+    states = [] if every_step else None
+    for i in range(n):
+        k = int(plan.cdf.searchsorted(random.random_sample(), side="right"))
+        move = plan.moves[k]
+        inds = plan.inds[k].copy()
+        if move.randomize_split:
+            random.shuffle(inds)
+        if plan.is_de[k]:
+            shuffled[i] = inds
+            g0[i], sigma[i] = move.g0, move.sigma
+            for j, ns in ((0, n0), (1, n1)):
+                raw[i, j, :ns] = random.randint(0, plan.pairs[j].shape[0], size=ns)
+                normal[i, j, :ns] = random.randn(ns)  # emcee's randn(ns, 1): the same draws
+                uniform[i, j, :ns] = random.rand(ns)
+        else:
+            kinds[i] = _PYTHON_STEP
+            groups = [np.flatnonzero(inds == j) for j in range(move.nsplits)]
+            draws = []
+            for split, walkers in enumerate(groups):
+                sizes = [g.size for j, g in enumerate(groups) if j != split]
+                chosen, perm = _snooker_draws(random, walkers.size, sizes)
+                draws.append((chosen, perm, np.log(random.rand(walkers.size))))
+            python_steps[i] = (move, groups, draws)
+        if every_step:
+            states.append(random.get_state())
+    order = np.argsort(shuffled, axis=1, kind="stable")  # the walkers of inds == 0, then of 1, each increasing
+    grp = np.zeros((n, 2, ns_max), dtype=np.int64)
+    grp[:, 0, :n0], grp[:, 1, :n1] = order[:, :n0], order[:, n0:]
+    pick = np.zeros((n, 2, ns_max, 2), dtype=np.int64)
+    for j, ns in ((0, n0), (1, n1)):
+        others = grp[:, 1 - j, :(n1 if j == 0 else n0)]
+        pk = plan.pairs[j][raw[:, j, :ns]]  # (n, ns, 2): rows of the other sub-ensemble
+        pick[:, j, :ns, 0] = np.take_along_axis(others, pk[:, :, 0], axis=1)
+        pick[:, j, :ns, 1] = np.take_along_axis(others, pk[:, :, 1], axis=1)
+    gam = g0[:, None, None] * (1 + sigma[:, None, None] * normal)
+    return kinds, grp, pick, gam, np.log(uniform), python_steps, states
+
+
+def _accept(plan, coords, log_prob, acc_row, walkers, q, factors, logu):
+    """emcee's accept/reject of a sub-ensemble (as :class:`_VectorAcceptance`), in place."""
+    new = plan.log_prob(q)
+    took = factors + new - log_prob[walkers] > logu
+    acc_row[walkers] = took
+    coords[walkers[took]] = q[took]
+    log_prob[walkers[took]] = new[took]
+
+
+def _python_de_half(plan, i, j, coords, log_prob, acc, grp, pick, gam, logu):
+    """A DE half-step in numpy (:class:`DEMove`'s operations) from the drawn numbers."""
+    ns = int(plan.nsz[j])
+    walkers = grp[i, j, :ns]
+    q = coords[walkers] + gam[i, j, :ns, None] * (coords[pick[i, j, :ns, 1]] - coords[pick[i, j, :ns, 0]])
+    _accept(plan, coords, log_prob, acc[i], walkers, q, np.zeros(ns), logu[i, j, :ns])
+
+
+def _python_snooker_step(plan, i, step, coords, log_prob, acc):
+    """A DE-snooker step as :class:`DESnookerMove` takes it, from the drawn numbers."""
+    move, groups, draws = step
+    for split, walkers in enumerate(groups):
+        chosen, perm, logu = draws[split]
+        others = [coords[g] for j, g in enumerate(groups) if j != split]
+        q, factors = _snooker_proposal(coords[walkers], others, chosen, perm, move.gammas)
+        _accept(plan, coords, log_prob, acc[i], walkers, q, factors, logu)
+
+
+def run_block(plan: BlockPlan, coords: np.ndarray, log_prob: np.ndarray, n: int, every_step: bool):
+    """``n`` steps from ``coords``, ``log_prob`` (updated in place): ``(chain (n, W, D), log_prob (n, W),
+    accepted (n, W), random states of every step or None)``."""
+    kinds, grp, pick, gam, logu, python_steps, states = _draw(plan, n, every_step)
+    nw, nd = coords.shape
+    chain = np.empty((n, nw, nd))
+    lps = np.empty((n, nw))
+    acc = np.zeros((n, nw), dtype=bool)
+    h = 0
+    while h < 2 * n:
+        h, why = _advance(h, coords, log_prob, kinds, grp, plan.nsz, pick, gam, logu, acc, chain, lps, plan.q,
+                          plan.out, *plan.dargs)
+        if h == 2 * n:
+            break
+        i, j = divmod(h, 2)
+        if why > 0 and why != plan.grid_s:  # every row needs another grid: run the half-step again on it
+            plan.use_grid(why)
+            continue
+        if kinds[i] == _PYTHON_STEP:
+            _python_snooker_step(plan, i, python_steps[i], coords, log_prob, acc)
+            h += 2
+        else:  # _WHY_DENSITY or _WHY_NONFINITE (the sampler's call raises emcee's error)
+            _python_de_half(plan, i, j, coords, log_prob, acc, grp, pick, gam, logu)
+            h += 1
+        if h % 2 == 0:
+            chain[i] = coords
+            lps[i] = log_prob
+    return chain, lps, acc, states
+
+
+@numba.njit(cache=True, nogil=True)
+def _advance(h0, coords, log_prob, kinds, grp, nsz, pick, gam, logu, acc, chain, lps, q, out, args, code, z0,
+             h, v_node, v_mid, sample_node, v_sample, noise_code, floor, z_obs, first, grid_s, fixed, nthreads):
+    """Run half-steps ``h0, h0 + 1, ...`` (step ``h // 2``, sub-ensemble ``h % 2``) of DE steps in place.
+
+    Returns ``(half-step, why)``: ``(2 n, 0)`` when the block is done, else
+    the half-step Python must take and why: a step of another move
+    (``_WHY_STEP``), a non-finite proposal, the log-density's Python path,
+    or the substeps (> 0) of the grid every row needs. The proposal is
+    emcee's: ``s + gamma (c[p1] - c[p0])``, and the acceptance ``(0 + lp_new)
+    - lp_old > log u``.
+    """
+    n = kinds.shape[0]
+    nd = coords.shape[1]
+    for hh in range(h0, 2 * n):
+        i = hh // 2
+        j = hh - 2 * i
+        if kinds[i] != _DE:
+            return hh, _WHY_STEP
+        ns = nsz[j]
+        qq = q[:ns]
+        for a in range(ns):
+            wk, p0, p1, g = grp[i, j, a], pick[i, j, a, 0], pick[i, j, a, 1], gam[i, j, a]
+            for d in range(nd):
+                v = coords[wk, d] + g * (coords[p1, d] - coords[p0, d])
+                if not np.isfinite(v):
+                    return hh, _WHY_NONFINITE
+                qq[a, d] = v
+        oo = out[:ns]
+        res = density_one_grid(qq, args, code, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, floor,
+                               z_obs, first, grid_s, fixed, nthreads, oo)
+        if res != 0:
+            return hh, res
+        for a in range(ns):
+            wk = grp[i, j, a]
+            if (0.0 + oo[a]) - log_prob[wk] > logu[i, j, a]:
+                acc[i, wk] = True
+                for d in range(nd):
+                    coords[wk, d] = qq[a, d]
+                log_prob[wk] = oo[a]
+        if j == 1:
+            chain[i] = coords
+            lps[i] = log_prob
+    return 2 * n, 0
 
 
 class DeferredInterrupt:

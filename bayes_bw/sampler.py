@@ -26,14 +26,24 @@ in steps, largest over the seven coordinates):
   results are mapped back. Tau, burn-in and thinning are those of the
   sampling coordinates. On the Table 6 set at 3 Hz tau fell from 370 to 26.
 * **Walkers**: 32 (at least ``2 ndim``). Each red--blue half-step simulates
-  16 parameter sets in one compiled call: one SIMD block of 16 rows, one
-  thread's work (two blocks of 8 on 2 threads were 5 % faster at best, an
-  8-row block costing 1.5 times more per row). The call still goes through
-  the kernel's parallel region: on a busy machine the sampler, whose thread
-  sleeps there for each call, got 2.3 times the wall-clock share of the same
-  code on the calling thread alone (same CPU time, load average 16). More
-  walkers cost more per step, and the R-hat condition below needs about the
-  same number of steps whatever the ensemble size.
+  16 parameter sets: one SIMD block of 16 rows, one thread's work (two
+  blocks of 8 on 2 threads were 5 % faster at best, an 8-row block costing
+  1.5 times more per row). More walkers cost more per step, and the R-hat
+  condition below needs about the same number of steps whatever the
+  ensemble size.
+* **Steps in compiled blocks**: with the default moves and a compiled
+  log-density, the steps up to the next check run as one compiled loop
+  (:mod:`bayes_bw._run`, "compiled blocks of steps"): the random numbers are
+  drawn first by emcee's calls in emcee's order, then the DE half-steps --
+  proposal, log-density, accept/reject -- run without returning to Python,
+  and the snooker steps in numpy. The chain is emcee's bit for bit; the
+  Python per half-step, as much CPU as the kernel's 16 rows before, is gone
+  (sampling CPU time of the canonical case 0.8 of the step-by-step loop's,
+  ``benchmarks/results/bench_posterior_blocks.txt``). The kernel runs on the
+  calling thread: no parallel region, whose waiting thread cost CPU time on
+  an idle machine; on a busy one a process that never sleeps gets a smaller
+  share of the wall clock (measured before at a load average of 16: 2.3
+  times the wall time at the same CPU time).
 * **Stopping rule**: the chain is checked every ``check_every`` (100) steps,
   at fixed multiples so that a resumed run checks at the same iterations as
   an uninterrupted one. It stops when it is longer than ``n_tau`` (50)

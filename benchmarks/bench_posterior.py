@@ -27,16 +27,20 @@ the machine, then
    the chains are bit-identical (the sum's rounding differs: the order of the
    additions changes);
 6. optionally (``--old-vs-new``, with ``--old-rev REV``) the sampler of git
-   revision REV (default ``b89be79``, before the per-step overhead was cut;
+   revision REV (default ``e676bf9``, before the compiled blocks of steps;
    extracted with ``git archive`` into a temporary folder) against this tree's,
    each in its own worker process, warmed up (kernels compiled, arviz
    imported), called in alternation on the same work: ``sample()`` of the
    bundled ``harmonic_3hz_5pct`` started at its two-stage estimate, seeds
    0..S-1, ``--repeats`` times. Printed per run: the sampling wall time
-   (``wall_s``) and CPU time, the whole call, steps, tau, min bulk ESS, max
+   (``wall_s``) and process CPU time, the CPU time of the call, the whole call, steps, tau, min bulk ESS, max
    R-hat, and whether the chain is bit-identical to the old one; then the
-   new / old ratios, the load average before and after, and where the new
-   run's time goes (wall and CPU per part, one extra instrumented run);
+   new / old ratios (sampling CPU first: the main figure on a shared machine),
+   how far the posterior means and sds of the two moved, the load average
+   before and after, and where the new run's time goes (wall and CPU per part,
+   one extra instrumented run). ``python benchmarks/bench_posterior.py
+   --skip-main --old-vs-new`` is the whole comparison (about 2 minutes on the
+   idle 2 cores);
 4. optionally (``--noise-study 0.01,0.05,0.1``) how much Eq. 15 noise on x and z
    the posterior tolerates: for each level and 5 seeds (the CSV alone, as in
    the test-suite), the largest |posterior mean - truth| / sd and the count of
@@ -352,7 +356,8 @@ def split_timers():
     for k in ("loglik_rows", "loglik_batch"):
         if hasattr(_kernels, k):
             wrap(_kernels, k, "kernel (compiled calls)")
-    wrap(coordinates.SampledTarget, "__call__", "log-density call (kernel, prior, coordinates, glue)")
+    if not hasattr(_run, "_advance"):  # (with the compiled blocks a replaced call would take the step-by-step loop)
+        wrap(coordinates.SampledTarget, "__call__", "log-density call (kernel, prior, coordinates, glue)")
     try:
         from bayes_bw.likelihood import _compiled
     except ImportError:  # a revision without the compiled log-density: the Python pieces
@@ -365,10 +370,30 @@ def split_timers():
     wrap(diagnostics.StoppingRule, "check", "convergence checks")
     wrap(_run._VectorAcceptance, "propose", "moves: propose (holds the log-density calls)")
     wrap(_run, "run_until_rule", "sampling (wall_s)")
-    S.run_until_rule = _run.run_until_rule
+    _until[0] = _run.run_until_rule  # called by the CPU timer that sample() calls
+    for k in ("_advance", "_draw", "_python_snooker_step", "_python_de_half"):  # the compiled blocks, where present
+        if hasattr(_run, k):
+            wrap(_run, k, {"_advance": "compiled blocks: DE half-steps with their log-density",
+                           "_draw": "compiled blocks: the random draws",
+                           "_python_snooker_step": "compiled blocks: snooker steps (numpy, log-density compiled)",
+                           "_python_de_half": "compiled blocks: DE half-steps on the Python path"}[k])
     for n in ("kept_draws", "in_parameters", "_run_attrs", "_build_result"):
         wrap(S, n, "after sampling: burn-in, mapping, InferenceData")
     return acc
+
+
+# the process CPU time of the sampling (run_until_rule, whose wall time is the result's wall_s), by wrapping the
+# name sample() calls
+import bayes_bw.sampler as _S
+_until = [_S.run_until_rule]
+_sampling_cpu = [0.0]
+def _timed_until(*a, **k):
+    c0 = time.process_time()
+    try:
+        return _until[0](*a, **k)
+    finally:
+        _sampling_cpu[0] = time.process_time() - c0
+_S.run_until_rule = _timed_until
 
 
 def run(seed, acc=None):
@@ -376,8 +401,10 @@ def run(seed, acc=None):
     res = sample(data, start=est, seed=seed, progress=False)
     total, cpu = time.perf_counter() - t0, time.process_time() - c0
     summ = res.summary()
-    out = dict(seed=seed, wall_s=res.wall_s, total=total, cpu=cpu, steps=int(res.n_steps), tau=float(np.max(res.tau)),
+    out = dict(seed=seed, wall_s=res.wall_s, sampling_cpu=_sampling_cpu[0], total=total, cpu=cpu,
+               steps=int(res.n_steps), tau=float(np.max(res.tau)),
                ess=float(summ["ess_bulk"].min()), rhat=float(summ["r_hat"].max()), converged=bool(res.converged),
+               mean=summ["mean"].tolist(), sd=summ["sd"].tolist(),
                chain=hashlib.sha256(np.ascontiguousarray(res.chain).tobytes()).hexdigest()[:16])
     if acc is not None:
         out["split"] = {k: v for k, v in acc.items()}
@@ -458,7 +485,8 @@ def old_vs_new(old_rev: str, seeds, repeats: int):
                         rows[k].append(r)
                         same = "" if k == "old" else f", chain identical to old: {r['chain'] == got['old']['chain']}"
                         print(f"  seed {s} {k}: {r['steps']} steps, tau {r['tau']:.1f}, sampling {r['wall_s']:.2f} s "
-                              f"wall ({r['cpu']:.2f} s CPU for the call), whole call {r['total']:.2f} s, "
+                              f"wall {r['sampling_cpu']:.2f} s CPU ({r['cpu']:.2f} s CPU for the call), "
+                              f"whole call {r['total']:.2f} s, "
                               f"min ESS bulk {r['ess']:.0f}, max R-hat {r['rhat']:.4f}, converged {r['converged']}"
                               f"{same}", flush=True)
             print(f"  load average after: {_load()}")
@@ -466,12 +494,26 @@ def old_vs_new(old_rev: str, seeds, repeats: int):
             new_w = np.array([r["wall_s"] for r in rows["new"]])
             old_c = np.array([r["cpu"] for r in rows["old"]])
             new_c = np.array([r["cpu"] for r in rows["new"]])
+            old_sc = np.array([r["sampling_cpu"] for r in rows["old"]])
+            new_sc = np.array([r["sampling_cpu"] for r in rows["new"]])
+            print(f"  sampling CPU new / old, run by run: {', '.join(f'{v:.2f}' for v in new_sc / old_sc)}; "
+                  f"median {np.median(new_sc / old_sc):.2f}  (the main figure: CPU time is less disturbed by load)")
             print(f"  sampling wall new / old, run by run: {', '.join(f'{v:.2f}' for v in new_w / old_w)}; "
                   f"median {np.median(new_w / old_w):.2f}")
             print(f"  CPU of the call new / old, run by run: {', '.join(f'{v:.2f}' for v in new_c / old_c)}; "
                   f"median {np.median(new_c / old_c):.2f}")
             print(f"  sampling wall: old {old_w.min():.2f}-{old_w.max():.2f} s, new {new_w.min():.2f}-{new_w.max():.2f}"
                   f" s; goal <= 3 s met by the new sampler in {int(np.sum(new_w <= 3.0))} of {new_w.size} runs")
+            print(f"  sampling CPU: old {old_sc.min():.2f}-{old_sc.max():.2f} s, new {new_sc.min():.2f}-"
+                  f"{new_sc.max():.2f} s; <= 3 s of CPU in {int(np.sum(new_sc <= 3.0))} of {new_sc.size} new runs")
+            for s in seeds:
+                o = next(r for r in rows["old"] if r["seed"] == s)
+                n = next(r for r in rows["new"] if r["seed"] == s)
+                dz = np.abs(np.array(n["mean"]) - np.array(o["mean"])) / np.array(o["sd"])
+                rsd = np.array(n["sd"]) / np.array(o["sd"])
+                print(f"  seed {s}: posterior means new vs old, largest |difference| / old sd {dz.max():.3f}; "
+                      f"sd new / old {rsd.min():.3f}-{rsd.max():.3f}"
+                      + (" (the same chain)" if n["chain"] == o["chain"] else ""))
             print("  where the new sampler's time goes (one instrumented run of seed 0; the wrappers add a little; "
                   "the parts nest: the log-density call holds the kernel, the prior and the coordinates):")
             r = workers["new"].ask("split", seeds[0])
@@ -497,7 +539,7 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, help="numba threads (default: numba's, one per core)")
     ap.add_argument("--old-vs-new", action="store_true",
                     help="also time the sampler of --old-rev against this tree's, alternating (part 6)")
-    ap.add_argument("--old-rev", default="b89be79", help="git revision of the old sampler (default b89be79)")
+    ap.add_argument("--old-rev", default="e676bf9", help="git revision of the old sampler (default e676bf9)")
     ap.add_argument("--repeats", type=int, default=2, help="repeats of every seed in part 6")
     args = ap.parse_args(argv)
     if args.threads:

@@ -140,25 +140,35 @@ def test_same_seed_same_chain_and_global_state_untouched(data):
 
 
 # -- resuming from an HDF5 backend -----------------------------------------------------
-def test_interrupted_and_resumed_run_equals_uninterrupted(data, tmp_path, monkeypatch):
-    """Ctrl-C in the middle of a step; rerun: one chain, no step lost or repeated."""
+@pytest.mark.parametrize("where", ["log-density call", "compiled block"])
+def test_interrupted_and_resumed_run_equals_uninterrupted(data, tmp_path, monkeypatch, where):
+    """Ctrl-C in the middle of a step; rerun: one chain, no step lost or repeated. Interrupted in the
+    log-density's Python call (a replaced call: the step-by-step loop), or while a compiled block of steps
+    draws its random numbers (the block's steps are run, the first one kept: each step's random state is
+    stored, so the rerun continues from there)."""
+    from bayes_bw import _run
+
     kw = dict(SHORT, seed=4, max_steps=250, log_likelihood=False)
     ref = short_run(data, **kw)
     h5 = tmp_path / "chain.h5"
-    # the sampler's log-density call (the compiled path's, as in the reference run: the same log-probabilities)
-    original = SampledTarget.__call__
     calls = {"n": 0}
+    if where == "log-density call":
+        # the sampler's log-density call (the compiled path's, as in the reference run: the same log-probabilities)
+        owner, name, nth = SampledTarget, "__call__", 300  # two calls per step, plus the start: in step ~130
+    else:
+        owner, name, nth = _run, "_draw", 2  # one call per block: the steps 101-200
+    original = getattr(owner, name)
 
-    def interrupting(self, coords):
+    def interrupting(*args):
         calls["n"] += 1
-        if calls["n"] == 300:  # two calls per step (red-blue halves), plus the start: inside step ~130
+        if calls["n"] == nth:
             os.kill(os.getpid(), signal.SIGINT)
-        return original(self, coords)
+        return original(*args)
 
-    monkeypatch.setattr(SampledTarget, "__call__", interrupting)
+    monkeypatch.setattr(owner, name, interrupting)
     with pytest.raises(KeyboardInterrupt):
         sample(data, backend=h5, **kw)
-    monkeypatch.setattr(SampledTarget, "__call__", original)
+    monkeypatch.setattr(owner, name, original)
     stored = emcee.backends.HDFBackend(str(h5), name="bayes_bw", read_only=True)
     # interrupted between the checks at steps 100 and 200, the completed steps kept
     assert 100 < stored.iteration < 200
@@ -469,6 +479,68 @@ def test_array_moves_give_emcees_chain():
         for a, b in zip(runs[0].random_state, runs[1].random_state):  # the generator ends in the same state
             np.testing.assert_array_equal(a, b)
         for a, b in zip(runs[0].backend.random_state, runs[1].backend.random_state):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_compiled_blocks_give_emcees_chain(data, monkeypatch):
+    """The compiled blocks of steps (the DE half-steps, log-density included, in one compiled call; the snooker
+    steps and the log-density's Python cases handed back) against emcee's own EnsembleSampler and moves
+    (independent code) on the canonical compiled log-density: the same chain, log-probabilities, acceptances
+    and final random state, bit for bit, over 120 + 180 steps (two calls, as the run loop makes them). The
+    cases: 32 walkers near the posterior, the default mixture; 33 walkers (sub-ensembles of 17 and 16), DE
+    alone, under a narrow prior on n (proposals outside the support: the Python path of the log-density);
+    32 walkers at alpha, beta and gamma three times the truth's (6 substeps per sample, against 2 there), one
+    at 3.5 times (7 substeps: the plan starts on the default grid, half-steps switch to the 6-substep grid,
+    or need two grids with that walker's row: the Python path). Each case must take the path it is there for
+    (counted)."""
+    import emcee
+
+    from bayes_bw import _run
+
+    taken = {"python half": 0, "grid": 0, "snooker": 0}
+
+    def counting(fn, key):
+        def wrapped(*a, **k):
+            taken[key] += 1
+            return fn(*a, **k)
+        return wrapped
+
+    monkeypatch.setattr(_run, "_python_de_half", counting(_run._python_de_half, "python half"))
+    monkeypatch.setattr(_run, "_python_snooker_step", counting(_run._python_snooker_step, "snooker"))
+    monkeypatch.setattr(_run.BlockPlan, "use_grid", counting(_run.BlockPlan.use_grid, "grid"))
+    cases = {"near, default mixture": (32, None, 0.002, True, "snooker"),
+             "narrow n prior, DE, 33 walkers": (33, {"n": (2.95, 3.05)}, 0.002, False, "python half"),
+             "other grids, default mixture": (32, None, 0.002, True, "grid")}
+    for name, (nw, priors, spread, mixture, path) in cases.items():
+        lp = LogPosterior.from_data(data, priors=priors)
+        target = SampledTarget(lp, default_coordinates(lp.prior, lp.data_scale))
+        assert target.compiled is not None
+        rng = np.random.default_rng(3)
+        theta = TRUTH * (1 + spread * rng.standard_normal((nw, 7)))
+        if priors:
+            theta[:, 5] = np.clip(theta[:, 5], 2.96, 3.04)
+        if path == "grid":
+            theta[:, 2:5] *= 3.0
+            theta[0, 2:5] *= 3.5 / 3.0
+        p0 = target.to_sampling(theta)
+        before = dict(taken)
+        runs = []
+        for cls, moves in ((_run.Ensemble, _run.default_moves() if mixture else _run.DEMove()),
+                           (emcee.EnsembleSampler, [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+                            if mixture else emcee.moves.DEMove())):
+            saved = np.random.get_state()  # noqa: NPY002
+            np.random.seed(17)  # noqa: NPY002
+            sampler = cls(nw, 7, target, moves=moves, vectorize=True)
+            np.random.set_state(saved)  # noqa: NPY002
+            state = sampler.run_mcmc(p0, 120, progress=False)
+            sampler.run_mcmc(state, 180, progress=False, skip_initial_state_check=True)
+            runs.append(sampler)
+        assert taken[path] > before[path], (name, path)
+        np.testing.assert_array_equal(runs[0].get_chain(), runs[1].get_chain(), err_msg=name)
+        np.testing.assert_array_equal(runs[0].get_log_prob(), runs[1].get_log_prob(), err_msg=name)
+        np.testing.assert_array_equal(runs[0].backend.accepted, runs[1].backend.accepted, err_msg=name)
+        assert 0 < np.mean(runs[1].acceptance_fraction) < 1, name
+        for a, b in zip(runs[0].random_state, runs[1].random_state):
             np.testing.assert_array_equal(a, b)
 
 

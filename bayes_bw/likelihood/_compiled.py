@@ -34,7 +34,7 @@ import numpy as np
 from ..excitation import MAX_STICK_STEP, MAX_SUBSTEPS
 from ..models import _kernels
 
-__all__ = ["CompiledDensity", "compiled_density", "prepare"]
+__all__ = ["CompiledDensity", "compiled_density", "prepare", "density_one_grid"]
 
 _IDENTITY, _LINEAR, _LOG = 0, 1, 2
 _KINDS = {"identity": _IDENTITY, "linear": _LINEAR, "log": _LOG}
@@ -168,6 +168,42 @@ def finish(prior, ll, jac, retry):
     return lp, True
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def density_one_grid(u, args, code, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, floor, z_obs, first,
+                     grid_s, fixed, nthreads, out):
+    """:meth:`CompiledDensity.__call__` of rows ``u`` in its usual case, callable from compiled code.
+
+    ``args`` is :class:`CompiledDensity`'s tuple of :func:`prepare`'s
+    arguments, the grid (``h`` ... ``v_sample``) that of ``grid_s`` substeps
+    (``fixed``: the target's fixed substeps, ``grid_s`` then equal to them).
+    The log-density goes to ``out`` and the return is 0 when every row is in
+    the support, needs the grid's substeps and did not blow up: the same
+    calls in the same order as the Python path (:func:`prepare`, the kernel's
+    blocks on the calling thread -- the rows' values do not depend on the
+    block they run in -- and :func:`finish`), so the same numbers bit for bit.
+    Otherwise nothing is written and the return is the substeps every row
+    needs (all in the support, one grid) or -1: the caller takes the Python
+    path (:meth:`CompiledDensity.__call__`) for these rows.
+    """
+    prior, jac, thk, pars, s, info = prepare(u, *args)
+    w = u.shape[0]
+    if info[0] != w:
+        return -1
+    if not fixed and not (info[1] == info[2] and info[1] == grid_s):
+        return info[1] if info[1] == info[2] else -1
+    ll = np.empty(w)
+    rows = _kernels._block_rows(w, nthreads)
+    for lo in range(0, w, rows):
+        _kernels._loglik_block(code, thk, lo, min(rows, w - lo), z0, h, v_node, v_mid, sample_node, v_sample,
+                               noise_code, pars, floor, z_obs, first, ll)
+    lp, done = finish(prior, ll, jac, not fixed)
+    if not done:
+        return -1
+    for r in range(w):
+        out[r] = lp[r]
+    return 0
+
+
 class CompiledDensity:
     """The log-density of a :class:`~bayes_bw.likelihood.coordinates.SampledTarget` in one compiled call
     plus the kernel (see the module notes); built by :func:`compiled_density`."""
@@ -226,6 +262,26 @@ class CompiledDensity:
         # looked up on the module at every call, as HysteresisModel.loglik_batch does
         return _kernels.loglik_batch(self._code, th, self._z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
                                      code, pars, floor, self._z, self._first, numba.get_num_threads())
+
+    def one_grid_args(self, s: int) -> tuple:
+        """The arguments of :func:`density_one_grid` between ``u`` and ``out``, on the grid of ``s`` substeps
+        (the target's fixed substeps when it has them)."""
+        if self._substeps is not None:
+            s = self._substeps
+        g = self._grids.get(s)
+        if g is None:
+            g = self._grids[s] = self._exc.integration_grid(s)
+        code, floor = self._noise
+        return (self._args, self._code, self._z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample, code, floor,
+                self._z, self._first, int(s), self._substeps is not None, numba.get_num_threads())
+
+    def substeps_of(self, u: np.ndarray) -> int:
+        """The substeps every row of ``u`` needs, when they need the same and lie in the support; else the
+        excitation's default."""
+        if self._substeps is not None:
+            return self._substeps
+        info = prepare(np.ascontiguousarray(u, dtype=float), *self._args)[5]
+        return int(info[1]) if info[0] == u.shape[0] and info[1] == info[2] else int(self._args[-2])
 
     def loglik(self, th, pars, s_rows) -> np.ndarray:
         """:meth:`~bayes_bw.models.HysteresisModel.loglik_batch` with the substeps already computed."""

@@ -55,6 +55,8 @@ blocks replay the moves' own draws and arithmetic, which live here.
 
 from __future__ import annotations
 
+import functools
+import math
 import signal
 import sys
 import threading
@@ -414,6 +416,7 @@ class BlockPlan:
         ns_max = int(self.nsz.max())
         self.q = np.empty((ns_max, nd))
         self.out = np.empty(ns_max)
+        self.fma_dot = _fma_dot_matches(nd)
         self.grid_s = density.substeps_of(coords)
         self.dargs = density.one_grid_args(self.grid_s)
 
@@ -534,13 +537,110 @@ def _python_de_half(plan, i, j, coords, log_prob, acc, grp, pick, gam, logu):
 
 
 def _python_snooker_step(plan, i, step, coords, log_prob, acc):
-    """A DE-snooker step as :class:`DESnookerMove` takes it, from the drawn numbers."""
+    """A DE-snooker step as :class:`DESnookerMove` takes it, from the drawn numbers: the proposal compiled
+    where the compiled dot is numpy's (:func:`_fma_dot_matches`), its ``log`` in numpy, the log-density and
+    the accept/reject compiled; else all as :class:`DESnookerMove`."""
     move, groups, draws = step
+    nd = coords.shape[1]
     for split, walkers in enumerate(groups):
         chosen, perm, logu = draws[split]
-        others = [coords[g] for j, g in enumerate(groups) if j != split]
-        q, factors = _snooker_proposal(coords[walkers], others, chosen, perm, move.gammas)
-        _accept(plan, coords, log_prob, acc[i], walkers, q, factors, logu)
+        if not plan.fma_dot:
+            others = [coords[g] for j, g in enumerate(groups) if j != split]
+            q, factors = _snooker_proposal(coords[walkers], others, chosen, perm, move.gammas)
+            _accept(plan, coords, log_prob, acc[i], walkers, q, factors, logu)
+            continue
+        others = [g for j, g in enumerate(groups) if j != split]
+        offsets = np.cumsum([0] + [g.size for g in others])[:-1]
+        zrows = np.concatenate(others)[offsets[perm] + np.take_along_axis(chosen, perm, axis=1)]  # z, z1, z2
+        ns = walkers.size
+        q, a, b = plan.q[:ns], np.empty(ns), np.empty(ns)
+        _snooker_q(coords, walkers, zrows, float(move.gammas), q, a, b)
+        factors = 0.5 * (nd - 1.0) * (np.log(a) - np.log(b))  # the metropolis term, numpy's log as emcee's
+        res = _accept_compiled(coords, log_prob, acc[i], walkers, q, factors, logu, *plan.dargs)
+        if res > 0 and res != plan.grid_s:
+            plan.use_grid(res)
+            res = _accept_compiled(coords, log_prob, acc[i], walkers, q, factors, logu, *plan.dargs)
+        if res != 0:
+            _accept(plan, coords, log_prob, acc[i], walkers, q.copy(), factors, logu)
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"contract"})
+def _fma_dot(x, y):
+    """``x.dot(y)`` as BLAS takes it for short vectors: in order, each term a fused multiply-add."""
+    acc = 0.0
+    for j in range(x.shape[0]):
+        acc += x[j] * y[j]
+    return acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _fma_dots(a, b):
+    out = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        out[i] = _fma_dot(a[i], b[i])
+    return out
+
+
+@functools.cache
+def _fma_dot_matches(nd: int) -> bool:
+    """Whether :func:`_fma_dot` gives numpy's ``dot`` (the BLAS of this machine) for ``nd``-vectors, bit for
+    bit, on 2000 random pairs of mixed scales (where it does not, the snooker proposal stays in numpy)."""
+    rng = np.random.default_rng(20261215)
+    x = rng.standard_normal((2000, nd)) * np.exp(rng.uniform(-8, 8, (2000, nd)))
+    y = rng.standard_normal((2000, nd)) * np.exp(rng.uniform(-8, 8, (2000, nd)))
+    return bool(np.array_equal(_fma_dots(x, y), _row_dots(x, y)) and np.array_equal(_fma_dots(x, x), _row_dots(x, x)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _snooker_q(coords, walkers, zrows, gammas, q, a, b):
+    """:func:`_snooker_proposal`'s arithmetic for the walkers ``walkers`` with the chosen walkers ``zrows``
+    (ns, 3): ``q``, and the two norms of the metropolis term (``|q - z|`` into ``a``, ``|s - z|`` into ``b``);
+    the same operations in the same order (the dots by :func:`_fma_dot`)."""
+    nd = coords.shape[1]
+    delta = np.empty(nd)
+    u = np.empty(nd)
+    w = np.empty(nd)
+    for i in range(walkers.shape[0]):
+        s, z, z1, z2 = coords[walkers[i]], coords[zrows[i, 0]], coords[zrows[i, 1]], coords[zrows[i, 2]]
+        for d in range(nd):
+            delta[d] = s[d] - z[d]
+        norm = math.sqrt(_fma_dot(delta, delta))
+        root = math.sqrt(norm)
+        for d in range(nd):
+            u[d] = delta[d] / root
+        t = _fma_dot(u, z1) - _fma_dot(u, z2)
+        for d in range(nd):
+            q[i, d] = s[d] + u[d] * gammas * t
+        for d in range(nd):
+            w[d] = q[i, d] - z[d]
+        a[i] = math.sqrt(_fma_dot(w, w))
+        b[i] = norm
+
+
+@numba.njit(cache=True, nogil=True)
+def _accept_compiled(coords, log_prob, acc_row, walkers, q, factors, logu, args, code, z0, h, v_node, v_mid,
+                     sample_node, v_sample, noise_code, floor, z_obs, first, grid_s, fixed, nthreads):
+    """:func:`_accept` with the log-density of :func:`~bayes_bw.likelihood._compiled.density_one_grid`;
+    returns its code (nothing changed unless 0)."""
+    ns = walkers.shape[0]
+    for a in range(ns):
+        for d in range(q.shape[1]):
+            if not np.isfinite(q[a, d]):
+                return -1
+    out = np.empty(ns)
+    res = density_one_grid(q, args, code, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, floor, z_obs,
+                           first, grid_s, fixed, nthreads, out)
+    if res != 0:
+        return res
+    for a in range(ns):
+        wk = walkers[a]
+        took = factors[a] + out[a] - log_prob[wk] > logu[a]
+        acc_row[wk] = took
+        if took:
+            for d in range(q.shape[1]):
+                coords[wk, d] = q[a, d]
+            log_prob[wk] = out[a]
+    return 0
 
 
 def run_block(plan: BlockPlan, coords: np.ndarray, log_prob: np.ndarray, n: int, every_step: bool):

@@ -508,7 +508,9 @@ def test_compiled_blocks_give_emcees_chain(data, monkeypatch):
     monkeypatch.setattr(_run, "_python_de_half", counting(_run._python_de_half, "python half"))
     monkeypatch.setattr(_run, "_python_snooker_step", counting(_run._python_snooker_step, "snooker"))
     monkeypatch.setattr(_run.BlockPlan, "use_grid", counting(_run.BlockPlan.use_grid, "grid"))
+    fma_check = _run._fma_dot_matches
     cases = {"near, default mixture": (32, None, 0.002, True, "snooker"),
+             "near, default mixture, snooker proposal in numpy": (32, None, 0.002, True, "snooker"),
              "narrow n prior, DE, 33 walkers": (33, {"n": (2.95, 3.05)}, 0.002, False, "python half"),
              "other grids, default mixture": (32, None, 0.002, True, "grid")}
     for name, (nw, priors, spread, mixture, path) in cases.items():
@@ -524,6 +526,8 @@ def test_compiled_blocks_give_emcees_chain(data, monkeypatch):
             theta[0, 2:5] *= 3.5 / 3.0
         p0 = target.to_sampling(theta)
         before = dict(taken)
+        # the compiled snooker proposal where the compiled dot is numpy's (checked), else numpy's own
+        monkeypatch.setattr(_run, "_fma_dot_matches", (lambda nd: False) if "in numpy" in name else fma_check)
         runs = []
         for cls, moves in ((_run.Ensemble, _run.default_moves() if mixture else _run.DEMove()),
                            (emcee.EnsembleSampler, [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
@@ -542,6 +546,38 @@ def test_compiled_blocks_give_emcees_chain(data, monkeypatch):
         assert 0 < np.mean(runs[1].acceptance_fraction) < 1, name
         for a, b in zip(runs[0].random_state, runs[1].random_state):
             np.testing.assert_array_equal(a, b)
+
+
+def test_compiled_snooker_proposal_equals_emcees():
+    """The compiled snooker proposal (_snooker_q, the metropolis term's log in numpy) against emcee's
+    DESnookerMove.get_proposal (independent code: a Python loop over walkers with np.dot and np.linalg.norm),
+    same generator state: the same proposals and log factors bit for bit, for 4 sub-ensembles of 8 and of
+    7/6 walkers (26: randint rejections), 7 and 9 coordinates. Only where the compiled in-order fused dot is
+    this machine's numpy dot (else the sampler keeps numpy's proposal, and so does this test's subject)."""
+    import emcee
+
+    from bayes_bw import _run
+
+    rng = np.random.default_rng(8)
+    for nw, nd in ((32, 7), (26, 7), (32, 9)):
+        if not _run._fma_dot_matches(nd):
+            pytest.skip("the compiled dot is not numpy's dot on this machine: the snooker proposal stays in numpy")
+        coords = rng.standard_normal((nw, nd)) * np.exp(rng.uniform(-3, 3, nd))
+        groups = [np.arange(j, nw, 4) for j in range(4)]
+        for split in range(4):
+            walkers = groups[split]
+            others = [g for j, g in enumerate(groups) if j != split]
+            r1, r2 = np.random.RandomState(split), np.random.RandomState(split)  # noqa: NPY002
+            want_q, want_f = emcee.moves.DESnookerMove().get_proposal(coords[walkers], [coords[g] for g in others],
+                                                                       r1)
+            chosen, perm = _run._snooker_draws(r2, walkers.size, [g.size for g in others])
+            offsets = np.cumsum([0] + [g.size for g in others])[:-1]
+            zrows = np.concatenate(others)[offsets[perm] + np.take_along_axis(chosen, perm, axis=1)]
+            q, a, b = np.empty((walkers.size, nd)), np.empty(walkers.size), np.empty(walkers.size)
+            _run._snooker_q(coords, walkers, zrows, 1.7, q, a, b)
+            np.testing.assert_array_equal(q, want_q)
+            np.testing.assert_array_equal(0.5 * (nd - 1.0) * (np.log(a) - np.log(b)), want_f)
+            assert r1.randint(2**31) == r2.randint(2**31)  # the same draws consumed
 
 
 def test_ess_rhat_equals_arviz():

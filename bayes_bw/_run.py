@@ -49,7 +49,7 @@ case). A Ctrl-C during a block stops the run at the block's first step (every
 step's random state is kept for a file backend, so a resumed run continues
 the same chain).
 
-Size: about 800 lines, the run loop and the compiled blocks of steps; the
+Size: about 900 lines, the run loop and the compiled blocks of steps; the
 blocks replay the moves' own draws and arithmetic, which live here.
 """
 
@@ -285,7 +285,9 @@ class Ensemble(emcee.EnsembleSampler):
       something keeps it: at every step for a file backend (it writes the
       state of the last step of each batch), at the last step of the call for
       emcee's in-memory one (which keeps only the last). A ``State`` without
-      it continues the generator where it is, which is the same state.
+      it continues the generator where it is, which is the same state. Where
+      :func:`block_plan` applies, the steps run in compiled blocks (see the
+      module notes), each step still saved and yielded.
     """
 
     def sample(self, initial_state, log_prob0=None, rstate0=None, blobs0=None, iterations=1, tune=False,

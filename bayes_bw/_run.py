@@ -382,6 +382,10 @@ def seeded_ensemble(n_walkers: int, log_density, moves, seed_seq: np.random.Seed
 # (see the module notes)
 _SAMPLED_CALL = SampledTarget.__call__
 
+#: Whether a block's kernel calls go through the kernel's parallel region (as the Python path's do) or run on
+#: the calling thread (see the sampler notes: the same numbers either way).
+PARALLEL_KERNEL = False
+
 #: Steps drawn and run per compiled call (at most; the run loop asks for the steps to its next check).
 BLOCK = 100
 
@@ -420,11 +424,11 @@ class BlockPlan:
         self.out = np.empty(ns_max)
         self.fma_dot = _fma_dot_matches(nd)
         self.grid_s = density.substeps_of(coords)
-        self.dargs = density.one_grid_args(self.grid_s)
+        self.dargs = density.one_grid_args(self.grid_s, PARALLEL_KERNEL)
 
     def use_grid(self, s: int) -> None:
         self.grid_s = int(s)
-        self.dargs = self.density.one_grid_args(self.grid_s)
+        self.dargs = self.density.one_grid_args(self.grid_s, PARALLEL_KERNEL)
 
     def log_prob(self, q: np.ndarray) -> np.ndarray:
         """Log-density of rows ``q``: compiled on the current grid, else the sampler's own call (which also
@@ -621,7 +625,7 @@ def _snooker_q(coords, walkers, zrows, gammas, q, a, b):
 
 @numba.njit(cache=True, nogil=True)
 def _accept_compiled(coords, log_prob, acc_row, walkers, q, factors, logu, args, code, z0, h, v_node, v_mid,
-                     sample_node, v_sample, noise_code, floor, z_obs, first, grid_s, fixed, nthreads):
+                     sample_node, v_sample, noise_code, floor, z_obs, first, grid_s, fixed, nthreads, parallel):
     """:func:`_accept` with the log-density of :func:`~bayes_bw.likelihood._compiled.density_one_grid`;
     returns its code (nothing changed unless 0)."""
     ns = walkers.shape[0]
@@ -631,7 +635,7 @@ def _accept_compiled(coords, log_prob, acc_row, walkers, q, factors, logu, args,
                 return -1
     out = np.empty(ns)
     res = density_one_grid(q, args, code, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, floor, z_obs,
-                           first, grid_s, fixed, nthreads, out)
+                           first, grid_s, fixed, nthreads, parallel, out)
     if res != 0:
         return res
     for a in range(ns):
@@ -677,7 +681,8 @@ def run_block(plan: BlockPlan, coords: np.ndarray, log_prob: np.ndarray, n: int,
 
 @numba.njit(cache=True, nogil=True)
 def _advance(h0, coords, log_prob, kinds, grp, nsz, pick, gam, logu, acc, chain, lps, q, out, args, code, z0,
-             h, v_node, v_mid, sample_node, v_sample, noise_code, floor, z_obs, first, grid_s, fixed, nthreads):
+             h, v_node, v_mid, sample_node, v_sample, noise_code, floor, z_obs, first, grid_s, fixed, nthreads,
+             parallel):
     """Run half-steps ``h0, h0 + 1, ...`` (step ``h // 2``, sub-ensemble ``h % 2``) of DE steps in place.
 
     Returns ``(half-step, why)``: ``(2 n, 0)`` when the block is done, else
@@ -705,7 +710,7 @@ def _advance(h0, coords, log_prob, kinds, grp, nsz, pick, gam, logu, acc, chain,
                 qq[a, d] = v
         oo = out[:ns]
         res = density_one_grid(qq, args, code, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, floor,
-                               z_obs, first, grid_s, fixed, nthreads, oo)
+                               z_obs, first, grid_s, fixed, nthreads, parallel, oo)
         if res != 0:
             return hh, res
         for a in range(ns):

@@ -170,7 +170,7 @@ def finish(prior, ll, jac, retry):
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def density_one_grid(u, args, code, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, floor, z_obs, first,
-                     grid_s, fixed, nthreads, out):
+                     grid_s, fixed, nthreads, parallel, out):
     """:meth:`CompiledDensity.__call__` of rows ``u`` in its usual case, callable from compiled code.
 
     ``args`` is :class:`CompiledDensity`'s tuple of :func:`prepare`'s
@@ -178,9 +178,10 @@ def density_one_grid(u, args, code, z0, h, v_node, v_mid, sample_node, v_sample,
     (``fixed``: the target's fixed substeps, ``grid_s`` then equal to them).
     The log-density goes to ``out`` and the return is 0 when every row is in
     the support, needs the grid's substeps and did not blow up: the same
-    calls in the same order as the Python path (:func:`prepare`, the kernel's
-    blocks on the calling thread -- the rows' values do not depend on the
-    block they run in -- and :func:`finish`), so the same numbers bit for bit.
+    calls in the same order as the Python path (:func:`prepare`, the kernel
+    -- its parallel region with ``parallel``, else its blocks on the calling
+    thread: the rows' values do not depend on the block they run in -- and
+    :func:`finish`), so the same numbers bit for bit.
     Otherwise nothing is written and the return is the substeps every row
     needs (all in the support, one grid) or -1: the caller takes the Python
     path (:meth:`CompiledDensity.__call__`) for these rows.
@@ -191,11 +192,15 @@ def density_one_grid(u, args, code, z0, h, v_node, v_mid, sample_node, v_sample,
         return -1
     if not fixed and not (info[1] == info[2] and info[1] == grid_s):
         return info[1] if info[1] == info[2] else -1
-    ll = np.empty(w)
-    rows = _kernels._block_rows(w, nthreads)
-    for lo in range(0, w, rows):
-        _kernels._loglik_block(code, thk, lo, min(rows, w - lo), z0, h, v_node, v_mid, sample_node, v_sample,
-                               noise_code, pars, floor, z_obs, first, ll)
+    if parallel:  # the kernel's parallel region, as the Python path calls it
+        ll = _kernels.loglik_batch(code, thk, z0, h, v_node, v_mid, sample_node, v_sample, noise_code, pars, floor,
+                                   z_obs, first, nthreads)
+    else:  # its blocks on the calling thread
+        ll = np.empty(w)
+        rows = _kernels._block_rows(w, nthreads)
+        for lo in range(0, w, rows):
+            _kernels._loglik_block(code, thk, lo, min(rows, w - lo), z0, h, v_node, v_mid, sample_node, v_sample,
+                                   noise_code, pars, floor, z_obs, first, ll)
     lp, done = finish(prior, ll, jac, not fixed)
     if not done:
         return -1
@@ -263,9 +268,9 @@ class CompiledDensity:
         return _kernels.loglik_batch(self._code, th, self._z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample,
                                      code, pars, floor, self._z, self._first, numba.get_num_threads())
 
-    def one_grid_args(self, s: int) -> tuple:
+    def one_grid_args(self, s: int, parallel: bool = True) -> tuple:
         """The arguments of :func:`density_one_grid` between ``u`` and ``out``, on the grid of ``s`` substeps
-        (the target's fixed substeps when it has them)."""
+        (the target's fixed substeps when it has them); ``parallel``: the kernel's parallel region."""
         if self._substeps is not None:
             s = self._substeps
         g = self._grids.get(s)
@@ -273,7 +278,7 @@ class CompiledDensity:
             g = self._grids[s] = self._exc.integration_grid(s)
         code, floor = self._noise
         return (self._args, self._code, self._z0, g.h, g.v_node, g.v_mid, g.sample_node, g.v_sample, code, floor,
-                self._z, self._first, int(s), self._substeps is not None, numba.get_num_threads())
+                self._z, self._first, int(s), self._substeps is not None, numba.get_num_threads(), bool(parallel))
 
     def substeps_of(self, u: np.ndarray) -> int:
         """The substeps every row of ``u`` needs, when they need the same and lie in the support; else the

@@ -36,18 +36,22 @@ to :data:`BLOCK` steps,
 3. it hands back to Python a DE half-step whose log-density needs the Python
    path (a row outside the support, rows on different grids, a blow-up to
    retry; when all rows need one other grid, the half-step is re-run compiled
-   on it), and every snooker step, which runs as :class:`DESnookerMove` does
-   (numpy's ``dot`` and ``log``, whose rounding a compiled loop would not
-   reproduce on every machine), its log-density compiled.
+   on it), and every snooker step: its four sub-ensembles' proposals are
+   compiled (:func:`_snooker_q`; its dots in order with fused multiply-adds,
+   which is numpy's BLAS ``dot`` for short vectors here, checked at run time
+   by :func:`_fma_dot_matches`, else :class:`DESnookerMove`'s numpy), the
+   ``log`` of their metropolis term taken by numpy (its SIMD ``log`` and the
+   C library's differ in the last bit), the log-density and accept/reject
+   compiled (:func:`_accept_compiled`).
 
 Same seed, same chain as emcee's ``EnsembleSampler`` with emcee's moves, bit
 for bit, log-probabilities, acceptances and final random state included
 (``tests/test_sampler.py``). What it saves is the Python of every half-step:
-before, numpy calls, emcee's bookkeeping and the kernel's parallel region
-took about as much CPU time as the kernel's 16 rows (0.35 ms on the canonical
-case). A Ctrl-C during a block stops the run at the block's first step (every
-step's random state is kept for a file backend, so a resumed run continues
-the same chain).
+before, numpy calls and emcee's bookkeeping took about half as much CPU time
+as the kernel's 16 rows (0.35 ms on the canonical case). The kernel is called
+through its parallel region (:data:`PARALLEL_KERNEL`), as before. A Ctrl-C
+during a block stops the run at the block's first step (every step's random
+state is kept for a file backend, so a resumed run continues the same chain).
 
 Size: about 900 lines, the run loop and the compiled blocks of steps; the
 blocks replay the moves' own draws and arithmetic, which live here.
@@ -383,8 +387,10 @@ def seeded_ensemble(n_walkers: int, log_density, moves, seed_seq: np.random.Seed
 _SAMPLED_CALL = SampledTarget.__call__
 
 #: Whether a block's kernel calls go through the kernel's parallel region (as the Python path's do) or run on
-#: the calling thread (see the sampler notes: the same numbers either way).
-PARALLEL_KERNEL = False
+#: the calling thread: the same numbers either way. The parallel region: under a load average of 45-50 on the
+#: 2 cores the same CPU time and 0.3-0.5 of the calling thread's wall time (a process that never sleeps gets a
+#: smaller share of busy cores; ``benchmarks/results/bench_posterior_blocks.txt``).
+PARALLEL_KERNEL = True
 
 #: Steps drawn and run per compiled call (at most; the run loop asks for the steps to its next check).
 BLOCK = 100

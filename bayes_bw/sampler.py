@@ -36,14 +36,15 @@ in steps, largest over the seven coordinates):
   (:mod:`bayes_bw._run`, "compiled blocks of steps"): the random numbers are
   drawn first by emcee's calls in emcee's order, then the DE half-steps --
   proposal, log-density, accept/reject -- run without returning to Python,
-  and the snooker steps in numpy. The chain is emcee's bit for bit; the
-  Python per half-step, as much CPU as the kernel's 16 rows before, is gone
-  (sampling CPU time of the canonical case 0.8 of the step-by-step loop's,
-  ``benchmarks/results/bench_posterior_blocks.txt``). The kernel runs on the
-  calling thread: no parallel region, whose waiting thread cost CPU time on
-  an idle machine; on a busy one a process that never sleeps gets a smaller
-  share of the wall clock (measured before at a load average of 16: 2.3
-  times the wall time at the same CPU time).
+  and the snooker proposals compiled as well (where the compiled dot is
+  numpy's, checked at run time), their ``log`` in numpy. The chain is
+  emcee's bit for bit; most of the Python per half-step is gone (sampling
+  CPU time of the canonical case 0.8-0.9 of the step-by-step loop's,
+  ``benchmarks/results/bench_posterior_blocks.txt``). The kernel is still
+  called through its parallel region, whose one block runs while the calling
+  thread waits: on the calling thread alone the CPU time was the same and
+  the wall time 2-3 times longer on the busy 2 cores (load average 45-50: a
+  process that never sleeps gets a smaller share of busy cores).
 * **Stopping rule**: the chain is checked every ``check_every`` (100) steps,
   at fixed multiples so that a resumed run checks at the same iterations as
   an uninterrupted one. It stops when it is longer than ``n_tau`` (50)

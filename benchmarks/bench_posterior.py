@@ -330,9 +330,9 @@ from bayes_bw import load_dataset
 from bayes_bw.estimate import estimate
 from bayes_bw.sampler import sample
 
-if os.environ.get("BENCH_PARALLEL_KERNEL"):  # the compiled blocks' kernel calls through the parallel region
+if os.environ.get("BENCH_CALLING_THREAD"):  # the compiled blocks' kernel calls on the calling thread
     from bayes_bw import _run
-    _run.PARALLEL_KERNEL = True
+    _run.PARALLEL_KERNEL = False
 data = load_dataset("harmonic_3hz_5pct")
 sample(data, seed=99, max_steps=300, progress=False)  # compile the kernels, import arviz
 sample(data, start=estimate(data), seed=98, max_steps=1500, progress=False)  # the checks' code paths too
@@ -426,14 +426,14 @@ for line in sys.stdin:
 
 
 class _Worker:
-    def __init__(self, label: str, tree: str, parallel_kernel: bool = False):
+    def __init__(self, label: str, tree: str, calling_thread: bool = False):
         import subprocess
         import sys
 
         env = dict(os.environ, PYTHONPATH=tree, MPLBACKEND="Agg")
-        env.pop("BENCH_PARALLEL_KERNEL", None)
-        if parallel_kernel:
-            env["BENCH_PARALLEL_KERNEL"] = "1"
+        env.pop("BENCH_CALLING_THREAD", None)
+        if calling_thread:
+            env["BENCH_CALLING_THREAD"] = "1"
         self.label = label
         self.proc = subprocess.Popen([sys.executable, "-c", _WORKER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      text=True, env=env, cwd=tree)
@@ -464,7 +464,7 @@ def _load() -> str:
         return "?"
 
 
-def old_vs_new(old_rev: str, seeds, repeats: int, parallel_variant: bool = False):
+def old_vs_new(old_rev: str, seeds, repeats: int, thread_variant: bool = False):
     """``sample()`` of revision ``old_rev`` and of this tree, alternating, same seeds (part 6)."""
     import subprocess
     import tempfile
@@ -480,9 +480,9 @@ def old_vs_new(old_rev: str, seeds, repeats: int, parallel_variant: bool = False
               f"{repeats} repeat(s), old and new alternating, each in its own warmed-up process")
         print(f"  load average before: {_load()}", flush=True)
         workers = {"old": _Worker("old", tmp), "new": _Worker("new", str(here))}
-        if parallel_variant:
-            workers["new-par"] = _Worker("new-par", str(here), parallel_kernel=True)
-            print("  new-par: this tree with the compiled blocks' kernel calls through the kernel's parallel region")
+        if thread_variant:
+            workers["new-1t"] = _Worker("new-1t", str(here), calling_thread=True)
+            print("  new-1t: this tree, the compiled blocks' kernel calls on the calling thread (no parallel region)")
         rows = {k: [] for k in workers}
         try:
             for rep in range(repeats):
@@ -499,14 +499,14 @@ def old_vs_new(old_rev: str, seeds, repeats: int, parallel_variant: bool = False
                               f"min ESS bulk {r['ess']:.0f}, max R-hat {r['rhat']:.4f}, converged {r['converged']}"
                               f"{same}", flush=True)
             print(f"  load average after: {_load()}")
-            if parallel_variant:
-                par_w = np.array([r["wall_s"] for r in rows["new-par"]])
-                par_c = np.array([r["sampling_cpu"] for r in rows["new-par"]])
+            if thread_variant:
+                par_w = np.array([r["wall_s"] for r in rows["new-1t"]])
+                par_c = np.array([r["sampling_cpu"] for r in rows["new-1t"]])
                 old_w0 = np.array([r["wall_s"] for r in rows["old"]])
                 old_c0 = np.array([r["sampling_cpu"] for r in rows["old"]])
-                print(f"  new-par / old: sampling CPU {', '.join(f'{v:.2f}' for v in par_c / old_c0)} (median "
+                print(f"  new-1t / old: sampling CPU {', '.join(f'{v:.2f}' for v in par_c / old_c0)} (median "
                       f"{np.median(par_c / old_c0):.2f}), wall {', '.join(f'{v:.2f}' for v in par_w / old_w0)} "
-                      f"(median {np.median(par_w / old_w0):.2f}); new-par {par_w.min():.2f}-{par_w.max():.2f} s wall")
+                      f"(median {np.median(par_w / old_w0):.2f}); new-1t {par_w.min():.2f}-{par_w.max():.2f} s wall")
             old_w = np.array([r["wall_s"] for r in rows["old"]])
             new_w = np.array([r["wall_s"] for r in rows["new"]])
             old_c = np.array([r["cpu"] for r in rows["old"]])
@@ -558,8 +558,8 @@ def main(argv=None):
                     help="also time the sampler of --old-rev against this tree's, alternating (part 6)")
     ap.add_argument("--old-rev", default="e676bf9", help="git revision of the old sampler (default e676bf9)")
     ap.add_argument("--repeats", type=int, default=2, help="repeats of every seed in part 6")
-    ap.add_argument("--parallel-variant", action="store_true",
-                    help="part 6 also runs this tree with the blocks' kernel calls in the parallel region")
+    ap.add_argument("--thread-variant", action="store_true",
+                    help="part 6 also runs this tree with the blocks' kernel calls on the calling thread")
     args = ap.parse_args(argv)
     if args.threads:
         import numba
@@ -574,7 +574,7 @@ def main(argv=None):
         sample(data, seed=99, max_steps=100, progress=False)
     if args.old_vs_new:
         print(f"6. the sampler of {args.old_rev} (old) against this tree's (new):")
-        old_vs_new(args.old_rev, list(range(args.seeds)), args.repeats, args.parallel_variant)
+        old_vs_new(args.old_rev, list(range(args.seeds)), args.repeats, args.thread_variant)
     if args.kernel_ratio:
         print("5. the log-likelihood reduced in numpy (before) and in the compiled kernel (now):")
         kernel_ratio(data, range(args.seeds))

@@ -387,9 +387,9 @@ def seeded_ensemble(n_walkers: int, log_density, moves, seed_seq: np.random.Seed
 _SAMPLED_CALL = SampledTarget.__call__
 
 #: Whether a block's kernel calls go through the kernel's parallel region (as the Python path's do) or run on
-#: the calling thread: the same numbers either way. The parallel region: under a load average of 45-50 on the
-#: 2 cores the same CPU time and 0.3-0.5 of the calling thread's wall time (a process that never sleeps gets a
-#: smaller share of busy cores; ``benchmarks/results/bench_posterior_blocks.txt``).
+#: the calling thread: the same numbers either way. The parallel region: under a load average of 30-50 on the
+#: 2 cores about the same CPU time and 0.3-0.5 of the calling thread's wall time (a process that never sleeps
+#: gets a smaller share of busy cores; ``benchmarks/results/bench_posterior_blocks.txt``).
 PARALLEL_KERNEL = True
 
 #: Steps drawn and run per compiled call (at most; the run loop asks for the steps to its next check).

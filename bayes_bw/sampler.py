@@ -39,11 +39,11 @@ in steps, largest over the seven coordinates):
   and the snooker proposals compiled as well (where the compiled dot is
   numpy's, checked at run time), their ``log`` in numpy. The chain is
   emcee's bit for bit; most of the Python per half-step is gone (sampling
-  CPU time of the canonical case 0.8-0.9 of the step-by-step loop's,
+  CPU time of the canonical case 0.79-0.87 of the step-by-step loop's,
   ``benchmarks/results/bench_posterior_blocks.txt``). The kernel is still
   called through its parallel region, whose one block runs while the calling
   thread waits: on the calling thread alone the CPU time was the same and
-  the wall time 2-3 times longer on the busy 2 cores (load average 45-50: a
+  the wall time 2-3 times longer on the busy 2 cores (load average 30-50: a
   process that never sleeps gets a smaller share of busy cores).
 * **Stopping rule**: the chain is checked every ``check_every`` (100) steps,
   at fixed multiples so that a resumed run checks at the same iterations as

@@ -40,7 +40,9 @@ the machine, then
    before and after, and where the new run's time goes (wall and CPU per part,
    one extra instrumented run). ``python benchmarks/bench_posterior.py
    --skip-main --old-vs-new`` is the whole comparison (about 2 minutes on the
-   idle 2 cores);
+   idle 2 cores); ``--thread-variant`` adds a third worker, this tree with
+   the compiled blocks' kernel calls on the calling thread instead of the
+   kernel's parallel region;
 4. optionally (``--noise-study 0.01,0.05,0.1``) how much Eq. 15 noise on x and z
    the posterior tolerates: for each level and 5 seeds (the CSV alone, as in
    the test-suite), the largest |posterior mean - truth| / sd and the count of

@@ -26,14 +26,25 @@ in steps, largest over the seven coordinates):
   results are mapped back. Tau, burn-in and thinning are those of the
   sampling coordinates. On the Table 6 set at 3 Hz tau fell from 370 to 26.
 * **Walkers**: 32 (at least ``2 ndim``). Each red--blue half-step simulates
-  16 parameter sets in one compiled call: one SIMD block of 16 rows, one
-  thread's work (two blocks of 8 on 2 threads were 5 % faster at best, an
-  8-row block costing 1.5 times more per row). The call still goes through
-  the kernel's parallel region: on a busy machine the sampler, whose thread
-  sleeps there for each call, got 2.3 times the wall-clock share of the same
-  code on the calling thread alone (same CPU time, load average 16). More
-  walkers cost more per step, and the R-hat condition below needs about the
-  same number of steps whatever the ensemble size.
+  16 parameter sets: one SIMD block of 16 rows, one thread's work (two
+  blocks of 8 on 2 threads were 5 % faster at best, an 8-row block costing
+  1.5 times more per row). More walkers cost more per step, and the R-hat
+  condition below needs about the same number of steps whatever the
+  ensemble size.
+* **Steps in compiled blocks**: with the default moves and a compiled
+  log-density, the steps up to the next check run as one compiled loop
+  (:mod:`bayes_bw._run`, "compiled blocks of steps"): the random numbers are
+  drawn first by emcee's calls in emcee's order, then the DE half-steps --
+  proposal, log-density, accept/reject -- run without returning to Python,
+  and the snooker proposals compiled as well (where the compiled dot is
+  numpy's, checked at run time), their ``log`` in numpy. The chain is
+  emcee's bit for bit; most of the Python per half-step is gone (sampling
+  CPU time of the canonical case 0.79-0.87 of the step-by-step loop's,
+  ``benchmarks/results/bench_posterior_blocks.txt``). The kernel is still
+  called through its parallel region, whose one block runs while the calling
+  thread waits: on the calling thread alone the CPU time was the same and
+  the wall time 2-3 times longer on the busy 2 cores (load average 30-50: a
+  process that never sleeps gets a smaller share of busy cores).
 * **Stopping rule**: the chain is checked every ``check_every`` (100) steps,
   at fixed multiples so that a resumed run checks at the same iterations as
   an uninterrupted one. It stops when it is longer than ``n_tau`` (50)

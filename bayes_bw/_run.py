@@ -44,9 +44,10 @@ to :data:`BLOCK` steps,
    C library's differ in the last bit), the log-density and accept/reject
    compiled (:func:`_accept_compiled`).
 
-Same seed, same chain as emcee's ``EnsembleSampler`` with emcee's moves, bit
-for bit, log-probabilities, acceptances and final random state included
-(``tests/test_sampler.py``). What it saves is the Python of every half-step:
+Same seed, same chain as emcee's ``EnsembleSampler`` with emcee's ``DEMove``
+and the corrected snooker move (:class:`DESnookerMove`; emcee 3.1.6's own
+snooker does not leave the target invariant), bit for bit, log-probabilities,
+acceptances and final random state included (``tests/test_sampler.py``). What it saves is the Python of every half-step:
 before, numpy calls and emcee's bookkeeping took about half as much CPU time
 as the kernel's 16 rows (0.35 ms on the canonical case). The kernel is called
 through its parallel region (:data:`PARALLEL_KERNEL`), as before. A Ctrl-C
@@ -150,7 +151,20 @@ def _nondiagonal_pairs(n: int) -> np.ndarray:
 
 
 class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
-    """emcee's ``DESnookerMove``, its proposal computed on arrays and accept/reject on arrays.
+    """The DE snooker move of ter Braak & Vrugt (2008), emcee's ``DESnookerMove`` corrected, on arrays.
+
+    emcee 3.1.6 (and earlier) scales the line ``s - z`` by ``1 / sqrt(|s - z|)``
+    instead of ``1 / |s - z|`` and weights the acceptance by
+    ``((d - 1) / 2) log(|q - z| / |s - z|)`` instead of ``(d - 1) log(...)``
+    (corrected upstream in emcee pull request 531): the step along the line
+    then grows with the distance from z and the move does not leave the
+    target invariant. It contracts the ensemble: on a 7-d Gaussian the
+    default 80/20 mixture gave variances 0.82 of the true ones (the snooker
+    alone 0.57), and on the Table 6 records at 3 Hz, 3 % (seeds 6100, 6102)
+    posterior sds 6-13 % below those of an importance sampler of the same
+    density, which showed as 50 % intervals holding the truth in 38 % of
+    records. Here the unit vector ``e = (s - z) / |s - z|``, the proposal
+    ``q = s + gamma e . (z1 - z2) e`` and the factor ``(d - 1) log(|q - z| / |s - z|)``.
 
     emcee draws, walker by walker, three ``randint(n_j)`` (one walker of each
     other sub-ensemble) and one ``shuffle`` of the three: legacy numpy takes
@@ -178,10 +192,10 @@ def _snooker_proposal(s, c, chosen, perm, gammas):
     z, z1, z2 = picks[:, 0], picks[:, 1], picks[:, 2]
     delta = s - z
     norm = np.sqrt(_row_dots(delta, delta))  # np.linalg.norm of a vector is sqrt(x.dot(x))
-    u = delta / np.sqrt(norm)[:, None]
+    u = delta / norm[:, None]  # the unit vector along s - z (emcee 3.1.6: delta / sqrt(norm))
     q = s + u * gammas * (_row_dots(u, z1) - _row_dots(u, z2))[:, None]
     metropolis = np.log(np.sqrt(_row_dots(q - z, q - z))) - np.log(norm)
-    return q, 0.5 * (ndim - 1.0) * metropolis
+    return q, (ndim - 1.0) * metropolis  # the Jacobian of the move along the line (emcee 3.1.6: half of it)
 
 
 def _snooker_draws(random, ns: int, sizes) -> tuple[np.ndarray, np.ndarray]:
@@ -255,7 +269,8 @@ def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def default_moves():
     """The move mixture chosen by measurement (see the notes of :mod:`bayes_bw.sampler`): emcee's DE (80 %)
-    and DE snooker (20 %) moves, in the array versions of this module (the same chains, less Python per step)."""
+    and DE snooker (20 %) moves, in the array versions of this module (DE: emcee's chain, less Python per
+    step; snooker: emcee's draws with its proposal and acceptance corrected, see :class:`DESnookerMove`)."""
     return [(DEMove(), 0.8), (DESnookerMove(), 0.2)]
 
 
@@ -567,7 +582,7 @@ def _python_snooker_step(plan, i, step, coords, log_prob, acc):
         ns = walkers.size
         q, a, b = plan.q[:ns], np.empty(ns), np.empty(ns)
         _snooker_q(coords, walkers, zrows, float(move.gammas), q, a, b)
-        factors = 0.5 * (nd - 1.0) * (np.log(a) - np.log(b))  # the metropolis term, numpy's log as emcee's
+        factors = (nd - 1.0) * (np.log(a) - np.log(b))  # the metropolis term, numpy's log as the numpy move's
         res = _accept_compiled(coords, log_prob, acc[i], walkers, q, factors, logu, *plan.dargs)
         if res > 0 and res != plan.grid_s:
             plan.use_grid(res)
@@ -617,9 +632,8 @@ def _snooker_q(coords, walkers, zrows, gammas, q, a, b):
         for d in range(nd):
             delta[d] = s[d] - z[d]
         norm = math.sqrt(_fma_dot(delta, delta))
-        root = math.sqrt(norm)
         for d in range(nd):
-            u[d] = delta[d] / root
+            u[d] = delta[d] / norm  # the unit vector along s - z
         t = _fma_dot(u, z1) - _fma_dot(u, z2)
         for d in range(nd):
             q[i, d] = s[d] + u[d] * gammas * t

@@ -435,9 +435,36 @@ def test_a_walker_stuck_in_another_mode_is_not_converged():
     assert not res.converged
 
 
+def _emcee_snooker_corrected():
+    """emcee's ``DESnookerMove`` with the correction of emcee pull request 531 (unit vector ``delta / |delta|``,
+    acceptance factor ``(d - 1) log(|q - z| / |delta|)``), in emcee's own per-walker loop: the reference of
+    the run loop's array version."""
+    import emcee
+
+    class Snooker(emcee.moves.DESnookerMove):
+        def get_proposal(self, s, c, random):
+            Nc = list(map(len, c))
+            ndim = s.shape[1]
+            q = np.empty_like(s)
+            metropolis = np.empty(len(s), dtype=np.float64)
+            for i in range(len(s)):
+                w = np.array([c[j][random.randint(Nc[j])] for j in range(3)])
+                random.shuffle(w)
+                z, z1, z2 = w
+                delta = s[i] - z
+                norm = np.linalg.norm(delta)
+                u = delta / norm
+                q[i] = s[i] + u * self.gammas * (np.dot(u, z1) - np.dot(u, z2))
+                metropolis[i] = np.log(np.linalg.norm(q[i] - z)) - np.log(norm)
+            return q, (ndim - 1.0) * metropolis
+
+    return Snooker()
+
+
 def test_array_moves_give_emcees_chain():
     """The run loop's DE and DE-snooker moves and its Ensemble (arrays instead of emcee's per-walker Python
-    loops) against emcee's own classes (independent code): same seed, the same chain, log-probabilities and
+    loops) against emcee's own classes (independent code; the snooker with the correction of
+    :func:`_emcee_snooker_corrected`): same seed, the same chain, log-probabilities and
     acceptances bit for bit, over 400 steps of the default mixture and of each move alone, on a correlated
     7-d Gaussian with a hard wall (-inf outside |x| < 3: rejected proposals) and 32 walkers."""
     import emcee
@@ -456,10 +483,10 @@ def test_array_moves_give_emcees_chain():
     p0 = 0.1 * rng.standard_normal((32, 7))
     # 26 walkers: sub-ensembles of 7 and 6 walkers (13 for DE), whose randint(n) reject some 32-bit words (the
     # replay of the snooker's masked rejection); with 32 walkers (8 and 16) no word is rejected there
-    mixtures = {"default": (_run.default_moves(), [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]),
+    mixtures = {"default": (_run.default_moves(), [(emcee.moves.DEMove(), 0.8), (_emcee_snooker_corrected(), 0.2)]),
                 "DE": (_run.DEMove(), emcee.moves.DEMove()),
-                "snooker": (_run.DESnookerMove(), emcee.moves.DESnookerMove()),
-                "snooker, 26 walkers": (_run.DESnookerMove(), emcee.moves.DESnookerMove()),
+                "snooker": (_run.DESnookerMove(), _emcee_snooker_corrected()),
+                "snooker, 26 walkers": (_run.DESnookerMove(), _emcee_snooker_corrected()),
                 "DE, 26 walkers": (_run.DEMove(), emcee.moves.DEMove())}
     for name, (ours, theirs) in mixtures.items():
         runs = []
@@ -484,8 +511,9 @@ def test_array_moves_give_emcees_chain():
 
 def test_compiled_blocks_give_emcees_chain(data, monkeypatch):
     """The compiled blocks of steps (the DE half-steps, log-density included, in one compiled call; the snooker
-    steps and the log-density's Python cases handed back) against emcee's own EnsembleSampler and moves
-    (independent code) on the canonical compiled log-density: the same chain, log-probabilities, acceptances
+    steps and the log-density's Python cases handed back) against emcee's own EnsembleSampler, DE move and
+    the corrected snooker of :func:`_emcee_snooker_corrected` (independent code) on the canonical compiled
+    log-density: the same chain, log-probabilities, acceptances
     and final random state, bit for bit, over 120 + 180 steps (two calls, as the run loop makes them). The
     cases: 32 walkers near the posterior, the default mixture; 33 walkers (sub-ensembles of 17 and 16), DE
     alone, under a narrow prior on n (proposals outside the support: the Python path of the log-density);
@@ -530,7 +558,7 @@ def test_compiled_blocks_give_emcees_chain(data, monkeypatch):
         monkeypatch.setattr(_run, "_fma_dot_matches", (lambda nd: False) if "in numpy" in name else fma_check)
         runs = []
         for cls, moves in ((_run.Ensemble, _run.default_moves() if mixture else _run.DEMove()),
-                           (emcee.EnsembleSampler, [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+                           (emcee.EnsembleSampler, [(emcee.moves.DEMove(), 0.8), (_emcee_snooker_corrected(), 0.2)]
                             if mixture else emcee.moves.DEMove())):
             saved = np.random.get_state()  # noqa: NPY002
             np.random.seed(17)  # noqa: NPY002
@@ -548,14 +576,13 @@ def test_compiled_blocks_give_emcees_chain(data, monkeypatch):
             np.testing.assert_array_equal(a, b)
 
 
-def test_compiled_snooker_proposal_equals_emcees():
-    """The compiled snooker proposal (_snooker_q, the metropolis term's log in numpy) against emcee's
-    DESnookerMove.get_proposal (independent code: a Python loop over walkers with np.dot and np.linalg.norm),
+def test_compiled_snooker_proposal_equals_the_reference():
+    """The compiled snooker proposal (_snooker_q, the metropolis term's log in numpy) against
+    :func:`_emcee_snooker_corrected` (independent code: emcee's Python loop over walkers with np.dot and
+    np.linalg.norm, its unit vector and Jacobian corrected),
     same generator state: the same proposals and log factors bit for bit, for 4 sub-ensembles of 8 and of
     7/6 walkers (26: randint rejections), 7 and 9 coordinates. Only where the compiled in-order fused dot is
     this machine's numpy dot (else the sampler keeps numpy's proposal, and so does this test's subject)."""
-    import emcee
-
     from bayes_bw import _run
 
     rng = np.random.default_rng(8)
@@ -568,16 +595,52 @@ def test_compiled_snooker_proposal_equals_emcees():
             walkers = groups[split]
             others = [g for j, g in enumerate(groups) if j != split]
             r1, r2 = np.random.RandomState(split), np.random.RandomState(split)  # noqa: NPY002
-            want_q, want_f = emcee.moves.DESnookerMove().get_proposal(coords[walkers], [coords[g] for g in others],
-                                                                       r1)
+            want_q, want_f = _emcee_snooker_corrected().get_proposal(coords[walkers], [coords[g] for g in others], r1)
             chosen, perm = _run._snooker_draws(r2, walkers.size, [g.size for g in others])
             offsets = np.cumsum([0] + [g.size for g in others])[:-1]
             zrows = np.concatenate(others)[offsets[perm] + np.take_along_axis(chosen, perm, axis=1)]
             q, a, b = np.empty((walkers.size, nd)), np.empty(walkers.size), np.empty(walkers.size)
             _run._snooker_q(coords, walkers, zrows, 1.7, q, a, b)
             np.testing.assert_array_equal(q, want_q)
-            np.testing.assert_array_equal(0.5 * (nd - 1.0) * (np.log(a) - np.log(b)), want_f)
+            np.testing.assert_array_equal((nd - 1.0) * (np.log(a) - np.log(b)), want_f)
             assert r1.randint(2**31) == r2.randint(2**31)  # the same draws consumed
+
+
+@pytest.mark.parametrize("which", ["default", "snooker"])
+def test_moves_keep_a_gaussian_invariant(which):
+    """The default mixture and the snooker alone sample a correlated 7-d Gaussian with its covariance.
+
+    Whitened by the Cholesky factor of the covariance, every coordinate has variance 1. 32 walkers, 4000
+    steps, the first 500 dropped: 112,000 draws at an integrated autocorrelation time of about 25 steps
+    (mixture) and 80 (snooker alone), i.e. about 4,500 and 1,400 effective draws, so one variance carries a
+    standard error of sqrt(2 / ESS) = 0.021 and 0.038 and the mean of the seven 0.008 and 0.014 (the
+    whitened coordinates are independent). The tolerances, 0.05 on the mean and 0.15 on each coordinate, are
+    4 to 7 standard errors. emcee 3.1.6's snooker (see :class:`bayes_bw._run.DESnookerMove`) gives a mean
+    variance of 0.82 in the mixture and 0.57 alone on this target (seeds as here), far outside.
+    """
+    from bayes_bw import _run
+
+    rng = np.random.default_rng(2)
+    a = rng.standard_normal((7, 7))
+    cov = np.linalg.inv(a @ a.T + 7 * np.eye(7))
+    chol = np.linalg.cholesky(cov)
+    prec = np.linalg.inv(cov)
+
+    def log_density(x):
+        return -0.5 * np.einsum("ij,jk,ik->i", x, prec, x)
+
+    moves = _run.default_moves() if which == "default" else _run.DESnookerMove()
+    saved = np.random.get_state()  # noqa: NPY002
+    np.random.seed(3)  # noqa: NPY002
+    try:
+        sampler = _run.Ensemble(32, 7, log_density, moves=moves, vectorize=True)
+    finally:
+        np.random.set_state(saved)  # noqa: NPY002
+    sampler.run_mcmc((chol @ rng.standard_normal((7, 32))).T, 4000, progress=False)
+    draws = sampler.get_chain(discard=500).reshape(-1, 7)
+    var = np.linalg.solve(chol, draws.T).var(axis=1)
+    assert abs(var.mean() - 1) < 0.05, var
+    np.testing.assert_allclose(var, 1.0, atol=0.15)
 
 
 def test_ess_rhat_equals_arviz():

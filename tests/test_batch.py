@@ -323,13 +323,20 @@ def test_coverage_analysis_matches_the_draws(done_batch):
     import numpy as np
 
     out, recs, res = done_batch
-    a = run_batch(recs[:1], out.parent / "cov", workers=0, analyses={"coverage": {"levels": [0.9]}}, **KW).rows[0]
+    a = run_batch(recs[:1], out.parent / "cov", workers=0, analyses={"coverage": {"levels": [0.9], "hdi": True}},
+                  **KW).rows[0]
     post = az.from_netcdf(out.parent / "cov" / recs[0].name / "posterior.nc").posterior
-    hits = a["analysis"]["coverage"]["hits"]["0.9"]
+    cov = a["analysis"]["coverage"]
+    hits = cov["hits"]["0.9"]
     assert set(hits) == set(CANONICAL_TRUTH)
     for k, t in CANONICAL_TRUTH.items():
-        q = np.quantile(post[k].values.ravel(), [0.05, 0.95])
+        v = post[k].values.ravel()
+        q = np.quantile(v, [0.05, 0.95])
         assert hits[k] == bool(q[0] <= t <= q[1]), k
+        assert cov["pit"][k] == np.mean(v < t), k
+        # arviz's HDI holds floor(p n) + 1 draws, the analysis's ceil(0.9 n): p = (ceil(0.9 n) - 0.5) / n
+        h = az.hdi(v, hdi_prob=(np.ceil(0.9 * v.size) - 0.5) / v.size)
+        assert cov["hits_hdi"]["0.9"][k] == bool(h[0] <= t <= h[1]), k
     assert a["truth"] == CANONICAL_TRUTH
 
 

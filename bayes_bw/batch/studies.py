@@ -9,7 +9,13 @@ inspection:
     For each central credible level (``levels``, default 0.5 and 0.9), whether
     the interval of posterior quantiles ``(1 - level) / 2`` and
     ``(1 + level) / 2`` of the kept draws contains the truth, per coordinate
-    (``hits``); the standardised error ``(mean - truth) / sd`` (``z``).
+    (``hits``); the standardised error ``(mean - truth) / sd`` (``z``); the
+    posterior CDF at the truth, the fraction of kept draws below it (``pit``:
+    uniform on (0, 1) over records drawn from the prior, and the finest
+    summary of where the truth falls at a fixed truth). With ``hdi=True``
+    also the hits of the highest-density intervals of the same levels
+    (``hits_hdi``: the shortest interval holding ``ceil(level * n)`` of the n
+    sorted draws of that coordinate).
 ``sbc``
     The rank of the truth among ``L`` kept draws (thinned again by ``thin``,
     picked at random without replacement -- with replacement, flagged
@@ -20,11 +26,12 @@ inspection:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["ANALYSES", "truth_vector", "coverage", "sbc_ranks"]
+__all__ = ["ANALYSES", "truth_vector", "coverage", "sbc_ranks", "hdi_interval"]
 
 
 def truth_vector(names, data) -> np.ndarray | None:
@@ -45,6 +52,22 @@ def truth_vector(names, data) -> np.ndarray | None:
     return np.array(vals)
 
 
+def hdi_interval(values, level: float) -> tuple[float, float]:
+    """The shortest interval holding ``ceil(level * n)`` of the ``n`` draws ``values`` (a sample HDI).
+
+    Examples
+    --------
+    >>> hdi_interval([0.0, 1.0, 1.1, 1.2, 5.0], 0.6)
+    (1.0, 1.2)
+    """
+    x = np.sort(np.asarray(values, dtype=float))
+    n = x.size
+    k = min(n, max(1, math.ceil(float(level) * n)))
+    widths = x[k - 1:] - x[:n - k + 1]
+    i = int(np.argmin(widths))
+    return float(x[i]), float(x[i + k - 1])
+
+
 def coverage(result, data, options: Mapping, meta: Mapping) -> dict:
     """Hits of the central intervals and standardised errors (see the module notes)."""
     names = tuple(result.names)
@@ -59,8 +82,15 @@ def coverage(result, data, options: Mapping, meta: Mapping) -> dict:
         hits[f"{float(level):g}"] = {k: bool(a <= t <= b) for k, a, t, b in zip(names, lo, true, hi)}
     mean = flat.mean(axis=0)
     sd = flat.std(axis=0)
-    return {"names": list(names), "hits": hits,
-            "z": {k: float((m - t) / s) if s > 0 else None for k, m, t, s in zip(names, mean, true, sd)}}
+    out = {"names": list(names), "hits": hits,
+           "z": {k: float((m - t) / s) if s > 0 else None for k, m, t, s in zip(names, mean, true, sd)},
+           "pit": {k: float(v) for k, v in zip(names, (flat < true).mean(axis=0))}}
+    if options.get("hdi", False):
+        out["hits_hdi"] = {}
+        for level in options.get("levels", (0.5, 0.9)):
+            ivs = [hdi_interval(flat[:, i], float(level)) for i in range(flat.shape[1])]
+            out["hits_hdi"][f"{float(level):g}"] = {k: bool(a <= t <= b) for k, (a, b), t in zip(names, ivs, true)}
+    return out
 
 
 def sbc_ranks(result, data, options: Mapping, meta: Mapping) -> dict:

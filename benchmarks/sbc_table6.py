@@ -125,10 +125,10 @@ def sbc_record(study: str, seed: int, i: int):
         meta={"i": i, "seed": seed, "theta": theta, "rank_seed": [seed, i, 3]})
 
 
-def fixed_record(seed0: int, i: int):
-    """Record ``i`` of the Table 6 test's setting: noise seed ``seed0 + i``, sampler seed ``i``."""
-    return synthetic_record(f"fixed_{seed0 + i}", TABLE6, EXCITATION, noise=EPS, seed=seed0 + i,
-                            options={"seed": i}, meta={"i": i, "seed": seed0, "theta": {**TABLE6, "eps": EPS}})
+def fixed_record(seed0: int, i: int, eps: float = EPS):
+    """Record ``i`` of the Table 6 test's setting: noise seed ``seed0 + i``, sampler seed ``i`` (noise ``eps``)."""
+    return synthetic_record(f"fixed_{seed0 + i}", TABLE6, EXCITATION, noise=eps, seed=seed0 + i,
+                            options={"seed": i}, meta={"i": i, "seed": seed0, "theta": {**TABLE6, "eps": eps}})
 
 
 def row_line(row: dict, study: str, rule: str) -> dict:
@@ -275,6 +275,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=1, help="master seed of the SBC draws (default 1)")
     p.add_argument("--seed0", type=int, default=6100, help="fixed: record i has noise seed SEED0 + i")
     p.add_argument("--rule", choices=list(RULES), default="relaxed")
+    p.add_argument("--eps", type=float, default=EPS, help="fixed: the Eq. 15 noise level (default 0.03, the test's)")
     p.add_argument("--workers", type=int, default=0, help="dask workers (default 0: in this process)")
     p.add_argument("--runs", type=Path, default=HERE / "runs" / "sbc_table6")
     p.add_argument("--results", type=Path, default=HERE / "results",
@@ -286,7 +287,8 @@ def main(argv=None) -> int:
         return 2
     seed = args.seed0 if args.study == "fixed" else args.seed
     rule = args.rule
-    k = key(args.study, seed, rule)
+    study = args.study if args.study != "fixed" or args.eps == EPS else f"fixed-eps{args.eps:g}"
+    k = key(study, seed, rule)
     draws_path, summary_path = args.results / DRAWS.name, args.results / SUMMARY.name
     args.results.mkdir(parents=True, exist_ok=True)
     if not args.analyse:
@@ -294,19 +296,19 @@ def main(argv=None) -> int:
         t0, c0 = time.perf_counter(), time.process_time()
         print(f"# {platform.node()} {cpu_model()}, {os.cpu_count()} cores, load {load0}, commit {commit()}", flush=True)
         if args.study == "fixed":
-            recs = [fixed_record(args.seed0, i) for i in range(args.n)]
+            recs = [fixed_record(args.seed0, i, args.eps) for i in range(args.n)]
             analyses = {"coverage": {"levels": list(LEVELS), "hdi": True}}
         else:
             recs = [sbc_record(args.study, args.seed, i) for i in range(args.n)]
             analyses = {"coverage": {"levels": list(LEVELS), "hdi": True}, "sbc": {"L": L_RANK, "thin": THIN}}
-        runs = args.runs / f"{args.study}_{rule}_s{seed}"
+        runs = args.runs / f"{study}_{rule}_s{seed}"
         res = run_batch(recs, runs, mode="sample", start="clip" if args.study != "fixed" else "estimate",
                         sample_options=RULES[rule], plots=False, report=False, posterior=False, batch_report=False,
                         analyses=analyses, workers=args.workers, progress=False)
         failed = [r for r in res.rows if r["status"] == "failed"]
         for r in failed:
             print(f"record {r['name']} failed: {r['reason']}", file=sys.stderr)
-        lines = [row_line(r, args.study, rule) for r in res.rows if r["status"] != "failed"]
+        lines = [row_line(r, study, rule) for r in res.rows if r["status"] != "failed"]
         write_lines(draws_path, lines, k)
         cpu = time.process_time() - c0
         wall = time.perf_counter() - t0
@@ -317,12 +319,13 @@ def main(argv=None) -> int:
         print("sbc_table6.py: no draws to summarise", file=sys.stderr)
         return 2
     s = summarise(lines)
-    title = f"{args.study} (seed {seed}, {rule} rule)"
+    title = f"{study} (seed {seed}, {rule} rule)"
     print_summary(s, title)
     if not args.analyse:
-        rec = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "study": args.study, "seed": seed,
+        rec = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "study": study, "seed": seed,
                "rule": rule, "run": RULES[rule], "box": BOX if args.study != "fixed" else None,
-               "truth": TABLE6 if args.study == "fixed" else None, "machine": platform.node(), "cpu": cpu_model(),
+               "truth": {**TABLE6, "eps": args.eps} if args.study == "fixed" else None,
+               "machine": platform.node(), "cpu": cpu_model(),
                "cores": os.cpu_count(), "load_before": load0, "load_after": os.getloadavg(), "commit": commit(),
                "n_sampled": res.n_run, "n_skipped": res.n_skipped, "failed": len(failed), "wall_s": wall,
                "cpu_s": cpu, "workers": args.workers, "summary": s}

@@ -401,3 +401,15 @@ def test_a_finished_record_is_not_reused_by_another_bayes_bw_version(done_batch,
     fp_new = fingerprint(rec, _settings_of(out0))
     assert fp_new != fp
     assert read_marker(out0 / rec.name, rec.name, fp_new) is None
+
+
+def test_clipped_start_accepts_a_prior_with_its_kind():
+    """``start="clip"`` reads (low, high) and (low, high, kind) priors alike and moves the estimate inside."""
+    from bayes_bw.batch.runner import _clipped_start
+
+    data = tiny(1)[0].load()
+    lo, hi = 1.5 * CANONICAL_TRUTH["c"], 2.0 * CANONICAL_TRUTH["c"]  # excludes the estimate (near the truth)
+    for spec in ([lo, hi], [lo, hi, "loguniform"]):
+        start, clipped = _clipped_start(data, "present", {"c": spec, "eps": [0.01, 0.05]}, {})
+        assert clipped and lo < start["c"] < hi, spec
+        assert abs(start["c"] - lo) <= 2e-3 * (hi - lo), spec

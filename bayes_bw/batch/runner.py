@@ -224,9 +224,10 @@ def _clipped_start(data, model, priors: Mapping, estimate_options: Mapping):
         return "prior", False
     p = dict(est.params.to_dict())
     clipped = False
-    for k, (lo, hi) in priors.items():
+    for k, spec in priors.items():
         if k not in p:
             continue
+        lo, hi = float(spec[0]), float(spec[1])  # (low, high) or (low, high, kind)
         pad = 1e-3 * (hi - lo)
         v = min(max(float(p[k]), lo + pad), hi - pad)
         clipped |= v != float(p[k])

@@ -104,7 +104,20 @@ def _nondiagonal_pairs(n: int) -> np.ndarray:
 
 
 class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
-    """emcee's ``DESnookerMove``, its proposal computed on arrays and accept/reject on arrays.
+    """The DE snooker move of ter Braak & Vrugt (2008), emcee's ``DESnookerMove`` corrected, on arrays.
+
+    emcee 3.1.6 (and earlier) scales the line ``s - z`` by ``1 / sqrt(|s - z|)``
+    instead of ``1 / |s - z|`` and weights the acceptance by
+    ``((d - 1) / 2) log(|q - z| / |s - z|)`` instead of ``(d - 1) log(...)``
+    (corrected upstream in emcee pull request 531): the step along the line
+    then grows with the distance from z and the move does not leave the
+    target invariant. It contracts the ensemble: on a 7-d Gaussian the
+    default 80/20 mixture gave variances 0.82 of the true ones (the snooker
+    alone 0.57), and on the Table 6 records at 3 Hz, 3 % (seeds 6100, 6102)
+    posterior sds 6-13 % below those of an importance sampler of the same
+    density, which showed as 50 % intervals holding the truth in 38 % of
+    records. Here the unit vector ``e = (s - z) / |s - z|``, the proposal
+    ``q = s + gamma e . (z1 - z2) e`` and the factor ``(d - 1) log(|q - z| / |s - z|)``.
 
     emcee draws, walker by walker, three ``randint(n_j)`` (one walker of each
     other sub-ensemble) and one ``shuffle`` of the three: legacy numpy takes
@@ -127,10 +140,10 @@ class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
         z, z1, z2 = picks[:, 0], picks[:, 1], picks[:, 2]
         delta = s - z
         norm = np.sqrt(_row_dots(delta, delta))  # np.linalg.norm of a vector is sqrt(x.dot(x))
-        u = delta / np.sqrt(norm)[:, None]
+        u = delta / norm[:, None]  # the unit vector along s - z (emcee 3.1.6: delta / sqrt(norm))
         q = s + u * self.gammas * (_row_dots(u, z1) - _row_dots(u, z2))[:, None]
         metropolis = np.log(np.sqrt(_row_dots(q - z, q - z))) - np.log(norm)
-        return q, 0.5 * (ndim - 1.0) * metropolis
+        return q, (ndim - 1.0) * metropolis  # the Jacobian of the move along the line (emcee 3.1.6: half of it)
 
 
 def _snooker_draws(random, ns: int, sizes) -> tuple[np.ndarray, np.ndarray]:
@@ -204,7 +217,8 @@ def _row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def default_moves():
     """The move mixture chosen by measurement (see the notes of :mod:`bayes_bw.sampler`): emcee's DE (80 %)
-    and DE snooker (20 %) moves, in the array versions of this module (the same chains, less Python per step)."""
+    and DE snooker (20 %) moves, in the array versions of this module (DE: emcee's chain, less Python per
+    step; snooker: emcee's draws with its proposal and acceptance corrected, see :class:`DESnookerMove`)."""
     return [(DEMove(), 0.8), (DESnookerMove(), 0.2)]
 
 

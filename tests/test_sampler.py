@@ -425,9 +425,36 @@ def test_a_walker_stuck_in_another_mode_is_not_converged():
     assert not res.converged
 
 
+def _emcee_snooker_corrected():
+    """emcee's ``DESnookerMove`` with the correction of emcee pull request 531 (unit vector ``delta / |delta|``,
+    acceptance factor ``(d - 1) log(|q - z| / |delta|)``), in emcee's own per-walker loop: the reference of
+    the run loop's array version."""
+    import emcee
+
+    class Snooker(emcee.moves.DESnookerMove):
+        def get_proposal(self, s, c, random):
+            Nc = list(map(len, c))
+            ndim = s.shape[1]
+            q = np.empty_like(s)
+            metropolis = np.empty(len(s), dtype=np.float64)
+            for i in range(len(s)):
+                w = np.array([c[j][random.randint(Nc[j])] for j in range(3)])
+                random.shuffle(w)
+                z, z1, z2 = w
+                delta = s[i] - z
+                norm = np.linalg.norm(delta)
+                u = delta / norm
+                q[i] = s[i] + u * self.gammas * (np.dot(u, z1) - np.dot(u, z2))
+                metropolis[i] = np.log(np.linalg.norm(q[i] - z)) - np.log(norm)
+            return q, (ndim - 1.0) * metropolis
+
+    return Snooker()
+
+
 def test_array_moves_give_emcees_chain():
     """The run loop's DE and DE-snooker moves and its Ensemble (arrays instead of emcee's per-walker Python
-    loops) against emcee's own classes (independent code): same seed, the same chain, log-probabilities and
+    loops) against emcee's own classes (independent code; the snooker with the correction of
+    :func:`_emcee_snooker_corrected`): same seed, the same chain, log-probabilities and
     acceptances bit for bit, over 400 steps of the default mixture and of each move alone, on a correlated
     7-d Gaussian with a hard wall (-inf outside |x| < 3: rejected proposals) and 32 walkers."""
     import emcee
@@ -446,10 +473,10 @@ def test_array_moves_give_emcees_chain():
     p0 = 0.1 * rng.standard_normal((32, 7))
     # 26 walkers: sub-ensembles of 7 and 6 walkers (13 for DE), whose randint(n) reject some 32-bit words (the
     # replay of the snooker's masked rejection); with 32 walkers (8 and 16) no word is rejected there
-    mixtures = {"default": (_run.default_moves(), [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]),
+    mixtures = {"default": (_run.default_moves(), [(emcee.moves.DEMove(), 0.8), (_emcee_snooker_corrected(), 0.2)]),
                 "DE": (_run.DEMove(), emcee.moves.DEMove()),
-                "snooker": (_run.DESnookerMove(), emcee.moves.DESnookerMove()),
-                "snooker, 26 walkers": (_run.DESnookerMove(), emcee.moves.DESnookerMove()),
+                "snooker": (_run.DESnookerMove(), _emcee_snooker_corrected()),
+                "snooker, 26 walkers": (_run.DESnookerMove(), _emcee_snooker_corrected()),
                 "DE, 26 walkers": (_run.DEMove(), emcee.moves.DEMove())}
     for name, (ours, theirs) in mixtures.items():
         runs = []
@@ -470,6 +497,43 @@ def test_array_moves_give_emcees_chain():
             np.testing.assert_array_equal(a, b)
         for a, b in zip(runs[0].backend.random_state, runs[1].backend.random_state):
             np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("which", ["default", "snooker"])
+def test_moves_keep_a_gaussian_invariant(which):
+    """The default mixture and the snooker alone sample a correlated 7-d Gaussian with its covariance.
+
+    Whitened by the Cholesky factor of the covariance, every coordinate has variance 1. 32 walkers, 4000
+    steps, the first 500 dropped: 112,000 draws at an integrated autocorrelation time of about 25 steps
+    (mixture) and 80 (snooker alone), i.e. about 4,500 and 1,400 effective draws, so one variance carries a
+    standard error of sqrt(2 / ESS) = 0.021 and 0.038 and the mean of the seven 0.008 and 0.014 (the
+    whitened coordinates are independent). The tolerances, 0.05 on the mean and 0.15 on each coordinate, are
+    4 to 7 standard errors. emcee 3.1.6's snooker (see :class:`bayes_bw._run.DESnookerMove`) gives a mean
+    variance of 0.82 in the mixture and 0.57 alone on this target (seeds as here), far outside.
+    """
+    from bayes_bw import _run
+
+    rng = np.random.default_rng(2)
+    a = rng.standard_normal((7, 7))
+    cov = np.linalg.inv(a @ a.T + 7 * np.eye(7))
+    chol = np.linalg.cholesky(cov)
+    prec = np.linalg.inv(cov)
+
+    def log_density(x):
+        return -0.5 * np.einsum("ij,jk,ik->i", x, prec, x)
+
+    moves = _run.default_moves() if which == "default" else _run.DESnookerMove()
+    saved = np.random.get_state()  # noqa: NPY002
+    np.random.seed(3)  # noqa: NPY002
+    try:
+        sampler = _run.Ensemble(32, 7, log_density, moves=moves, vectorize=True)
+    finally:
+        np.random.set_state(saved)  # noqa: NPY002
+    sampler.run_mcmc((chol @ rng.standard_normal((7, 32))).T, 4000, progress=False)
+    draws = sampler.get_chain(discard=500).reshape(-1, 7)
+    var = np.linalg.solve(chol, draws.T).var(axis=1)
+    assert abs(var.mean() - 1) < 0.05, var
+    np.testing.assert_allclose(var, 1.0, atol=0.15)
 
 
 def test_ess_rhat_equals_arviz():

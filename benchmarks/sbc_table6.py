@@ -46,7 +46,7 @@ run directory under ``--runs`` is complete is not sampled again):
     posterior CDF at the truth, standardised error).
 
 One JSON line per draw is written to ``benchmarks/results/sbc_table6_draws.jsonl``
-(lines of the same study, seed and rule replaced), one summary line per run
+(lines of the same study, seed, rule and ``--tag`` replaced), one summary line per run
 appended to ``benchmarks/results/sbc_table6.jsonl`` (machine, load before and
 after, commit, CPU seconds of this process, the counts with their binomial
 bands and p-values, the SBC uniformity tests).
@@ -131,9 +131,9 @@ def fixed_record(seed0: int, i: int, eps: float = EPS):
                             options={"seed": i}, meta={"i": i, "seed": seed0, "theta": {**TABLE6, "eps": eps}})
 
 
-def row_line(row: dict, study: str, rule: str) -> dict:
+def row_line(row: dict, study: str, rule: str, tag: str = "") -> dict:
     cov = row["analysis"]["coverage"]
-    out = {"study": study, "rule": rule, "i": row["meta"]["i"], "seed": row["meta"]["seed"],
+    out = {"study": study, "rule": rule, "tag": tag, "i": row["meta"]["i"], "seed": row["meta"]["seed"],
            "theta": row["meta"]["theta"], "hits": cov["hits"], "hits_hdi": cov["hits_hdi"], "pit": cov["pit"],
            "z": cov["z"], "mean": {k: v["mean"] for k, v in row["params"].items()},
            "sd": {k: v["sd"] for k, v in row["params"].items()}, "ess_bulk_min": row["ess_bulk_min"],
@@ -159,15 +159,15 @@ def read_lines(path: Path) -> list[dict]:
     return out
 
 
-def key(study: str, seed: int, rule: str) -> tuple:
-    return (study, seed, rule)
+def key(study: str, seed: int, rule: str, tag: str = "") -> tuple:
+    return (study, seed, rule, tag)
 
 
 def write_lines(path: Path, lines: list[dict], k: tuple) -> None:
     """Rewrite ``path`` with ``lines`` in place of those of key ``k``, atomically."""
     from bayes_bw._io import write_text_atomic
 
-    keep = [r for r in read_lines(path) if key(r["study"], r["seed"], r["rule"]) != k]
+    keep = [r for r in read_lines(path) if key(r["study"], r["seed"], r["rule"], r.get("tag", "")) != k]
     text = [json.dumps(r) for r in keep + sorted(lines, key=lambda r: r["i"])]
     write_text_atomic(path, "\n".join(text) + "\n")
 
@@ -280,6 +280,7 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=Path, default=HERE / "runs" / "sbc_table6")
     p.add_argument("--results", type=Path, default=HERE / "results",
                    help="folder of sbc_table6_draws.jsonl and sbc_table6.jsonl (default benchmarks/results)")
+    p.add_argument("--tag", default="", help="label of the sampler version (kept apart in the results and runs)")
     p.add_argument("--analyse", action="store_true", help="only summarise the stored draws")
     args = p.parse_args(argv)
     if args.n < 1:
@@ -288,7 +289,7 @@ def main(argv=None) -> int:
     seed = args.seed0 if args.study == "fixed" else args.seed
     rule = args.rule
     study = args.study if args.study != "fixed" or args.eps == EPS else f"fixed-eps{args.eps:g}"
-    k = key(study, seed, rule)
+    k = key(study, seed, rule, args.tag)
     draws_path, summary_path = args.results / DRAWS.name, args.results / SUMMARY.name
     args.results.mkdir(parents=True, exist_ok=True)
     if not args.analyse:
@@ -301,29 +302,30 @@ def main(argv=None) -> int:
         else:
             recs = [sbc_record(args.study, args.seed, i) for i in range(args.n)]
             analyses = {"coverage": {"levels": list(LEVELS), "hdi": True}, "sbc": {"L": L_RANK, "thin": THIN}}
-        runs = args.runs / f"{study}_{rule}_s{seed}"
+        runs = args.runs / f"{study}_{rule}_s{seed}{'_' + args.tag if args.tag else ''}"
         res = run_batch(recs, runs, mode="sample", start="clip" if args.study != "fixed" else "estimate",
                         sample_options=RULES[rule], plots=False, report=False, posterior=False, batch_report=False,
                         analyses=analyses, workers=args.workers, progress=False)
         failed = [r for r in res.rows if r["status"] == "failed"]
         for r in failed:
             print(f"record {r['name']} failed: {r['reason']}", file=sys.stderr)
-        lines = [row_line(r, study, rule) for r in res.rows if r["status"] != "failed"]
+        lines = [row_line(r, study, rule, args.tag) for r in res.rows if r["status"] != "failed"]
         write_lines(draws_path, lines, k)
         cpu = time.process_time() - c0
         wall = time.perf_counter() - t0
         print(f"# {res.n_run} sampled, {res.n_skipped} already done, {len(failed)} failed; wall {wall:.0f} s, "
               f"CPU of this process {cpu:.0f} s (workers={args.workers}), load {os.getloadavg()}", flush=True)
-    lines = [r for r in read_lines(draws_path) if key(r["study"], r["seed"], r["rule"]) == k and r["i"] < args.n]
+    lines = [r for r in read_lines(draws_path)
+             if key(r["study"], r["seed"], r["rule"], r.get("tag", "")) == k and r["i"] < args.n]
     if not lines:
         print("sbc_table6.py: no draws to summarise", file=sys.stderr)
         return 2
     s = summarise(lines)
-    title = f"{study} (seed {seed}, {rule} rule)"
+    title = f"{study} (seed {seed}, {rule} rule{', ' + args.tag if args.tag else ''})"
     print_summary(s, title)
     if not args.analyse:
         rec = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "study": study, "seed": seed,
-               "rule": rule, "run": RULES[rule], "box": BOX if args.study != "fixed" else None,
+               "tag": args.tag, "rule": rule, "run": RULES[rule], "box": BOX if args.study != "fixed" else None,
                "truth": {**TABLE6, "eps": args.eps} if args.study == "fixed" else None,
                "machine": platform.node(), "cpu": cpu_model(),
                "cores": os.cpu_count(), "load_before": load0, "load_after": os.getloadavg(), "commit": commit(),

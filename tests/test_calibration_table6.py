@@ -188,21 +188,11 @@ def test_band_power():
     np.testing.assert_allclose(binom.cdf(lo_neg - 1, R_NEG, q_half), 0.75, atol=0.006)
 
 
-#: Cells below the band on these records and inside it on others; reported, not asserted (module notes).
-KNOWN_LOW = ("beta@50%", "gamma@50%")
-
-
 def test_coverage_table6(replicates):
     """Central 50 % / 90 % intervals on the Table 6 set contain the truth at the nominal rate (binomial band).
 
-    Every cell but the two of :data:`KNOWN_LOW` must lie in its band (the band is the family-wise one
-    of all 14 cells, so asserting 12 only lowers the false-alarm rate). Those two are printed: on
-    these records they are below the band (beta 15, gamma 16 of 60, also 18 and 16 with x exact),
-    on the records of seeds 7100-7159 at the nominal rate (31 and 30 of 60); pooled, 46 of 120
-    each (P(X <= 46) = 0.007 for Binomial(120, 0.5)). Whether that is a shortfall of the 50 %
-    intervals of beta and gamma or chance at these seeds is not settled (docs/calibration.md,
-    section 4); asserting them on fixed records would fail or pass with any change of the
-    sampler's random stream.
+    Every one of the 14 cells must lie in its band (module notes: before the DE snooker move was
+    corrected the 50 % cells of beta and gamma were below it on these records, 15 and 16 of 60).
     """
     hits, info = replicates["table6"]
     print()
@@ -211,9 +201,8 @@ def test_coverage_table6(replicates):
           f"relaxed rule met in {int(info['converged'].sum())}/{R}; sampling wall {info['wall_s'].sum():.0f} s")
     out = outside_band(hits)
     cells = [f"{info['names'][i]}@{int(LEVELS[j] * 100)}%" for i, j in zip(*np.nonzero(out))]
-    print(f"  outside the band, not asserted: {[c for c in cells if c in KNOWN_LOW]}")
-    bad = [c for c in cells if c not in KNOWN_LOW]
-    assert not bad, f"coverage outside the binomial band for {bad}\n" + coverage_table(hits, info["names"], "Table 6")
+    assert not cells, f"coverage outside the binomial band for {cells}\n" + coverage_table(
+        hits, info["names"], "Table 6")
 
 
 def test_negative_control_eps_third_is_flagged(replicates):

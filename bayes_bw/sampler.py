@@ -19,6 +19,12 @@ in steps, largest over the seven coordinates):
   ``benchmarks/bench_posterior.py --compare-moves`` (numbers in the README):
   its tau is about a third of that of emcee's default ``StretchMove``;
   ``KDEMove`` has a slightly lower tau at several times the cost per step.
+  The snooker is ter Braak & Vrugt's (:class:`bayes_bw._run.DESnookerMove`):
+  emcee 3.1.6's own class, used until then, contracted the ensemble
+  (posterior sds 6-13 % too small on the Table 6 records, variances 0.82 of
+  the true ones on a 7-d Gaussian); the tau figures above and in the README
+  were measured with it (on that Gaussian the corrected mixture's tau is
+  25 steps against 23).
 * **Coordinates**: the walkers move in the sampling coordinates of
   :mod:`bayes_bw.likelihood.coordinates` (default ``"scale-free"``: log of the
   damping force at the rms velocity, log alpha, dimensionless beta and gamma,

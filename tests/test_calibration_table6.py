@@ -73,12 +73,47 @@ case: at half, the per-cell power at R = 30 is only 0.75.)
 
 Measured
 --------
-On these 60 records every cell is inside its band except the 50 % intervals
-of beta (15) and gamma (16), below [17, 43]; on 60 other records (seeds
-7100-7159, ``benchmarks/coverage_table6.py --seed0 7100``) every cell is
-inside, beta and gamma at 31 and 30. :func:`test_coverage_table6` asserts
-the other 12 cells and prints those two (its docstring says why). The
-negative control gave 4-12 of 30 at 90 %.
+With the corrected DE snooker move: not yet measured on these records (the
+correction is :class:`bayes_bw._run.DESnookerMove`).
+
+Why the 50 % cells of beta and gamma used to be low
+---------------------------------------------------
+Before the correction of the DE snooker move (:class:`bayes_bw._run.DESnookerMove`,
+20 % of the default moves) these records gave 15 and 16 of 60 for beta and
+gamma at 50 %, below the band, and 46 of 120 each pooled with seeds
+7100-7159. Told apart by ``benchmarks/sbc_table6.py`` and
+``benchmarks/posterior_vs_importance.py`` (results in ``benchmarks/results/``):
+
+* not the stopping rule or the Monte Carlo error of the interval ends: the
+  same 60 records at the default rule (n_tau 50, ESS >= 1000, R-hat <= 1.01;
+  median 2200 steps, smallest bulk ESS 1486) gave 16 (beta) and 17
+  (gamma) of 60 at 50 %, and HDIs instead of central intervals 18 and 16;
+* not the non-Gaussian shape of the posterior (a property of the exact
+  posterior at this truth): at eps = 1 % on the same noise realisations
+  the standardised errors (mean - truth) / sd correlate with those at 3 %
+  with r = 0.995-0.998 (36 records): the posterior is in its linear regime,
+  where a flat-prior credible interval is a confidence interval. Their sd
+  over the 60 records was 1.17-1.25 for the six model parameters (0.99 for
+  eps): intervals about 20 % too narrow on these records;
+* the chain's spread itself: against an importance sampler of the same
+  density (records 6100 and 6102, importance ESS 17,000-18,000 of 40,000)
+  the kept draws' sds were 0.87-0.95 of the exact ones for every
+  coordinate; on a correlated 7-d Gaussian the default mixture gave
+  variances 0.82 of the true ones. The move (as in emcee 3.1.6) scaled its
+  line by 1 / sqrt(|s - z|) and took half the Jacobian factor, so it did not
+  keep the target invariant. With the corrected move the sd ratios are
+  0.97-1.03 and the Gaussian's variances 0.99 (``tests/test_sampler.py``).
+
+A local simulation-based calibration with the old move (125 draws from a
+box of about 4-5 posterior sds around the Table 6 set, ``sbc_table6.py
+--study sbc``) had every cell inside its band and rank chi-square p-values
+0.06-0.95; pooled over the seven coordinates its 50 % and 90 % intervals
+held the truth in 0.456 and 0.875 of the cases, what intervals 9 % too
+narrow give (2 Phi(0.674 / 1.09) - 1 = 0.46, 2 Phi(1.645 / 1.09) - 1 = 0.87),
+but per cell at N = 125 such a shortfall is not resolved. The band of this
+test flags a 50 % coverage of 0.41 (intervals 0.8 times as wide) with
+probability 0.015 per cell only (``binom.cdf(16, 60, 0.41)``); the
+importance-sampling comparison is the sharper check of the chain's spread.
 
 Cost
 ----

@@ -113,9 +113,9 @@ class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
     then grows with the distance from z and the move does not leave the
     target invariant. It contracts the ensemble: on a 7-d Gaussian the
     default 80/20 mixture gave variances 0.82 of the true ones (the snooker
-    alone 0.57), and on the Table 6 records at 3 Hz, 3 % (seeds 6100, 6102)
+    alone 0.57), and on the Table 6 records at 3 Hz, 3 % (seeds 6100-6103)
     posterior sds 6-13 % below those of an importance sampler of the same
-    density, which showed as 50 % intervals holding the truth in 38 % of
+    density (``benchmarks/posterior_vs_importance.py``), which showed as 50 % intervals holding the truth in 38 % of
     records. Here the unit vector ``e = (s - z) / |s - z|``, the proposal
     ``q = s + gamma e . (z1 - z2) e`` and the factor ``(d - 1) log(|q - z| / |s - z|)``.
 

@@ -73,8 +73,19 @@ case: at half, the per-cell power at R = 30 is only 0.75.)
 
 Measured
 --------
-With the corrected DE snooker move: not yet measured on these records (the
-correction is :class:`bayes_bw._run.DESnookerMove`).
+With the corrected DE snooker move (:class:`bayes_bw._run.DESnookerMove`),
+on these 60 records every cell is inside its band: at 50 % c 27, m 28,
+alpha 25, beta 19, gamma 18, n 28, eps 32 of 60 ([17, 43]); at 90 % 53, 54,
+53, 50, 50, 50, 57 ([45, 60]). All 60 met the relaxed rule (median 1000
+steps; smallest bulk ESS per record: median 989, lowest 479). The
+standardised error (mean - truth) / sd has an sd of 1.07-1.14 over the 60
+records for the six model parameters (0.91 for eps; 1.17-1.25 and 0.99
+before the correction). Beta and gamma at 50 % are still on the low side
+(P(X <= 19) = 0.003 and P(X <= 18) = 0.001 for Binomial(60, 0.5), not
+corrected for their having been singled out on these records); the chain
+itself is now exact to its Monte Carlo error on the records checked against
+importance sampling (below). The negative control gave 4-13 of 30 at 90 %
+and 2-6 at 50 %, every parameter flagged at 90 %.
 
 Why the 50 % cells of beta and gamma used to be low
 ---------------------------------------------------
@@ -96,13 +107,15 @@ gamma at 50 %, below the band, and 46 of 120 each pooled with seeds
   over the 60 records was 1.17-1.25 for the six model parameters (0.99 for
   eps): intervals about 20 % too narrow on these records;
 * the chain's spread itself: against an importance sampler of the same
-  density (records 6100 and 6102, importance ESS 17,000-18,000 of 40,000)
-  the kept draws' sds were 0.87-0.95 of the exact ones for every
-  coordinate; on a correlated 7-d Gaussian the default mixture gave
-  variances 0.82 of the true ones. The move (as in emcee 3.1.6) scaled its
+  density (records 6100-6103, importance ESS 17,000-18,000 of 40,000) the
+  kept draws' sds were 0.87-0.94 of the exact ones for every coordinate;
+  on a correlated 7-d Gaussian the default mixture gave variances 0.82 of
+  the true ones. The move (as in emcee 3.1.6) scaled its
   line by 1 / sqrt(|s - z|) and took half the Jacobian factor, so it did not
   keep the target invariant. With the corrected move the sd ratios are
-  0.97-1.03 and the Gaussian's variances 0.99 (``tests/test_sampler.py``).
+  0.95-1.03 on records 6100-6105 (0.87-0.94 with the old one on
+  6100-6103; the Monte Carlo error of a chain's sd at ESS 2000 is about
+  2 %) and the Gaussian's variances 0.99 (``tests/test_sampler.py``).
 
 A local simulation-based calibration with the old move (125 draws from a
 box of about 4-5 posterior sds around the Table 6 set, ``sbc_table6.py
@@ -124,9 +137,11 @@ summary kept); ``BAYES_BW_CALIBRATION_WORKERS`` and
 Measured per record: 1.9-2.4 s of CPU for the relaxed-rule chain alone
 (:func:`bayes_bw.sampler.sample`, 4 records), 3.4 s in the batch (303 s of
 CPU for the 90, estimate, coverage and worker overhead included), both at a
-load average of 7-20 from other jobs, which inflates CPU time. On two idle
-cores that is about 150 s of wall time (90 x 3.4 s / 2) plus the cluster's
-start; idle, it has not been measured (docs/calibration.md, section 4).
+load average of 7-20 from other jobs, which inflates CPU time; with the
+corrected snooker move 306 s of CPU for the 90 (285 s user, 21 s system, 4
+local workers; 22 min wall at a load average of 29-53). On two idle cores
+that is about 150 s of wall time (90 x 3.4 s / 2) plus the cluster's start;
+idle, it has not been measured (docs/calibration.md, section 4).
 """
 
 import os

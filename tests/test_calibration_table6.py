@@ -127,6 +127,8 @@ but per cell at N = 125 such a shortfall is not resolved. The band of this
 test flags a 50 % coverage of 0.41 (intervals 0.8 times as wide) with
 probability 0.015 per cell only (``binom.cdf(16, 60, 0.41)``); the
 importance-sampling comparison is the sharper check of the chain's spread.
+With the corrected move the same 125 draws pool to 0.501 and 0.899 (every
+cell inside, rank chi-square p 0.026-0.98).
 
 Cost
 ----

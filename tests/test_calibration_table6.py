@@ -113,7 +113,7 @@ gamma at 50 %, below the band, and 46 of 120 each pooled with seeds
   the true ones. The move (as in emcee 3.1.6) scaled its
   line by 1 / sqrt(|s - z|) and took half the Jacobian factor, so it did not
   keep the target invariant. With the corrected move the sd ratios are
-  0.95-1.03 on records 6100-6105 (0.87-0.94 with the old one on
+  0.95-1.03 on records 6100-6106 (0.87-0.94 with the old one on
   6100-6103; the Monte Carlo error of a chain's sd at ESS 2000 is about
   2 %) and the Gaussian's variances 0.99 (``tests/test_sampler.py``).
 

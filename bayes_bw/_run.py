@@ -115,9 +115,11 @@ class DESnookerMove(_VectorAcceptance, emcee.moves.DESnookerMove):
     default 80/20 mixture gave variances 0.82 of the true ones (the snooker
     alone 0.57), and on the Table 6 records at 3 Hz, 3 % (seeds 6100-6103)
     posterior sds 6-13 % below those of an importance sampler of the same
-    density (``benchmarks/posterior_vs_importance.py``), which showed as 50 % intervals holding the truth in 38 % of
-    records. Here the unit vector ``e = (s - z) / |s - z|``, the proposal
-    ``q = s + gamma e . (z1 - z2) e`` and the factor ``(d - 1) log(|q - z| / |s - z|)``.
+    density (``benchmarks/posterior_vs_importance.py``), which showed as
+    50 % intervals holding the truth in 38 % of records. Here the unit
+    vector ``e = (s - z) / |s - z|``, the proposal
+    ``q = s + gamma e . (z1 - z2) e`` and the factor
+    ``(d - 1) log(|q - z| / |s - z|)``.
 
     emcee draws, walker by walker, three ``randint(n_j)`` (one walker of each
     other sub-ensemble) and one ``shuffle`` of the three: legacy numpy takes

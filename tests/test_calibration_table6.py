@@ -84,8 +84,10 @@ before the correction). Beta and gamma at 50 % are still on the low side
 (P(X <= 19) = 0.003 and P(X <= 18) = 0.001 for Binomial(60, 0.5), not
 corrected for their having been singled out on these records); the chain
 itself is now exact to its Monte Carlo error on the records checked against
-importance sampling (below). The negative control gave 4-13 of 30 at 90 %
-and 2-6 at 50 %, every parameter flagged at 90 %.
+importance sampling (below); on the records of seeds 7100-7159 they are 36
+and 36 of 60 (every cell inside: 50 % 30-41, 90 % 51-56), 55 and 54 of 120
+pooled. The negative control gave 4-13 of 30 at 90 % and 2-6 at 50 %,
+every parameter flagged at 90 %.
 
 Why the 50 % cells of beta and gamma used to be low
 ---------------------------------------------------

@@ -73,12 +73,64 @@ case: at half, the per-cell power at R = 30 is only 0.75.)
 
 Measured
 --------
-On these 60 records every cell is inside its band except the 50 % intervals
-of beta (15) and gamma (16), below [17, 43]; on 60 other records (seeds
-7100-7159, ``benchmarks/coverage_table6.py --seed0 7100``) every cell is
-inside, beta and gamma at 31 and 30. :func:`test_coverage_table6` asserts
-the other 12 cells and prints those two (its docstring says why). The
-negative control gave 4-12 of 30 at 90 %.
+With the corrected DE snooker move (:class:`bayes_bw._run.DESnookerMove`),
+on these 60 records every cell is inside its band: at 50 % c 27, m 28,
+alpha 25, beta 19, gamma 18, n 28, eps 32 of 60 ([17, 43]); at 90 % 53, 54,
+53, 50, 50, 50, 57 ([45, 60]). All 60 met the relaxed rule (median 1000
+steps; smallest bulk ESS per record: median 989, lowest 479). The
+standardised error (mean - truth) / sd has an sd of 1.07-1.14 over the 60
+records for the six model parameters (0.91 for eps; 1.17-1.25 and 0.99
+before the correction). Beta and gamma at 50 % are still on the low side
+(P(X <= 19) = 0.003 and P(X <= 18) = 0.001 for Binomial(60, 0.5), not
+corrected for their having been singled out on these records); the chain
+itself is now exact to its Monte Carlo error on the records checked against
+importance sampling (below); on the records of seeds 7100-7159 they are 36
+and 36 of 60 (every cell inside: 50 % 30-41, 90 % 51-56), 55 and 54 of 120
+pooled. The negative control gave 4-13 of 30 at 90 % and 2-6 at 50 %,
+every parameter flagged at 90 %.
+
+Why the 50 % cells of beta and gamma used to be low
+---------------------------------------------------
+Before the correction of the DE snooker move (:class:`bayes_bw._run.DESnookerMove`,
+20 % of the default moves) these records gave 15 and 16 of 60 for beta and
+gamma at 50 %, below the band, and 46 of 120 each pooled with seeds
+7100-7159. Told apart by ``benchmarks/sbc_table6.py`` and
+``benchmarks/posterior_vs_importance.py`` (results in ``benchmarks/results/``):
+
+* not the stopping rule or the Monte Carlo error of the interval ends: the
+  same 60 records at the default rule (n_tau 50, ESS >= 1000, R-hat <= 1.01;
+  median 2200 steps, smallest bulk ESS 1486) gave 16 (beta) and 17
+  (gamma) of 60 at 50 %, and HDIs instead of central intervals 18 and 16;
+* not the non-Gaussian shape of the posterior (a property of the exact
+  posterior at this truth): at eps = 1 % on the same noise realisations
+  the standardised errors (mean - truth) / sd correlate with those at 3 %
+  with r = 0.995-0.998 (36 records): the posterior is in its linear regime,
+  where a flat-prior credible interval is a confidence interval. Their sd
+  over the 60 records was 1.17-1.25 for the six model parameters (0.99 for
+  eps): intervals about 20 % too narrow on these records;
+* the chain's spread itself: against an importance sampler of the same
+  density (records 6100-6103, importance ESS 17,000-18,000 of 40,000) the
+  kept draws' sds were 0.87-0.94 of the exact ones for every coordinate;
+  on a correlated 7-d Gaussian the default mixture gave variances 0.82 of
+  the true ones. The move (as in emcee 3.1.6) scaled its
+  line by 1 / sqrt(|s - z|) and took half the Jacobian factor, so it did not
+  keep the target invariant. With the corrected move the sd ratios are
+  0.95-1.03 on records 6100-6106 (0.87-0.94 with the old one on
+  6100-6103; the Monte Carlo error of a chain's sd at ESS 2000 is about
+  2 %) and the Gaussian's variances 0.99 (``tests/test_sampler.py``).
+
+A local simulation-based calibration with the old move (125 draws from a
+box of about 4-5 posterior sds around the Table 6 set, ``sbc_table6.py
+--study sbc``) had every cell inside its band and rank chi-square p-values
+0.06-0.95; pooled over the seven coordinates its 50 % and 90 % intervals
+held the truth in 0.456 and 0.875 of the cases, what intervals 9 % too
+narrow give (2 Phi(0.674 / 1.09) - 1 = 0.46, 2 Phi(1.645 / 1.09) - 1 = 0.87),
+but per cell at N = 125 such a shortfall is not resolved. The band of this
+test flags a 50 % coverage of 0.41 (intervals 0.8 times as wide) with
+probability 0.015 per cell only (``binom.cdf(16, 60, 0.41)``); the
+importance-sampling comparison is the sharper check of the chain's spread.
+With the corrected move the same 125 draws pool to 0.501 and 0.899 (every
+cell inside, rank chi-square p 0.026-0.98).
 
 Cost
 ----
@@ -89,9 +141,11 @@ summary kept); ``BAYES_BW_CALIBRATION_WORKERS`` and
 Measured per record: 1.9-2.4 s of CPU for the relaxed-rule chain alone
 (:func:`bayes_bw.sampler.sample`, 4 records), 3.4 s in the batch (303 s of
 CPU for the 90, estimate, coverage and worker overhead included), both at a
-load average of 7-20 from other jobs, which inflates CPU time. On two idle
-cores that is about 150 s of wall time (90 x 3.4 s / 2) plus the cluster's
-start; idle, it has not been measured (docs/calibration.md, section 4).
+load average of 7-20 from other jobs, which inflates CPU time; with the
+corrected snooker move 306 s of CPU for the 90 (285 s user, 21 s system, 4
+local workers; 22 min wall at a load average of 29-53). On two idle cores
+that is about 150 s of wall time (90 x 3.4 s / 2) plus the cluster's start;
+idle, it has not been measured (docs/calibration.md, section 4).
 """
 
 import os
@@ -188,21 +242,11 @@ def test_band_power():
     np.testing.assert_allclose(binom.cdf(lo_neg - 1, R_NEG, q_half), 0.75, atol=0.006)
 
 
-#: Cells below the band on these records and inside it on others; reported, not asserted (module notes).
-KNOWN_LOW = ("beta@50%", "gamma@50%")
-
-
 def test_coverage_table6(replicates):
     """Central 50 % / 90 % intervals on the Table 6 set contain the truth at the nominal rate (binomial band).
 
-    Every cell but the two of :data:`KNOWN_LOW` must lie in its band (the band is the family-wise one
-    of all 14 cells, so asserting 12 only lowers the false-alarm rate). Those two are printed: on
-    these records they are below the band (beta 15, gamma 16 of 60, also 18 and 16 with x exact),
-    on the records of seeds 7100-7159 at the nominal rate (31 and 30 of 60); pooled, 46 of 120
-    each (P(X <= 46) = 0.007 for Binomial(120, 0.5)). Whether that is a shortfall of the 50 %
-    intervals of beta and gamma or chance at these seeds is not settled (docs/calibration.md,
-    section 4); asserting them on fixed records would fail or pass with any change of the
-    sampler's random stream.
+    Every one of the 14 cells must lie in its band (module notes: before the DE snooker move was
+    corrected the 50 % cells of beta and gamma were below it on these records, 15 and 16 of 60).
     """
     hits, info = replicates["table6"]
     print()
@@ -211,9 +255,8 @@ def test_coverage_table6(replicates):
           f"relaxed rule met in {int(info['converged'].sum())}/{R}; sampling wall {info['wall_s'].sum():.0f} s")
     out = outside_band(hits)
     cells = [f"{info['names'][i]}@{int(LEVELS[j] * 100)}%" for i, j in zip(*np.nonzero(out))]
-    print(f"  outside the band, not asserted: {[c for c in cells if c in KNOWN_LOW]}")
-    bad = [c for c in cells if c not in KNOWN_LOW]
-    assert not bad, f"coverage outside the binomial band for {bad}\n" + coverage_table(hits, info["names"], "Table 6")
+    assert not cells, f"coverage outside the binomial band for {cells}\n" + coverage_table(
+        hits, info["names"], "Table 6")
 
 
 def test_negative_control_eps_third_is_flagged(replicates):

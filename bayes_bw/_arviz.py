@@ -36,6 +36,7 @@ __all__ = [
     "posterior_array",
     "loo",
     "compare",
+    "psislw",
 ]
 
 InferenceData = az.InferenceData
@@ -281,6 +282,19 @@ def compare(idatas: dict, ic: str = "loo"):
         warnings.filterwarnings("ignore", message="divide by zero", category=RuntimeWarning)
         warnings.filterwarnings("ignore", message="overflow encountered", category=RuntimeWarning)
         return az.compare({k: _loo_view(v) for k, v in idatas.items()}, ic=ic, var_name="z")
+
+
+def psislw(log_ratios: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pareto-smoothed importance sampling (arviz ``psislw``, ``reff=1``) of log ratios of shape (..., S).
+
+    Returns the normalised smoothed log weights (same shape) and the Pareto k of each row (shape (...)).
+    """
+    lr = np.asarray(log_ratios, dtype=float)
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.filterwarnings("ignore", message="Estimated shape parameter", category=UserWarning)
+        warnings.filterwarnings("ignore", message="overflow encountered", category=RuntimeWarning)
+        lw, k = az.psislw(lr - np.max(lr, axis=-1, keepdims=True))
+    return np.asarray(lw, dtype=float), np.asarray(k, dtype=float)
 
 
 def to_netcdf(idata, path) -> Path:

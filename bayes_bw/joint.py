@@ -11,7 +11,12 @@ coordinates are ``theta`` (the model's k parameters, shared) followed by
           + \\log L_d(\\theta, \\varepsilon_d)\\bigr] + \\text{const},
 
 with ``L_d`` the Eq. 15 likelihood of record d (its own input model and
-variance floor, :class:`bayes_bw.likelihood.LogPosterior`). A theta that
+variance floor): conditional on that input model
+(:class:`bayes_bw.likelihood.LogPosterior`) or errors-in-variables
+(:class:`bayes_bw.likelihood.eiv_target.EIVPosterior`, the filter's marginal
+likelihood of ``(x~_d, z~_d)`` with the record's own input prior and q),
+chosen per record by the rule of :func:`bayes_bw.sampler.sample`
+(``likelihood=``, :func:`~bayes_bw.likelihood.selection.choose_likelihood`). A theta that
 serves all records gives every ``eps_d`` near the noise level of that record;
 a misfit shows up as inflated ``eps_d`` and as an E_z (Eq. 16) above that of
 the per-record fits.
@@ -49,6 +54,8 @@ from .likelihood import (
     default_coordinates,
     default_sigma0,
 )
+from .likelihood.eiv_target import EIVPosterior
+from .likelihood.selection import check_likelihood, choose_likelihood
 from .models import get_model
 from .results import PosteriorDraws
 
@@ -66,9 +73,10 @@ class JointLogPosterior(LogDensity):
 
     Parameters
     ----------
-    components : sequence of LogPosterior
+    components : sequence of LogPosterior or EIVPosterior
         One per record, all of the same model, each sampling its own eps
-        (``eps`` not fixed). The theta prior and constraints are those of the
+        (``eps`` not fixed); conditional and errors-in-variables components
+        may be mixed (each record's log-likelihood is its own). The theta prior and constraints are those of the
         first component; each record's eps prior is its own.
 
     Attributes
@@ -93,8 +101,8 @@ class JointLogPosterior(LogDensity):
         if len(comps) < 1:
             raise ValueError("components must hold at least one LogPosterior")
         for i, c in enumerate(comps):
-            if not isinstance(c, LogPosterior):
-                raise TypeError(f"components[{i}] must be a LogPosterior, got {type(c).__name__}")
+            if not isinstance(c, (LogPosterior, EIVPosterior)):
+                raise TypeError(f"components[{i}] must be a LogPosterior or an EIVPosterior, got {type(c).__name__}")
             if c.prior.eps_fixed is not None:
                 raise ValueError(f"components[{i}] fixes eps={c.prior.eps_fixed!r}; the joint posterior samples "
                                  "one eps per record")
@@ -174,6 +182,8 @@ class JointPosteriorResult(PosteriorDraws):
     record_slices : list of slice
     pre_burn : PreBurn
         What the pre-burn before the chain did (walkers re-seeded out of low modes).
+    likelihood_choices : list of LikelihoodChoice
+        Each record's likelihood and why (as :func:`bayes_bw.sampler.sample` chooses it).
     """
 
     idata: Any
@@ -192,6 +202,7 @@ class JointPosteriorResult(PosteriorDraws):
     record_slices: list = field(default_factory=list)
     datasets: list = field(default_factory=list)
     pre_burn: Any = None
+    likelihood_choices: list = field(default_factory=list)
 
     @property
     def labels(self) -> tuple:
@@ -209,6 +220,10 @@ class JointPosteriorResult(PosteriorDraws):
         for lab, c, zs in zip(self.labels, self.log_posterior.components, sims):
             out[lab] = relative_error_Ez(c.z, zs[0]) if np.all(np.isfinite(zs)) else math.inf
         return out
+
+    def likelihood_lines(self) -> list[str]:
+        """One line per record: its label and likelihood choice (as ``bayes-bw sample`` prints it)."""
+        return [f"{lab}: {c.line()}" for lab, c in zip(self.labels, self.likelihood_choices)]
 
     def __repr__(self) -> str:
         return (f"JointPosteriorResult(model={self.model.name!r}, records={list(self.labels)}, "
@@ -359,7 +374,7 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
                  check_every: int = 100, n_tau: float = 50.0, tau_rtol: float = 0.05,
                  max_rhat: float | None = 1.01, min_ess: float | None = 1000.0,
                  log_likelihood: bool = True, coordinates="scale-free",
-                 reseed_gap: float | None = RESEED_GAP) -> JointPosteriorResult:
+                 reseed_gap: float | None = RESEED_GAP, likelihood: str = "auto") -> JointPosteriorResult:
     """Sample the joint posterior of several records (shared theta, one eps each).
 
     Parameters
@@ -386,6 +401,14 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
         The pre-burn re-seeds walkers whose log-posterior stays more than this
         below the best walker's (default :data:`RESEED_GAP` = 20); None: no
         pre-burn, and all walkers start around the highest local maximum found.
+    likelihood : {"auto", "conditional", "eiv"}
+        Each record's likelihood, by the rule of :func:`bayes_bw.sampler.sample`
+        applied to that record alone (``"auto"``: errors-in-variables on a
+        non-periodic record with noise on x, conditional otherwise; records of
+        both kinds can be mixed); ``"eiv"`` for every record (an error where
+        the filter does not support the settings, e.g. the coupled model).
+        Stored per record (``likelihood_choices``, attribute
+        ``likelihood_choice`` of the run).
 
     Returns
     -------
@@ -396,7 +419,11 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     Each record gets the input model of the two-stage estimator
     (:func:`bayes_bw.input_model.input_model`) and the default variance floor
     (:func:`bayes_bw.likelihood.default_sigma0`) at the noise level of its own
-    two-stage estimate. The walkers start in a 1 % ball around the highest of
+    two-stage estimate. A record under the errors-in-variables likelihood gets
+    its filter as a single-record posterior does: the input prior and its q by
+    maximum marginal likelihood at that record's two-stage estimate (its
+    parameters where the estimate did not converge), the floor of x at the
+    same noise level. The walkers start in a 1 % ball around the highest of
     several local maxima of the joint log-posterior (:func:`_start_centre`):
     found uphill from each per-record estimate, from the theta minimising
     ``sum_d E_z,d^2`` (bounded least squares started at the best estimate) and
@@ -436,8 +463,9 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
                                   max_rhat=max_rhat, min_ess=min_ess)
     if seed is not None:
         seed = as_int("seed", seed, minimum=0, maximum=MAX_SEED - 1)
-    jl, ests = _build_joint_log_posterior(data, model, labels, priors=priors, constraints=constraints,
-                                          estimate_options=estimate_options)
+    check_likelihood(likelihood)
+    jl, ests, choices = _build_joint_log_posterior(data, model, labels, priors=priors, constraints=constraints,
+                                                   estimate_options=estimate_options, likelihood=likelihood)
     n_walkers = _check_n_walkers(n_walkers, jl.ndim)
     ss_start, ss_emcee, ss_pre = np.random.SeedSequence(seed).spawn(3)
     target = SampledTarget(jl, _joint_coordinates(jl, coordinates))
@@ -460,7 +488,7 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     if not log.done:
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
     return _joint_result(jl, data, ests, kept, log, message=message, seed=seed, setup_s=setup_s,
-                         log_likelihood=log_likelihood, coordinates=target.coordinates, pre=pre)
+                         log_likelihood=log_likelihood, coordinates=target.coordinates, pre=pre, choices=choices)
 
 
 def _joint_coordinates(jl: JointLogPosterior, coordinates) -> Coordinates:
@@ -484,23 +512,42 @@ def _records(datasets, labels) -> tuple[list, list]:
     return data, labels
 
 
-def _build_joint_log_posterior(data: list, model, labels, *, priors, constraints,
-                               estimate_options) -> tuple[JointLogPosterior, list]:
-    """Per record: the estimator's input model, the two-stage estimate and the floor at its noise level."""
+def _build_joint_log_posterior(data: list, model, labels, *, priors, constraints, estimate_options,
+                               likelihood: str = "conditional") -> tuple[JointLogPosterior, list, list]:
+    """Per record: the estimator's input model, the two-stage estimate, the floor at its noise level and the
+    likelihood (:func:`~bayes_bw.likelihood.selection.choose_likelihood`; the filter where it chooses ``"eiv"``)."""
     from .estimate import estimate
     from .input_model import input_model
     from .sampler import estimate_bounds
 
-    comps, ests = [], []
-    for d in data:
+    comps, ests, choices = [], [], []
+    for i, d in enumerate(data):
         exc = input_model(d)
+        choice = choose_likelihood(likelihood, d, model, exc)
         lp = LogPosterior.from_data(d, model, priors=priors, constraints=constraints, excitation=exc)
         fit = {"bounds": estimate_bounds(lp.prior)} if lp.prior.scaled else {}
         est = estimate(d, model=model, excitation=exc, **{**fit, **dict(estimate_options or {})})
         ests.append(est)
         eps_ref = est.sigma if est.converged and est.sigma is not None and np.isfinite(est.sigma) else None
-        comps.append(lp.with_sigma0(default_sigma0(d.z, eps_ref)))
-    return JointLogPosterior(comps, labels=labels), ests
+        lp = lp.with_sigma0(default_sigma0(d.z, eps_ref))
+        if choice.name == "eiv":
+            lp = EIVPosterior.build(lp, d, start=_filter_start(est, labels[i]), eps_ref=eps_ref)
+        comps.append(lp)
+        choices.append(choice)
+    return JointLogPosterior(comps, labels=labels), ests, choices
+
+
+def _filter_start(est, label: str):
+    """Where a record's filter fits its q: the two-stage estimate, or its parameters if it did not converge."""
+    if est.params is None:
+        raise ValueError(f"record {label!r}: the errors-in-variables likelihood fits its q at the two-stage estimate, "
+                         f"which failed ({est.message}); pass likelihood='conditional'")
+    if est.converged:
+        return est
+    start = dict(est.params.to_dict())
+    if est.sigma is not None and np.isfinite(est.sigma) and est.sigma > 0:
+        start["eps"] = float(est.sigma)
+    return start
 
 
 def _check_n_walkers(n_walkers, ndim: int) -> int:
@@ -610,7 +657,7 @@ def _start_ball(jl: JointLogPosterior, centres, n_walkers: int, rng: np.random.G
 
 def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws, log: RunLog, *, message: str,
                   seed, setup_s: float, log_likelihood: bool, coordinates: Coordinates,
-                  pre: PreBurn) -> JointPosteriorResult:
+                  pre: PreBurn, choices: list | None = None) -> JointPosteriorResult:
     """The InferenceData (records concatenated) and the result."""
     n_walkers = kept.chain.shape[1]
     edges = np.r_[0, np.cumsum([c.n_samples for c in jl.components])]
@@ -621,7 +668,12 @@ def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws
     attrs = {"model": jl.model.name, "names": list(jl.names), "records": list(jl.labels), "burn": kept.burn,
              "thin": kept.thin, "n_steps": kept.n_steps, "n_walkers": n_walkers, "converged": log.done,
              "message": message, "seed": seed, "wall_s": log.wall_s, "setup_s": setup_s,
-             "likelihood": jl.components[0].name, "coordinates": coordinates.to_dict(),
+             "likelihood": "+".join(sorted({c.name for c in jl.components})),
+             "likelihoods": [c.name for c in jl.components],
+             "likelihood_choice": [c.to_dict() for c in choices or []],
+             "eiv": {lab: {"q": c.filter.q, "q_info": c.filter.q_info, "sigma0_x": c.filter.sigma0_x}
+                     for lab, c in zip(jl.labels, jl.components) if isinstance(c, EIVPosterior)},
+             "coordinates": coordinates.to_dict(),
              "sampling_names": list(coordinates.names), "pre_burn": pre.to_dict()}
     idata = _arviz.build_inference_data(
         names=jl.names, draws=kept.draws, log_prob=kept.lp_draws, acceptance=np.full(kept.lp_draws.shape, np.nan),
@@ -631,4 +683,5 @@ def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws
     return JointPosteriorResult(idata=idata, names=jl.names, log_posterior=jl, chain=kept.chain, tau=kept.tau,
                                 burn=kept.burn, thin=kept.thin, n_steps=kept.n_steps, n_walkers=n_walkers,
                                 converged=log.done, message=message, wall_s=log.wall_s, estimates=ests,
-                                record_slices=slices, datasets=data, pre_burn=pre)
+                                record_slices=slices, datasets=data, pre_burn=pre,
+                                likelihood_choices=list(choices or []))

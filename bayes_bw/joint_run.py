@@ -57,6 +57,7 @@ def joint_summary(result, sources: Sequence[str] | None = None, hdi_prob: float 
             "amplitude": _f(exc.get("amplitude")) if exc.get("kind") == "harmonic" else None,
             "E_z_joint": _f(ez.get(label)), "E_z_own_estimate": None if est is None else _f(est.E_z),
             "eps": params.get(f"eps_{label}", {}).get("mean"),
+            "likelihood": (result.likelihood_choices[i].to_dict() if i < len(result.likelihood_choices) else None),
         })
     return {"model": result.model.name, "names": list(result.names), "params": params, "hdi_prob": hdi_prob,
             "records": records, "n_steps": int(result.n_steps), "n_walkers": int(result.n_walkers),

@@ -63,6 +63,7 @@ LAYERS: dict[str, int] = {
     "bayes_bw.results": 9,
     "bayes_bw.sampler": 10,
     "bayes_bw.oscillator_posterior": 10,
+    "bayes_bw.lfo": 10,
     # 11: applications of the posterior
     "bayes_bw.joint": 11,
     "bayes_bw.compare": 11,

@@ -168,6 +168,9 @@ def _add_joint(sub):
                    help="uniform prior bounds of one parameter (repeatable); an eps prior applies to every record")
     p.add_argument("--no-constraints", action="store_true",
                    help="drop the physical constraints alpha > 0, beta + gamma > 0")
+    p.add_argument("--likelihood", default="auto", choices=["auto", "conditional", "eiv"],
+                   help="each record's likelihood: auto (errors-in-variables on a non-periodic record with noise on "
+                   "x, conditional otherwise, per record), conditional or eiv (every record)")
     p.add_argument("--json", action="store_true", help="print summary.json to stdout instead of a table")
     p.set_defaults(func=_run_joint)
 
@@ -190,6 +193,12 @@ def _run_joint(args) -> int:
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o/--output {str(out)!r} exists and is not a directory")
+    if args.likelihood == "eiv":  # settings the filter does not support, before any estimate
+        from ..likelihood.selection import eiv_unsupported
+
+        why = eiv_unsupported(args.model)
+        if why:
+            raise UsageError(f"--likelihood eiv cannot be used: {why}; use --likelihood conditional")
     priors = _parse_priors(args.prior)
     data = [_load_data(r) for r in args.records]
     labels = [d.name or Path(r).stem for d, r in zip(data, args.records)]
@@ -199,7 +208,7 @@ def _run_joint(args) -> int:
         warnings.simplefilter("ignore", ConvergenceWarning)
         res = sample_joint(data, args.model, labels=labels, priors=priors or None,
                            constraints=None if args.no_constraints else "physical", n_walkers=args.walkers,
-                           seed=args.seed, max_steps=args.max_steps)
+                           seed=args.seed, max_steps=args.max_steps, likelihood=args.likelihood)
     paths = save_joint(res, out, sources=args.records)
     summ = json.loads(paths["summary_json"].read_text())
     if args.json:
@@ -207,6 +216,8 @@ def _run_joint(args) -> int:
         return 0
     print(f"bayes_bw {__version__} -- joint posterior of the {res.model.name} model over {len(data)} records")
     print(f"  {res.message}")
+    for line in res.likelihood_lines():
+        print(f"  likelihood of {line}")
     print(f"  {'record':14s} {'E_z joint':>10s} {'E_z own':>9s} {'eps':>8s}")
     for r in summ["records"]:
         ez_j = "-" if r["E_z_joint"] is None else f"{100 * r['E_z_joint']:.2f} %"

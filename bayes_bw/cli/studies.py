@@ -374,6 +374,7 @@ COMPARE_EPILOG = """\
 examples:
   bayes-bw compare swept_sine_table6 -o cmp            # Bouc-Wen vs coupled vs present
   bayes-bw compare data.csv -o cmp --models bw present --max-steps 2000 --json
+  bayes-bw compare swept_sine_table6 -o cmp --likelihood conditional   # all three models by LOO
 """
 
 
@@ -382,9 +383,11 @@ def _add_compare(sub):
         "compare", help="fit several models to one record and rank them by E_z (Eq. 16) and LOO",
         description="Fit the Bouc-Wen (Eq. 2), coupled (Eq. 5) and present (Eq. 6) models to the same record "
         "(two-stage estimate, then the posterior started there) and rank them by E_z (Eq. 16) of the estimate "
-        "and of the posterior mean, and by PSIS-LOO (arviz compare). LOO treats the samples as exchangeable; "
-        "for an autocorrelated record it over-states the evidence (see bayes_bw.compare). Writes "
-        "comparison.json, comparison.csv and one run directory per model into DIR.",
+        "and of the posterior mean, and by one out-of-sample log score: PSIS-LOO (arviz compare) under the "
+        "conditional likelihood, approximate one-step-ahead leave-future-out cross-validation (Buerkner, Gabry & "
+        "Vehtari 2020) under the errors-in-variables likelihood (--likelihood auto takes it on a non-periodic record "
+        "with noise on x, and leaves out the coupled model, which the filter does not implement; see "
+        "bayes_bw.compare). Writes comparison.json, comparison.csv and one run directory per model into DIR.",
         epilog=COMPARE_EPILOG, formatter_class=_Formatter,
     )
     p.add_argument("data", metavar="DATA", help="CSV file with columns t, x, z (or a bundled dataset name)")
@@ -394,6 +397,8 @@ def _add_compare(sub):
     p.add_argument("--seed", type=_SEED, default=0, help="seed of every posterior run" + _SEED_HELP)
     p.add_argument("--max-steps", type=_int_type(1, MAX_STEPS), default=20000,
                    help=f"cap on each chain's length (steps), in [1, {MAX_STEPS}]")
+    p.add_argument("--likelihood", default="auto", choices=["auto", "conditional", "eiv"],
+                   help="the record's likelihood; it sets the criterion: conditional -> LOO, eiv -> leave-future-out")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar on a terminal and no line per model elsewhere")
     p.add_argument("--json", action="store_true", help="print comparison.json to stdout instead of a table")
@@ -421,7 +426,14 @@ def _run_compare(args) -> int:
               f"(posterior mean), {fit.posterior.n_steps} steps, {time.perf_counter() - t0:.0f} s",
               file=sys.stderr, flush=True)
 
-    res = compare_models(data, models=models, seed=args.seed,
+    if args.likelihood == "eiv":
+        from ..likelihood.selection import eiv_unsupported
+
+        why = [w for w in (eiv_unsupported(m) for m in models) if w]
+        if why:
+            raise UsageError(f"--likelihood eiv cannot be used: {why[0]}; leave it out of --models or use "
+                             "--likelihood conditional")
+    res = compare_models(data, models=models, seed=args.seed, likelihood=args.likelihood,
                          sample_kwargs={"max_steps": args.max_steps,
                                         "progress": False if args.no_progress else None},
                          on_model=None if (args.no_progress or tty) else report_model)

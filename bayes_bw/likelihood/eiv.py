@@ -55,6 +55,7 @@ starting estimate and recorded (:attr:`EIVLikelihood.q`).
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -543,6 +544,19 @@ class EIVLikelihood:
             ll = ll[:, :, 0]
             ll[~np.isfinite(tot)] = -np.inf
             out[lo : lo + 256] = ll
+        return out
+
+    def first(self, n: int) -> EIVLikelihood:
+        """The same filter on the first ``n`` samples only (same q, input prior, floors and initial state).
+
+        The filter is causal, so its pointwise terms are those of the first
+        ``n`` samples of the whole record and its log-likelihood is their sum,
+        ``log p(x~_1..n, z~_1..n | theta)`` (for leave-future-out refits).
+        """
+        n = as_int("n", n, minimum=8, maximum=self.n_samples)
+        out = copy.copy(self)
+        out._x, out._z = np.ascontiguousarray(self._x[:n]), np.ascontiguousarray(self._z[:n])
+        out._F, out._Q = np.ascontiguousarray(self._F[: n - 1]), np.ascontiguousarray(self._Q[: n - 1])
         return out
 
     def innovations(self, theta) -> dict:

@@ -402,13 +402,10 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
         below the best walker's (default :data:`RESEED_GAP` = 20); None: no
         pre-burn, and all walkers start around the highest local maximum found.
     likelihood : {"auto", "conditional", "eiv"}
-        Each record's likelihood, by the rule of :func:`bayes_bw.sampler.sample`
-        applied to that record alone (``"auto"``: errors-in-variables on a
-        non-periodic record with noise on x, conditional otherwise; records of
-        both kinds can be mixed); ``"eiv"`` for every record (an error where
-        the filter does not support the settings, e.g. the coupled model).
-        Stored per record (``likelihood_choices``, attribute
-        ``likelihood_choice`` of the run).
+        Each record's likelihood by the rule of :func:`bayes_bw.sampler.sample` for that record alone
+        (``"auto"``: errors-in-variables on a non-periodic record with noise on x, else conditional; the
+        kinds can be mixed); ``"eiv"``: every record (an error where the filter does not support the
+        settings, e.g. the coupled model). Stored per record (``likelihood_choices``).
 
     Returns
     -------

@@ -309,8 +309,8 @@ def test_compare_off_a_terminal_prints_a_line_per_model_and_no_progress_silences
 
     calls = []
 
-    def fake_compare(data, models, seed, sample_kwargs, on_model):
-        calls.append((sample_kwargs["progress"], on_model is not None))
+    def fake_compare(data, models, seed, sample_kwargs, on_model, likelihood):
+        calls.append((sample_kwargs["progress"], on_model is not None, likelihood))
         for i, name in enumerate(models):
             if on_model is not None:
                 on_model(i, SimpleNamespace(model=name, Ez_posterior=0.0123, posterior=SimpleNamespace(n_steps=500)))
@@ -327,7 +327,7 @@ def test_compare_off_a_terminal_prints_a_line_per_model_and_no_progress_silences
     assert main([*argv, "--no-progress", "--json"]) == 0
     out, err = capsys.readouterr()
     assert err == "" and json.loads(out) == {"x": None}  # valid JSON: NaN is null
-    assert calls == [(None, True), (False, False)]
+    assert calls == [(None, True, "auto"), (False, False, "auto")]
 
 
 def test_sensitivity_starts_are_bounded(tmp_path, capsys, no_fitting):

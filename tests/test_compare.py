@@ -1,4 +1,7 @@
-"""Model comparison: E_z (Eq. 16) and PSIS-LOO ranking on the bundled swept-sine record."""
+"""Model comparison: E_z (Eq. 16) and PSIS-LOO ranking on the bundled swept-sine record (conditional likelihood).
+
+The errors-in-variables comparison of the same kind of record (leave-future-out) is in test_compare_eiv.py.
+"""
 
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ def swept_comparison():
     data = load_dataset("swept_sine_table6")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        res = compare_models(data, models=("bw", "present"), sample_kwargs=SHORT, seed=0)
+        res = compare_models(data, models=("bw", "present"), likelihood="conditional", sample_kwargs=SHORT, seed=0)
     return data, res
 
 

@@ -14,13 +14,16 @@ its key is already there, so an interrupted run resumes):
     ``likelihood="auto"`` (each record's own choice) and ``"conditional"``.
 
 Records: ``swept_sine_table6`` and ``rail_unevenness``. Seed 0 everywhere;
-chains at most ``--max-steps`` (the default stopping rule otherwise), LFO with
-its defaults (first fit on the first quarter, refits of 1000 steps). CPU
-seconds are ``time.process_time`` of the process (all numba threads).
+chains at most ``--max-steps`` (4000) with the default stopping rule and
+``min_ess=--min-ess`` (400), LFO from the first quarter with refits of
+``--refit-steps`` (500) steps. CPU seconds are ``time.process_time`` of the
+process (all numba threads). Tasks can run as separate processes, one output
+file each (``benchmarks/results/compare_eiv/<task>.jsonl``).
 
 Usage::
 
-    nice -n 10 python benchmarks/compare_eiv.py --out benchmarks/results/compare_eiv.jsonl
+    nice -n 10 python benchmarks/compare_eiv.py --tasks cmp-eiv:swept_sine_table6 \
+        --out benchmarks/results/compare_eiv/cmp-eiv_swept_sine_table6.jsonl
 """
 
 from __future__ import annotations
@@ -60,10 +63,17 @@ def _commit() -> str:
         return "unknown"
 
 
-def _compare(record: str, likelihood: str, max_steps: int) -> dict:
+def _compare(record: str, likelihood: str, max_steps: int, min_ess: float, refit_steps: int) -> dict:
     data = load_dataset(record)
+    t0 = time.perf_counter()
+
+    def progress(i, fit):
+        print(f"  {record} {likelihood}: {fit.model} done after {time.perf_counter() - t0:.0f} s "
+              f"({fit.posterior.n_steps} steps)", flush=True)
+
     res = compare_models(data, models=("bw", "coupled", "present"), likelihood=likelihood, seed=0,
-                         sample_kwargs={"max_steps": max_steps})
+                         sample_kwargs={"max_steps": max_steps, "min_ess": min_ess},
+                         lfo_options={"refit_steps": refit_steps}, on_model=progress)
     d = res.to_dict()
     d["table"] = json.loads(res.table().to_json(orient="index"))
     d["text"] = res.format()
@@ -76,9 +86,9 @@ def _compare(record: str, likelihood: str, max_steps: int) -> dict:
     return d
 
 
-def _joint(name: str, likelihood: str, max_steps: int) -> dict:
+def _joint(name: str, likelihood: str, max_steps: int, min_ess: float) -> dict:
     recs = [load_dataset(r) for r in JOINTS[name]]
-    res = sample_joint(recs, "present", seed=0, max_steps=max_steps, min_ess=400, likelihood=likelihood)
+    res = sample_joint(recs, "present", seed=0, max_steps=max_steps, min_ess=min_ess, likelihood=likelihood)
     s = res.summary()
     truth = dict(CANONICAL_TRUTH)
     z = {k: (float(s.loc[k, "mean"]) - truth[k]) / float(s.loc[k, "sd"]) for k in truth}
@@ -95,7 +105,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="benchmarks/results/compare_eiv.jsonl")
     ap.add_argument("--tasks", nargs="+", default=DEFAULT_TASKS)
-    ap.add_argument("--max-steps", type=int, default=5000)
+    ap.add_argument("--max-steps", type=int, default=4000)
+    ap.add_argument("--min-ess", type=float, default=400.0)
+    ap.add_argument("--refit-steps", type=int, default=500)
     args = ap.parse_args(argv)
     out = Path(args.out)
     done = set()
@@ -111,17 +123,17 @@ def main(argv=None) -> int:
             cpu0, wall0, load0 = time.process_time(), time.perf_counter(), os.getloadavg()[0]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                if kind == "cmp-cond":
-                    res = _compare(what, "conditional", args.max_steps)
-                elif kind == "cmp-eiv":
-                    res = _compare(what, "auto", args.max_steps)
+                if kind in ("cmp-cond", "cmp-eiv"):
+                    res = _compare(what, "conditional" if kind == "cmp-cond" else "auto", args.max_steps,
+                                   args.min_ess, args.refit_steps)
                 elif kind == "joint":
-                    res = _joint(what, key.rsplit(":", 1)[1], args.max_steps)
+                    res = _joint(what, key.rsplit(":", 1)[1], args.max_steps, args.min_ess)
                 else:
                     raise SystemExit(f"unknown task {task!r}")
             row = {"key": key, "cpu_s": time.process_time() - cpu0, "wall_s_total": time.perf_counter() - wall0,
                    "load": [load0, os.getloadavg()[0]], "machine": cpu_model(), "commit": _commit(),
-                   "max_steps": args.max_steps, "result": res}
+                   "max_steps": args.max_steps, "min_ess": args.min_ess, "refit_steps": args.refit_steps,
+                   "result": res}
             with out.open("a") as fh:
                 fh.write(json.dumps(row, default=float) + "\n")
             print(f"{key}: {row['cpu_s']:.0f} cpu-s, {row['wall_s_total']:.0f} s", flush=True)

@@ -163,12 +163,19 @@ NB03 = [
 # 03 -- Model comparison: Bouc-Wen, coupled and present; single and joint fits
 
 Part 1 fits the Bouc-Wen (Eq. 2), coupled (Eq. 5) and present (Eq. 6) models to the bundled swept-sine
-record (made with the Table 6 parameters of the present model) and ranks them by E_z (Eq. 16) and by
-PSIS-LOO. The paper reports E_z = 12.44 % (Bouc-Wen) against 6.41 % (present) on its experiment.
+record (made with the Table 6 parameters of the present model, Eq. 15 noise of 2 % on x and z) and ranks
+them by E_z (Eq. 16) and by an out-of-sample log score. The paper reports E_z = 12.44 % (Bouc-Wen) against
+6.41 % (present) on its experiment.
+
+The record is non-periodic with noise on x, so `compare_models` takes the errors-in-variables likelihood
+by default (as `sample` does) and ranks by approximate leave-future-out cross-validation (LFO: each sample
+predicted from the posterior of the samples before it); the filter does not implement the coupled model,
+which is left out with its reason. The conditional likelihood (`likelihood="conditional"`) compares all
+three by PSIS-LOO; both are shown.
 
 Part 2 asks the question behind Table 5: does *one* parameter set explain the 3, 5 and 7 Hz records
 together? A joint posterior (shared theta, one noise level per record) is compared with the
-per-frequency fits."""),
+per-frequency fits. These records are periodic, so every likelihood there is the conditional one."""),
     ("code", SETUP),
     ("code", """\
 import matplotlib.pyplot as plt
@@ -177,31 +184,55 @@ from bayes_bw import load_dataset
 from bayes_bw.compare import compare_models
 
 MAX_STEPS = 300  # short chains; raise for converged posteriors
+REFIT_STEPS = 150  # chain of each leave-future-out refit; raise with MAX_STEPS
+SHORT = {"max_steps": MAX_STEPS, "max_rhat": None, "min_ess": None}
 sweep = load_dataset("swept_sine_table6")
 print(sweep.n_samples, "samples; truth", sweep.truth["params"])"""),
     ("md", "## Part 1 -- three models, one record"),
     ("code", """\
-cmp = compare_models(sweep, models=("bw", "coupled", "present"),
-                     sample_kwargs={"max_steps": MAX_STEPS, "max_rhat": None, "min_ess": None}, seed=0)
+# likelihood="auto": errors-in-variables on this record, so the criterion is LFO and 'coupled' is left out
+cmp = compare_models(sweep, models=("bw", "coupled", "present"), sample_kwargs=SHORT,
+                     lfo_options={"refit_steps": REFIT_STEPS}, seed=0)
 print(cmp.format())"""),
-    ("code", "cmp.table().round(3)"),
-    ("md", """\
-**On LOO.** Pointwise LOO treats the samples as exchangeable. The residuals of a hysteresis fit are
-autocorrelated (the `residual_acf1` column), so the standard error `dse` of an `elpd` difference is too
-small and LOO over-states the evidence; a gap of many `dse` is still a consistent ranking signal.
-Blocked or leave-future-out cross-validation would be the rigorous test. Pareto k > 0.7 (column
-`pareto_k_bad`) marks samples whose importance weights are unreliable."""),
     ("code", """\
-fig, axes = plt.subplots(1, len(cmp.fits), figsize=(4 * len(cmp.fits), 3.5), sharey=True)
-for ax, (name, fit) in zip(axes, cmp.fits.items()):
-    theta = fit.posterior.posterior_mean().to_array()
-    z_hat = fit.posterior.log_posterior.simulate(theta[None, :])[0]
+# the conditional likelihood: all three models, ranked by PSIS-LOO
+cond = compare_models(sweep, models=("bw", "coupled", "present"), likelihood="conditional", sample_kwargs=SHORT,
+                      seed=0)
+print(cond.format())"""),
+    ("code", """\
+import pandas as pd
+
+side = pd.DataFrame({
+    "E_z % (conditional)": {k: 100 * f.Ez_posterior for k, f in cond.fits.items()},
+    "E_z % (errors-in-variables)": {k: 100 * f.Ez_posterior for k, f in cmp.fits.items()},
+    "E_z % (filter, one step ahead)": {k: 100 * f.Ez_filter for k, f in cmp.fits.items()},
+})
+side.round(3)"""),
+    ("md", """\
+**On the criteria.** Pointwise LOO treats the samples as exchangeable. The residuals of a hysteresis fit
+are autocorrelated (the `residual_acf1` column), so the standard error `dse` of an `elpd` difference is too
+small and LOO over-states the evidence; a gap of many `dse` is still a consistent ranking signal.
+Pareto k > 0.7 (column `pareto_k_bad`) marks samples whose importance weights are unreliable. The
+errors-in-variables filter's pointwise terms are one-step-ahead predictive densities, which condition on
+the past: LOO on them would not be leave-one-out, but they are exactly what leave-future-out needs
+(Buerkner, Gabry & Vehtari 2020). Its `dse` includes the autocorrelation time of the pointwise
+differences (`dse_iid` without it); `refits` counts the posteriors refitted on a prefix of the record
+where the Pareto k of the importance ratios passed 0.7. The two scores are of different data (z~ alone,
+and x~ with z~) and are not comparable with each other; E_z is defined the same way in both (the
+simulation along the input model of the measured x)."""),
+    ("code", """\
+fig, axes = plt.subplots(1, len(cond.fits), figsize=(4 * len(cond.fits), 3.5), sharey=True)
+for ax, name in zip(axes, cond.fits):
     ax.plot(sweep.x, sweep.z, ".", ms=1, color="0.6", label="data")
-    ax.plot(sweep.x, z_hat, lw=0.5, label="posterior mean")
-    ax.set_title(f"{name}: E_z = {100 * fit.Ez_posterior:.2f} %")
+    for label, res in (("conditional", cond), ("errors-in-variables", cmp)):
+        if name in res.fits:
+            post = res.fits[name].posterior
+            z_hat = post.log_posterior.simulate(post.posterior_mean().to_array()[None, :])[0]
+            ax.plot(sweep.x, z_hat, lw=0.5, label=f"{label}: E_z {100 * res.fits[name].Ez_posterior:.2f} %")
+    ax.set_title(name)
     ax.set_xlabel("x")
+    ax.legend(fontsize=7)
 axes[0].set_ylabel("z")
-axes[0].legend()
 fig.tight_layout()"""),
     ("md", """\
 ## Part 2 -- one parameter set for 3, 5 and 7 Hz?

@@ -51,7 +51,7 @@ def test_the_criterion_prefers_the_true_model(eiv_comparison):
     assert res.fits["present"].lfo.elpd > res.fits["bw"].lfo.elpd
 
 
-def test_the_coupled_model_is_left_out_with_its_reason(eiv_comparison):
+def test_the_coupled_model_is_left_out_with_its_reason(eiv_comparison, tmp_path):
     _, res = eiv_comparison
     assert set(res.fits) == {"bw", "present"}
     assert "coupled" in res.excluded and "Eq. 5" in res.excluded["coupled"]
@@ -64,6 +64,10 @@ def test_the_coupled_model_is_left_out_with_its_reason(eiv_comparison):
     assert "rank_loo" not in d
     with pytest.raises(ValueError, match="not LOO"):
         _ = res.rank_loo
+    out = res.save(tmp_path / "cmp")
+    saved = json.loads(out["json"].read_text())
+    assert saved["criterion"] == "lfo" and saved["models"]["bw"]["lfo"]["refits"] == res.fits["bw"].lfo.refits
+    assert (tmp_path / "cmp" / "present" / "posterior.nc").is_file() and not (tmp_path / "cmp" / "coupled").exists()
 
 
 def test_E_z_is_defined_under_the_filter(eiv_comparison):

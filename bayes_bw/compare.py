@@ -271,7 +271,8 @@ class ComparisonResult:
         pandas.DataFrame
             LOO: columns ``Ez_estimate_pct, Ez_posterior_pct, elpd_loo, se, elpd_diff, dse, p_loo,
             pareto_k_bad, residual_acf1``. LFO: ``Ez_estimate_pct, Ez_posterior_pct, Ez_filter_pct,
-            elpd_lfo, se, elpd_diff, dse, dse_iid, refits, k_max, residual_acf1``.
+            elpd_lfo, se, elpd_diff, dse, dse_iid, refits, k_max, pareto_k_bad, residual_acf1``
+            (``pareto_k_bad``: predicted samples left with Pareto k > 0.7 once the refit cap is reached).
         """
         import pandas as pd
 
@@ -293,6 +294,7 @@ class ComparisonResult:
                     "Ez_filter_pct": 100 * f.Ez_filter, "elpd_lfo": f.lfo.elpd, "se": f.lfo.se,
                     "elpd_diff": diffs[name]["elpd_diff"], "dse": diffs[name]["dse"],
                     "dse_iid": diffs[name]["dse_iid"], "refits": len(f.lfo.refits), "k_max": f.lfo.k_max,
+                    "pareto_k_bad": f.lfo.n_bad_k,
                 })
             row["residual_acf1"] = f.residual_acf1
             rows.append(row)
@@ -350,12 +352,12 @@ class ComparisonResult:
         else:
             lines.append(f"{'model':<8} {'E_z est %':>9} {'E_z post %':>10} {'E_z filt %':>10} {'elpd_lfo':>11} "
                          f"{'se':>8} {'elpd_diff':>10} {'dse':>8} {'dse_iid':>8} {'refits':>6} {'k_max':>6} "
-                         f"{'acf1':>6}")
+                         f"{'k>0.7':>6} {'acf1':>6}")
             for name, r in df.iterrows():
                 lines.append(f"{name:<8} {r.Ez_estimate_pct:9.3f} {r.Ez_posterior_pct:10.3f} "
                              f"{r.Ez_filter_pct:10.3f} {r.elpd_lfo:11.1f} {r.se:8.1f} {r.elpd_diff:10.1f} "
                              f"{r.dse:8.1f} {r.dse_iid:8.1f} {int(r.refits):6d} {r.k_max:6.2f} "
-                             f"{r.residual_acf1:6.2f}")
+                             f"{int(r.pareto_k_bad):6d} {r.residual_acf1:6.2f}")
         lines.append(f"rank by E_z: {' > '.join(self.rank_Ez)}; rank by {self.criterion.upper()}: "
                      f"{' > '.join(self.rank)}")
         lines.append("note: " + self.note)

@@ -89,7 +89,11 @@ def test_E_z_is_defined_under_the_filter(eiv_comparison):
         assert np.all(np.isfinite(f.lfo.predicted))
     # the table's differences are those of the two LFO results
     d = elpd_difference(res.fits["present"].lfo, res.fits["bw"].lfo)
-    assert res.table().loc["bw", "elpd_diff"] == pytest.approx(d["elpd_diff"])
+    table = res.table()
+    assert table.loc["bw", "elpd_diff"] == pytest.approx(d["elpd_diff"])
+    for name, f in res.fits.items():
+        assert table.loc[name, "pareto_k_bad"] == f.lfo.n_bad_k == int(np.sum(f.lfo.pareto_k > 0.7))
+        assert table.loc[name, "refits"] == len(f.lfo.refits)
 
 
 def test_a_comparison_never_mixes_criteria(eiv_comparison):

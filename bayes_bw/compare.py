@@ -87,8 +87,9 @@ __all__ = ["compare_models", "ComparisonResult", "ModelFit", "LOO_NOTE", "LFO_NO
 LOO_NOTE = (
     "LOO treats the samples of the record as exchangeable; the residuals of a hysteresis model are "
     "autocorrelated (lag-1 autocorrelation in the table), so elpd_diff/dse over-states the evidence. "
-    "A large gap is still a consistent ranking; blocked or leave-future-out cross-validation would be "
-    "the rigorous test."
+    "A large gap is still a consistent ranking. Leave-future-out cross-validation is the rigorous test; "
+    "compare_models uses it under the errors-in-variables likelihood (likelihood='eiv', the default on a "
+    "non-periodic record with noise on x)."
 )
 #: One-paragraph note printed with every LFO comparison.
 LFO_NOTE = (

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from bayes_bw import CANONICAL_TRUTH, BoucWen, Dataset, harmonic, synthetic
+from bayes_bw._run import default_moves
 from bayes_bw.exceptions import ConvergenceWarning
 from bayes_bw.likelihood import (
     Coordinates,
@@ -104,8 +105,8 @@ def _prior_quartile_errors(coords, prior, seed=3):
     saved = np.random.get_state()  # noqa: NPY002 -- emcee reads the legacy global generator
     np.random.seed(seed)  # noqa: NPY002
     try:
-        sampler = emcee.EnsembleSampler(32, 7, target, vectorize=True,
-                                        moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)])
+        # the package's mixture (emcee's DE, the corrected snooker: emcee 3.1.6's own snooker is not invariant)
+        sampler = emcee.EnsembleSampler(32, 7, target, vectorize=True, moves=default_moves())
         sampler.run_mcmc(p0, 6000, progress=False)
     finally:
         np.random.set_state(saved)  # noqa: NPY002
@@ -186,16 +187,18 @@ def test_mm_and_n_record_gives_the_same_chain_after_conversion():
 
     The two runs see the same sampling coordinates and log-density up to rounding (and a
     constant). Rounding differences of the walkers grow through the ensemble moves (each
-    proposal adds gamma times a difference of two walkers): measured 3e-15 at the start,
-    1.5e-11 at step 100, 6e-9 at step 200, 4e-6 at step 280 (relative). After 200 steps
-    the chains must agree to 1e-6, and every accept/reject decision must be the same.
+    proposal adds gamma times a difference of two walkers; the snooker's, along the unit vector
+    of a difference, grows them fastest): measured 3e-15 at the start, 6e-12 at step 50,
+    2.7e-8 at step 100, 1.4e-6 at step 135, 0.28 at step 200 (relative; a decision taken the
+    other way from there). After 100 steps the chains must agree to 1e-6, and every
+    accept/reject decision must be the same.
     """
     data = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=1)
     kx, kz = 1000.0, 250.0
     other = _converted(data, kx, kz)
     rng = np.random.default_rng(8)
     start = TRUTH * (1 + 0.005 * rng.standard_normal((32, 7)))
-    kw = dict(max_steps=200, check_every=100, progress=False, log_likelihood=False, seed=3)
+    kw = dict(max_steps=100, check_every=100, progress=False, log_likelihood=False, seed=3)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         a = sample(data, start=start, sigma0=0.002, **kw)

@@ -56,6 +56,7 @@ __all__ = [
     "sine_sweep",
     "simulate_fine",
     "estimation_record",
+    "noise_stream",
     "validation_multisine",
     "validation_sweep",
     "load_official",
@@ -160,6 +161,20 @@ def _periodic_fine(one_period_fine, periods):
     return np.append(u, one_period_fine[0])
 
 
+def noise_stream(seed: int) -> np.random.Generator:
+    """The generator of the default noise of :func:`estimation_record` ``(seed)``.
+
+    ``SeedSequence(seed).spawn(1)[0]``: numpy pads a spawned sequence's
+    entropy before appending its spawn key, so the child's state differs
+    from that of ``SeedSequence(k)`` (what ``default_rng(k)`` uses) for every
+    integer ``k``. (Before this, the noise of record ``seed`` came from
+    ``default_rng(seed + 1)``, the generator of the phases of record
+    ``seed + 1``: consecutive records shared their random numbers.)
+    """
+    seed = as_int("seed", seed, minimum=0)
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+
+
 def estimation_record(seed=0, *, periods: int = 5, noise_sd: float = NOISE_SD, params=None,
                       noise_seed=None) -> ForceRecord:
     """A multi-period estimation record from rest (the first period holds the transient).
@@ -175,7 +190,12 @@ def estimation_record(seed=0, *, periods: int = 5, noise_sd: float = NOISE_SD, p
     params : mapping, optional
         System parameters (default :data:`TRUTH`).
     noise_seed : int, optional
-        Seed of the noise (default ``seed + 1``).
+        Seed of the noise. Default: the first child of
+        ``numpy.random.SeedSequence(seed)`` (:func:`noise_stream`), a stream
+        of its own: not the stream ``default_rng(k)`` of any integer ``k``,
+        so the noise of one record shares no random numbers with the phases
+        (or noise) of another, and the records of a study over consecutive
+        seeds are independent.
     """
     periods = as_int("periods", periods, minimum=1)
     noise_sd = as_float("noise_sd", noise_sd, nonnegative=True)
@@ -184,12 +204,13 @@ def estimation_record(seed=0, *, periods: int = 5, noise_sd: float = NOISE_SD, p
     u = fine[::UPSAMPLE]
     u = np.tile(u, periods)
     y = y[:-1]
-    rng = np.random.default_rng(seed + 1 if noise_seed is None else noise_seed)
+    rng = noise_stream(seed) if noise_seed is None else np.random.default_rng(noise_seed)
     y_noisy = y + noise_sd * rng.standard_normal(y.size)
     truth = {"model": MODEL, "params": dict(TRUTH if params is None else params), "noise_sd": noise_sd}
     return ForceRecord(t=np.arange(u.size) / FS, u=u, y=y_noisy, period_samples=PERIOD, truth=truth,
                        provenance={"generator": "bayes_bw.hysteretic_benchmark.estimation_record", "seed": seed,
-                                   "periods": periods, "simulated_at_hz": FS * UPSAMPLE},
+                                   "noise_seed": "SeedSequence(seed).spawn(1)[0]" if noise_seed is None
+                                   else noise_seed, "periods": periods, "simulated_at_hz": FS * UPSAMPLE},
                        name=f"hysteretic-estimation-{seed}")
 
 

@@ -67,6 +67,7 @@ from .oscillator_fit import OscillatorFit
 from .results import HDI_PROB, PosteriorDraws
 
 __all__ = ["OscillatorLogPosterior", "OscillatorChain", "sample_oscillator", "sample_oscillator_posterior",
+           "laplace_proposal",
            "OscillatorPosterior", "predictive_band", "OSCILLATOR_RUN_FILES", "N_PREDICTIVE", "OSCILLATOR_NOISE",
            "oscillator_noise_model"]
 
@@ -253,16 +254,40 @@ def _setup(record: ForceRecord, fit: OscillatorFit, walkers, bounds, noise=None,
     return logp, walkers
 
 
+def _noise_moments(fit: OscillatorFit, logp: OscillatorLogPosterior) -> tuple[np.ndarray, np.ndarray]:
+    """The noise parameters' moment estimates at the fit (inside their priors) and their rough sds."""
+    if logp.noise is None:
+        return np.empty(0), np.empty(0)
+    y = logp.osc.simulate(logp.osc.params(fit.params), logp.record.u, logp.record.dt, **logp.sim_kw).y[logp.skip:]
+    value, sd = logp.noise.moment_start(logp._y, y)
+    k = len(logp.free)
+    return np.clip(value, logp.lo[k:] * 1.01, logp.hi[k:] / 1.01), np.asarray(sd, dtype=float)
+
+
 def _noise_start(fit: OscillatorFit, logp: OscillatorLogPosterior, walkers: int, rng) -> np.ndarray:
     """Start columns of the noise parameters: their moment estimates at the fit, spread by their rough sds."""
     if logp.noise is None:
         return np.empty((walkers, 0))
-    y = logp.osc.simulate(logp.osc.params(fit.params), logp.record.u, logp.record.dt, **logp.sim_kw).y[logp.skip:]
-    value, sd = logp.noise.moment_start(logp._y, y)
+    value, sd = _noise_moments(fit, logp)
     k = len(logp.free)
     lo, hi = logp.lo[k:], logp.hi[k:]
-    value = np.clip(value, lo * 1.01, hi / 1.01)
     return np.clip(value[None] + sd[None] * rng.standard_normal((walkers, value.size)), lo * 1.001, hi / 1.001)
+
+
+def laplace_proposal(fit: OscillatorFit, logp: OscillatorLogPosterior) -> tuple[np.ndarray, np.ndarray]:
+    """Location and scale matrix of the independence proposal: the fit's Laplace approximation.
+
+    The free parameters at the fit with its covariance; the noise parameters
+    (last coordinates) at their moment estimates with their rough variances,
+    independent of the others (block diagonal).
+    """
+    value, sd = _noise_moments(fit, logp)
+    mean = np.concatenate([[fit.params[k] for k in logp.free], value])
+    scale = np.zeros((mean.size, mean.size))
+    k = len(logp.free)
+    scale[:k, :k] = np.asarray(fit.covariance, dtype=float)
+    scale[k:, k:] = np.diag(sd**2)
+    return mean, scale
 
 
 def _laplace_start(fit: OscillatorFit, free, walkers: int, rng, logp) -> np.ndarray:
@@ -665,7 +690,7 @@ def sample_oscillator_posterior(record: ForceRecord, fit: OscillatorFit, *, walk
                                 check_every: int = 100, n_tau: float = 50.0, tau_rtol: float = 0.05,
                                 max_rhat: float | None = 1.01, min_ess: float | None = 1000.0,
                                 progress=False, hdi_prob: float = HDI_PROB, noise="additive",
-                                drop_periods: int = 0) -> OscillatorPosterior:
+                                drop_periods: int = 0, moves: str = "independence") -> OscillatorPosterior:
     """Sample the posterior until the stopping rule is met (or ``max_steps``), walkers from the fit's Laplace
     approximation.
 
@@ -694,6 +719,13 @@ def sample_oscillator_posterior(record: ForceRecord, fit: OscillatorFit, *, walk
         (see :class:`OscillatorLogPosterior`).
     drop_periods : int
         Whole periods at the start left out of the likelihood.
+    moves : {"independence", "ensemble"}
+        ``"independence"`` (default): 80 % of the steps an independence
+        Metropolis--Hastings move, every walker proposing from a Student t
+        (10 degrees of freedom) on the fit's Laplace approximation
+        (:func:`laplace_proposal`, :class:`bayes_bw._independence.IndependenceMove`),
+        the rest the ensemble's DE (80 %) and snooker (20 %) moves;
+        ``"ensemble"``: the ensemble's moves only (the hysteresis sampler's).
 
     Returns
     -------
@@ -701,6 +733,7 @@ def sample_oscillator_posterior(record: ForceRecord, fit: OscillatorFit, *, walk
         ``converged`` says whether the rule was met.
     """
     from . import _arviz
+    from ._independence import independence_moves
     from ._run import default_moves, kept_draws, run_until_rule, seeded_ensemble
     from .diagnostics import StoppingRule, late_walkers
 
@@ -710,7 +743,12 @@ def sample_oscillator_posterior(record: ForceRecord, fit: OscillatorFit, *, walk
     seed = as_int("seed", seed, minimum=0)
     ss_start, ss_emcee = np.random.SeedSequence(seed).spawn(2)
     p0 = _laplace_start(fit, logp.free, walkers, np.random.default_rng(ss_start), logp)
-    moves = default_moves()
+    if moves == "independence":
+        moves = independence_moves(*laplace_proposal(fit, logp), default_moves())
+    elif moves == "ensemble":
+        moves = default_moves()
+    else:
+        raise ValueError(f"moves must be 'independence' or 'ensemble', got {moves!r}")
     sampler = seeded_ensemble(walkers, logp, moves, ss_emcee)
     log = run_until_rule(sampler, p0, rule, progress=progress)
     kept = kept_draws(sampler)

@@ -58,6 +58,7 @@ LAYERS: dict[str, int] = {
     "bayes_bw.diagnostics": 8,
     # 9-10: the posterior sampler: run loop, HDF5 backend and results, then sample()
     "bayes_bw._backend": 9,
+    "bayes_bw._independence": 9,
     "bayes_bw._run": 9,
     "bayes_bw._start": 9,
     "bayes_bw.results": 9,

@@ -43,6 +43,27 @@ def test_estimation_record_periods_and_noise():
     assert rec.truth["params"] == hb.TRUTH
 
 
+def test_estimation_record_noise_is_a_stream_of_its_own():
+    """The noise of record s is drawn from ``noise_stream(s)``, not from
+    ``default_rng(s + 1)`` (the phases of record s + 1). Against the old
+    stream: for independent noise the sample correlation of N = 8192 pairs is
+    about N(0, 1/N), so |r| < 5/sqrt(N) = 0.055 fails with probability 6e-7;
+    the old stream gave r = 1 exactly."""
+    s = 3
+    rec = hb.estimation_record(s, periods=1)
+    clean = hb.estimation_record(s, periods=1, noise_sd=0.0)
+    e = (rec.y - clean.y) / hb.NOISE_SD
+    np.testing.assert_allclose(e, hb.noise_stream(s).standard_normal(e.size), rtol=0, atol=1e-6)
+    old = np.random.default_rng(s + 1).standard_normal(e.size)
+    assert abs(np.corrcoef(e, old)[0, 1]) < 5 / np.sqrt(e.size)
+    assert rec.provenance["noise_seed"] == "SeedSequence(seed).spawn(1)[0]"
+    explicit = hb.estimation_record(s, periods=1, noise_seed=7)
+    np.testing.assert_allclose((explicit.y - clean.y) / hb.NOISE_SD,
+                               np.random.default_rng(7).standard_normal(e.size), rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="seed"):
+        hb.noise_stream(-1)
+
+
 def _write(path, **vars):
     sio.savemat(path, {k: np.asarray(v, dtype=float).reshape(1, -1) for k, v in vars.items()})
 

@@ -1,7 +1,33 @@
 """Coverage of the oscillator posterior's MCMC intervals and predictive band on Noël--Schoukens records.
 
-Run: ``nice -n 10 python benchmarks/oscillator_mcmc_coverage.py [--records 20] [--periods 2]
-[--sampler imh|emcee] [--walkers 16] [--steps 40] [--burn 8] [-o results/oscillator_mcmc_coverage.jsonl]``
+Run: ``nice -n 10 python benchmarks/oscillator_mcmc_coverage.py [--seeds ...] [--periods 1]
+[--sampler package|imh|emcee] [--walkers 16] [-o FILE]``; ``--summarize FILE ...`` merges the
+per-process files of a study into ``-o`` with its summaries.
+
+The study of record (pre-registered, written before any of its records was run)
+------------------------------------------------------------------------------
+``--sampler package``: :func:`bayes_bw.oscillator_posterior.sample_oscillator_posterior`,
+what ``bayes-bw fit DATA --model oscillator-bw -o RUN`` runs (additive noise with
+sigma sampled, the default independence + DE moves), under the package's
+stopping rule with ``walkers=16, check_every=25, max_rhat=1.02`` (n_tau 50,
+tau settled to 5 %, bulk ESS >= 1000: the defaults), ``max_steps=2000``, on
+**one-period** records (8192 samples from rest, the transient included: the
+model's response from rest is exact for them), because two periods would not
+fit the CPU budget on the shared machine (a two-period record took 233 s of
+CPU to the rule with R-hat 1.01). The records are new, with the noise stream
+of ``estimation_record`` made independent:
+
+* **the count of record: seeds 1000--1019 (20 records)**, reported in full;
+* an extension, seeds 1020--1039, run after them in seed order as the CPU
+  budget and the clock allow (which records get done depends on the time
+  only, never on results), reported separately and together with the 20.
+
+The records run in two processes (seeds 1000--1009 then 1020--1029; 1010--1019
+then 1030--1039), each with its own file, merged by ``--summarize`` into
+``results/oscillator_posterior_coverage.jsonl``.
+
+The earlier study (``results/oscillator_mcmc_coverage.jsonl``, seeds 0--19,
+two periods, ``--sampler imh``, noise from the old stream) is described below.
 
 For each seed s = 0 .. records-1:
 
@@ -111,7 +137,12 @@ from bayes_bw._io import write_text_atomic
 from bayes_bw.diagnostics import ess_rhat, integrated_time
 from bayes_bw.models.oscillator import get_oscillator
 from bayes_bw.oscillator_fit import fit_oscillator, rms_error
-from bayes_bw.oscillator_posterior import OscillatorChain, OscillatorLogPosterior, sample_oscillator
+from bayes_bw.oscillator_posterior import (
+    OscillatorChain,
+    OscillatorLogPosterior,
+    sample_oscillator,
+    sample_oscillator_posterior,
+)
 
 NAMES = ("alpha", "beta", "gamma", "n", "mass", "damping", "stiffness")
 HYST = ("alpha", "beta", "gamma", "n")
@@ -163,7 +194,9 @@ def predictive(fit, chain, burn, test, noisy, n_draws, ss_periods, seed):
     _, change = steady_state_batch(osc, rows[:2], test.u, test.dt, sim_kw, ss_periods + 1)
     finite = np.all(np.isfinite(ys), axis=1)
     ys = ys[finite]
-    eps = fit.noise_sd * rng.standard_normal((NOISE_PER_DRAW,) + ys.shape)
+    # the noise of the likelihood: each draw's own sigma when it was sampled, else the fit's sd
+    sd = draws[pick, chain.names.index("sigma")][finite][:, None] if "sigma" in chain.names else fit.noise_sd
+    eps = sd * rng.standard_normal((NOISE_PER_DRAW,) + ys.shape)
     lo, hi = np.quantile((ys[None] + eps).reshape(-1, ys.shape[1]), [0.05, 0.95], axis=0)
     inside = (noisy >= lo) & (noisy <= hi)
     mean = ys.mean(axis=0)
@@ -263,6 +296,18 @@ def sample_imh(record, fit, *, chains, steps, seed):
     return OscillatorChain(names=logp.free, chain=out, log_prob=lps, acceptance=accepted / (steps * chains))
 
 
+def sample_package(record, fit, args, seed):
+    """:func:`~bayes_bw.oscillator_posterior.sample_oscillator_posterior` (``bayes-bw fit``'s sampler) under its
+    stopping rule; the kept draws (burn-in removed, thinned) as an :class:`OscillatorChain`, and the run."""
+    res = sample_oscillator_posterior(record, fit, walkers=args.walkers, max_steps=args.max_steps, seed=seed,
+                                      check_every=args.check_every, max_rhat=args.max_rhat, min_ess=args.min_ess)
+    kept = np.swapaxes(res.draws, 0, 1)  # (draws, walkers, k)
+    lp = np.asarray(res.idata.sample_stats["lp"].values).T
+    chain = OscillatorChain(names=tuple(res.names), chain=kept, log_prob=lp,
+                            acceptance=float(np.mean(res.acceptance)))
+    return chain, res
+
+
 def rough_start(seed):
     """A start for a one-period record: the truth, each parameter off by 3 % times a standard normal draw."""
     z = np.random.default_rng(START_SEED + seed).standard_normal(len(NAMES))
@@ -271,27 +316,50 @@ def rough_start(seed):
 
 def one_record(seed, args, test):
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     rec = hb.estimation_record(seed, periods=args.periods)
     fit = fit_oscillator(rec, start=None if args.periods >= 2 else rough_start(seed))
     t_fit = time.perf_counter() - t0
-    if args.sampler == "imh":
+    c0 = time.process_time()
+    cpu_fit = c0 - cpu0
+    run = {}
+    burn = args.burn
+    if args.sampler == "package":
+        chain, res = sample_package(rec, fit, args, seed)
+        burn = 0
+        run = {"converged": bool(res.converged), "message": res.message, "n_steps": int(res.n_steps),
+               "burn": int(res.burn), "thin": int(res.thin), "tau": [float(v) for v in res.tau],
+               "moves": res.idata.posterior.attrs.get("moves")}
+        if "sigma" in chain.names:
+            col = chain.draws()[:, chain.names.index("sigma")]
+            run["sigma"] = {"mean": float(col.mean()), "sd": float(col.std(ddof=1)),
+                            "central90": [float(v) for v in np.quantile(col, [0.05, 0.95])],
+                            "covered90": bool(np.quantile(col, 0.05) <= hb.NOISE_SD <= np.quantile(col, 0.95))}
+    elif args.sampler == "imh":
         chain = sample_imh(rec, fit, chains=args.walkers, steps=args.steps, seed=seed)
     else:
         chain = sample_oscillator(rec, fit, walkers=args.walkers, steps=args.steps, seed=seed)
     t_mcmc = time.perf_counter() - t0 - t_fit
+    cpu_mcmc = time.process_time() - c0
     noisy = test.y + hb.NOISE_SD * np.random.default_rng(TEST_NOISE_SEED + seed).standard_normal(test.y.size)
-    pred = predictive(fit, chain, args.burn, test, noisy, args.draws, args.ss_periods, seed)
+    pred = predictive(fit, chain, burn, test, noisy, args.draws, args.ss_periods, seed)
     t_all = time.perf_counter() - t0
     return {"seed": seed, "settings": settings_of(args), "fit_success": fit.success, "fit_nfev": fit.nfev,
-            "noise_sd": fit.noise_sd, "acceptance": chain.acceptance,
+            "noise_sd": fit.noise_sd, "acceptance": chain.acceptance, "run": run,
             "seconds": {"fit": round(t_fit, 1), "mcmc": round(t_mcmc, 1),
                         "predictive": round(t_all - t_fit - t_mcmc, 1), "total": round(t_all, 1)},
+            "cpu_seconds": {"fit": round(cpu_fit, 1), "mcmc": round(cpu_mcmc, 1),
+                            "total": round(time.process_time() - cpu0, 1)},
             "load_avg_1min": os.getloadavg()[0],
             "fit_params": fit.params, "fit_start": fit.start, "fit_stderr": fit.stderr,
-            "params": intervals(chain, args.burn), "chain": chain_diagnostics(chain, args.burn), "predictive": pred}
+            "params": intervals(chain, burn), "chain": chain_diagnostics(chain, burn), "predictive": pred}
 
 
 def settings_of(args):
+    if args.sampler == "package":
+        return {"sampler": "package", "periods": args.periods, "walkers": args.walkers, "max_steps": args.max_steps,
+                "check_every": args.check_every, "max_rhat": args.max_rhat, "min_ess": args.min_ess,
+                "draws": args.draws, "ss_periods": args.ss_periods, "noise_stream": "spawn"}
     return {"sampler": args.sampler, "periods": args.periods, "walkers": args.walkers, "steps": args.steps,
             "burn": args.burn, "draws": args.draws, "ss_periods": args.ss_periods}
 
@@ -323,11 +391,71 @@ def summarize(rows):
                                    "total": float(sum(r["seconds"]["total"] for r in rows))}}
 
 
+def binomial_band(n, p, level=0.95):
+    """The central ``level`` band [a, b] of Binomial(n, p): the largest a with P(X < a) <= (1 - level)/2 and
+    the smallest b with P(X > b) <= (1 - level)/2."""
+    from scipy import stats
+
+    q = (1 - level) / 2
+    a = int(stats.binom.ppf(q, n, p))
+    if stats.binom.cdf(a, n, p) <= q:
+        a += 1
+    b = int(stats.binom.isf(q, n, p))
+    return [a, b]
+
+
+def z_stats(rows):
+    """Mean and rms over records of z = (posterior mean - truth) / posterior sd, per parameter."""
+    out = {}
+    for k in NAMES:
+        z = np.array([(r["params"][k]["mean"] - hb.TRUTH[k]) / r["params"][k]["sd"] for r in rows])
+        out[k] = {"mean": float(z.mean()), "rms": float(np.sqrt(np.mean(z * z)))}
+    return out
+
+
+def write_summaries(out, files, want, primary):
+    """Every record of ``files`` with the settings ``want`` into ``out``, then two summary lines: the
+    pre-registered seeds ``primary`` (all must be there) and every record."""
+    rows = {}
+    for f in files:
+        for line in f.read_text().splitlines():
+            r = json.loads(line)
+            if not r.get("summary") and r["settings"] == want:
+                rows[r["seed"]] = r
+    missing = [s for s in primary if s not in rows]
+    allrows = [rows[s] for s in sorted(rows)]
+    lines = [json.dumps(r) for r in allrows]
+    for label, rs in (("pre-registered", [rows[s] for s in primary if s in rows]), ("all", allrows)):
+        if not rs:
+            continue
+        summ = summarize(rs)
+        n = len(rs)
+        summ.update({"set": label, "seeds": [r["seed"] for r in rs], "missing": missing if label != "all" else [],
+                     "binomial_band95_0.9": binomial_band(n, 0.9), "binomial_band95_0.5": binomial_band(n, 0.5),
+                     "z": z_stats(rs),
+                     "sigma_covered90": sum(bool(r["run"].get("sigma", {}).get("covered90")) for r in rs),
+                     "rule_converged": sum(bool(r["run"].get("converged")) for r in rs),
+                     "cpu_seconds_total": float(sum(r["cpu_seconds"]["total"] for r in rs))})
+        for key in ("binomial_20_0.9", "binomial_20_0.5"):
+            summ.pop(key, None)
+        lines.append(json.dumps(summ))
+    write_text_atomic(out, "\n".join(lines) + "\n")
+    for ln in lines[len(allrows):]:
+        print(ln)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--records", type=int, default=20)
     ap.add_argument("--first", type=int, default=0, help="first seed")
-    ap.add_argument("--sampler", choices=("imh", "emcee"), default="imh")
+    ap.add_argument("--seeds", type=int, nargs="*", default=None, help="these seeds, in this order")
+    ap.add_argument("--sampler", choices=("package", "imh", "emcee"), default="package")
+    ap.add_argument("--max-steps", type=int, default=2000, help="package sampler: the stopping rule's max_steps")
+    ap.add_argument("--check-every", type=int, default=25, help="package sampler: steps between checks")
+    ap.add_argument("--max-rhat", type=float, default=1.02, help="package sampler: the rule's R-hat bound")
+    ap.add_argument("--min-ess", type=float, default=1000.0, help="package sampler: the rule's bulk ESS target")
+    ap.add_argument("--summarize", nargs="*", default=None,
+                    help="only write the summary of the records with these settings in -o and these files")
     ap.add_argument("--periods", type=int, default=2)
     ap.add_argument("--walkers", type=int, default=16, help="independent chains (imh) or emcee walkers")
     ap.add_argument("--steps", type=int, default=40)
@@ -340,6 +468,9 @@ def main(argv=None):
         ap.error(f"--burn must be in [0, --steps), got {args.burn}")
     out = Path(args.output)
     want = settings_of(args)
+    seeds = args.seeds if args.seeds else range(args.first, args.first + args.records)
+    if args.summarize is not None:
+        return write_summaries(out, [Path(f) for f in args.summarize], want, list(seeds))
     done = {}
     if out.is_file():
         for line in out.read_text().splitlines():
@@ -347,7 +478,6 @@ def main(argv=None):
             if not r.get("summary") and r["settings"] == want:
                 done[r["seed"]] = r
     test = hb.validation_multisine(TEST_SEED)
-    seeds = range(args.first, args.first + args.records)
     for seed in seeds:
         if seed in done:
             continue

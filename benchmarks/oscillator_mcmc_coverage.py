@@ -24,7 +24,10 @@ of ``estimation_record`` made independent:
 
 The records run in two processes (seeds 1000--1009 then 1020--1029; 1010--1019
 then 1030--1039), each with its own file, merged by ``--summarize`` into
-``results/oscillator_posterior_coverage.jsonl``.
+``results/oscillator_posterior_coverage.jsonl``. (At a load average of 30
+each process got about 0.1 core, so two more were started 16 minutes in,
+before any record had finished, on seeds 1009 down to 1005 and 1019 down to
+1015; a seed run twice gives the same line, the runs being seeded.)
 
 The earlier study (``results/oscillator_mcmc_coverage.jsonl``, seeds 0--19,
 two periods, ``--sampler imh``, noise from the old stream) is described below.

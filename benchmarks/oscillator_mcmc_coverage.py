@@ -27,7 +27,8 @@ then 1030--1039), each with its own file, merged by ``--summarize`` into
 ``results/oscillator_posterior_coverage.jsonl``. (At a load average of 30
 each process got about 0.1 core, so two more were started 16 minutes in,
 before any record had finished, on seeds 1009 down to 1005 and 1019 down to
-1015; a seed run twice gives the same line, the runs being seeded.)
+1015, and two more 36 minutes in on seeds 1004, 1003 and 1014, 1013; a seed
+run twice gives the same line, the runs being seeded.)
 
 The earlier study (``results/oscillator_mcmc_coverage.jsonl``, seeds 0--19,
 two periods, ``--sampler imh``, noise from the old stream) is described below.

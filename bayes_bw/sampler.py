@@ -43,8 +43,9 @@ in steps, largest over the seven coordinates):
   drawn first by emcee's calls in emcee's order, then the DE half-steps --
   proposal, log-density, accept/reject -- run without returning to Python,
   and the snooker proposals compiled as well (where the compiled dot is
-  numpy's, checked at run time), their ``log`` in numpy. The chain is
-  emcee's bit for bit; most of the Python per half-step is gone (sampling
+  numpy's, checked at run time), their ``log`` in numpy. The chain is the
+  step-by-step loop's bit for bit (emcee's ``EnsembleSampler`` with emcee's
+  ``DEMove`` and the corrected snooker); most of the Python per half-step is gone (sampling
   CPU time of the canonical case 0.79-0.87 of the step-by-step loop's,
   ``benchmarks/results/bench_posterior_blocks.txt``). The kernel is still
   called through its parallel region, whose one block runs while the calling

@@ -34,6 +34,14 @@ def _num(text: str) -> float:
     return float(text.replace("−", "-"))
 
 
+def _last_digit(text: str) -> float:
+    """Half a unit in the last digit shown (``"15.2"``: 0.05; ``"1.23e-05"``: 5e-8): the rounding of the
+    displayed number."""
+    mant, _, exp = text.replace("−", "-").lower().partition("e")
+    decimals = len(mant.partition(".")[2])
+    return 0.5 * 10.0 ** (-decimals + (int(exp) if exp else 0))
+
+
 def test_correlation_matrix_is_that_of_the_stored_draws(run):
     rec, d = run
     idata = _arviz.from_netcdf(rec.directory / "posterior.nc")
@@ -89,7 +97,8 @@ def test_prior_sds_are_those_of_the_recorded_bounds(run):
             p = 1 / (x * math.log(hi / lo))
             m1, m2 = np.trapezoid(x * p, x), np.trapezoid(x * x * p, x)
             sd = math.sqrt(m2 - m1**2)
-        assert _num(row[2]) == pytest.approx(sd, rel=2e-3)
+        # the table shows three significant digits: the shown sd is the true one rounded to its last digit
+        assert abs(_num(row[2]) - sd) <= _last_digit(row[2]) * (1 + 1e-9), (row, sd)
 
 
 def test_tau_history_is_recorded_at_every_check_and_drawn(run):

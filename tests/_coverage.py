@@ -11,6 +11,11 @@ from scipy.stats import binom
 
 #: Interval levels whose coverage is counted.
 LEVELS = (0.5, 0.9)
+#: The relaxed stopping rule of the calibration tests (``tests/test_calibration_table6.py`` gives the
+#: argument: coverage needs unbiased intervals, and 300 effective draws put an empirical 90 % interval's
+#: mass at 0.894, far inside the bands), capped at 3000 steps.
+RELAXED_RUN = dict(n_walkers=32, max_steps=3000, check_every=100, n_tau=30.0, tau_rtol=0.05,
+                   max_rhat=None, min_ess=300.0, log_likelihood=False)
 
 
 def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:

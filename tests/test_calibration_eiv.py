@@ -151,10 +151,9 @@ ALPHA_FAMILY = 0.01
 RMS_Z_MAX = 1.3
 #: Record seeds are SEED0 + i (other than those of benchmarks/coverage_eiv.py); sampler seeds are i.
 SEED0 = 12000
-MAX_STEPS = 3000
+MAX_STEPS = _coverage.RELAXED_RUN["max_steps"]
 #: Relaxed stopping rule (see the module notes).
-RUN = dict(n_walkers=32, max_steps=MAX_STEPS, check_every=100, n_tau=30.0, tau_rtol=0.05,
-           max_rhat=None, min_ess=300.0, log_likelihood=False)
+RUN = dict(_coverage.RELAXED_RUN)  # a copy per module
 ASSERTED = ("alpha", "n", "eps")
 PRINTED = ("c", "m", "beta", "gamma")
 #: The control must be flagged in every asserted coordinate.

@@ -175,10 +175,9 @@ R_NEG = 30
 ALPHA_FAMILY = 0.01
 #: Record seeds are SEED0 + i (those of ``benchmarks/coverage_table6.py``); sampler seeds are i.
 SEED0 = 6100
-MAX_STEPS = 3000
+MAX_STEPS = _coverage.RELAXED_RUN["max_steps"]
 #: Relaxed stopping rule (see the module notes).
-RUN = dict(n_walkers=32, max_steps=MAX_STEPS, check_every=100, n_tau=30.0, tau_rtol=0.05,
-           max_rhat=None, min_ess=300.0, log_likelihood=False)
+RUN = dict(_coverage.RELAXED_RUN)  # a copy per module
 
 
 def alpha_cell(n_cells: int) -> float:

@@ -1,10 +1,12 @@
 """The sampler's HDF5 backend: buffered writes, the problem fingerprint, resuming.
 
 A chain is stored in emcee's ``HDFBackend`` format in group :data:`HDF5_GROUP`
-with three attributes of bayes_bw's: ``bayes_bw_problem`` (the JSON
+with attributes of bayes_bw's: ``bayes_bw_problem`` (the JSON
 fingerprint of the problem, :func:`problem_fingerprint`: a chain is resumed
 only by the same problem), ``bayes_bw_start`` and ``bayes_bw_start_source``
-(the walkers' initial positions and where they came from).
+(the walkers' initial positions and where they came from), ``bayes_bw_seed``
+and ``bayes_bw_pilot`` (the pilot's proposal, so that a resumed chain runs
+the same moves).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from ._io import dumps_json
 from ._staging import ensure_room
 
 __all__ = ["HDF5_GROUP", "BufferedHDFBackend", "problem_fingerprint", "stored_problem", "open_backend",
-           "record_start", "read_start", "read_seed"]
+           "record_start", "read_start", "read_seed", "record_pilot", "read_pilot"]
 
 #: Name of the group emcee's HDF5 backend writes to.
 HDF5_GROUP = "bayes_bw"
@@ -214,6 +216,26 @@ def read_seed(backend):
     with backend.open() as f:
         stored = f[HDF5_GROUP].attrs.get("bayes_bw_seed")
     return "unknown" if stored is None else json.loads(stored)
+
+
+def record_pilot(backend, pilot: dict) -> None:
+    """Store the pilot's proposal with the chain (:meth:`bayes_bw._independence.Pilot.to_dict`): a resumed
+    chain runs the same moves."""
+    with backend.open("a") as f:
+        f[HDF5_GROUP].attrs["bayes_bw_pilot"] = dumps_json(pilot)
+
+
+def read_pilot(backend):
+    """The stored pilot's dict, ``None`` when the chain has none (its moves were given, or it was stored by an
+    earlier version, which ran the ensemble moves alone); ``ValueError`` when the attribute is not JSON."""
+    with backend.open() as f:
+        stored = f[HDF5_GROUP].attrs.get("bayes_bw_pilot")
+    if stored is None:
+        return None
+    try:
+        return json.loads(stored)
+    except (TypeError, ValueError):
+        raise ValueError(f"backend {backend.filename!r}: the stored pilot is not valid JSON") from None
 
 
 def read_start(backend) -> tuple[np.ndarray, str]:

@@ -21,8 +21,9 @@ serves all records gives every ``eps_d`` near the noise level of that record;
 a misfit shows up as inflated ``eps_d`` and as an E_z (Eq. 16) above that of
 the per-record fits.
 
-:func:`sample_joint` samples it with the same emcee moves, stopping rule,
-burn-in and thinning as :func:`bayes_bw.sampler.sample`.
+:func:`sample_joint` samples it with the same moves (by default the pilot's
+mixture, the pilot run after the pre-burn), stopping rule, burn-in and
+thinning as :func:`bayes_bw.sampler.sample`.
 """
 
 from __future__ import annotations
@@ -39,7 +40,16 @@ import emcee
 import numpy as np
 
 from . import _arviz
-from ._run import KeptDraws, RunLog, default_moves, in_parameters, kept_draws, run_until_rule, seeded_ensemble
+from ._run import (
+    KeptDraws,
+    RunLog,
+    default_moves,
+    in_parameters,
+    kept_draws,
+    moves_with_weights,
+    run_until_rule,
+    seeded_ensemble,
+)
 from ._validation import MAX_SEED, as_int
 from .data import relative_error_Ez
 from .diagnostics import StoppingRule, late_walkers, stranded_walkers
@@ -464,19 +474,31 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     jl, ests, choices = _build_joint_log_posterior(data, model, labels, priors=priors, constraints=constraints,
                                                    estimate_options=estimate_options, likelihood=likelihood)
     n_walkers = _check_n_walkers(n_walkers, jl.ndim)
-    ss_start, ss_emcee, ss_pre = np.random.SeedSequence(seed).spawn(3)
+    if isinstance(moves, str) and moves not in ("auto", "ensemble"):
+        raise ValueError(f"moves must be one of 'auto', 'ensemble', emcee moves or None, got {moves!r}")
+    ss_start, ss_emcee, ss_pre, ss_pilot = np.random.SeedSequence(seed).spawn(4)
     target = SampledTarget(jl, _joint_coordinates(jl, coordinates))
     rule = dataclasses.replace(rule, view=lambda c: target.from_sampling(c.reshape(-1, c.shape[-1])).reshape(c.shape))
     centres = _start_centres(jl, ests, target)
     if reseed_gap is None:  # without the pre-burn, walkers at a poor local maximum would stay there
         centres = centres[:1]
     pos = _start_ball(jl, centres, n_walkers, np.random.default_rng(ss_start))
-    moves = default_moves() if moves is None else moves
+    auto = moves is None or moves == "auto"
+    moves = default_moves() if moves is None or isinstance(moves, str) else moves
     u0, pre = _pre_burn(target, target.to_sampling(pos), moves, ss_pre,
                         steps=min(5 * rule.check_every, rule.max_steps // 10), gap=reseed_gap)
+    pilot = None
+    if auto:  # after the pre-burn, the walkers are in the highest mode: the pilot fits it (sampler's notes)
+        from ._independence import run_pilot
+
+        ss_run, ss_judge = ss_pilot.spawn(2)
+        pilot = run_pilot(seeded_ensemble(n_walkers, target, default_moves(), ss_run), u0, ss_judge)
+        u0, moves = pilot.positions, pilot.moves(default_moves())
     sampler = seeded_ensemble(n_walkers, target, moves, ss_emcee)
-    setup_s = time.perf_counter() - t_start
+    setup_s = time.perf_counter() - t_start - (pilot.wall_s if pilot is not None else 0.0)
     log = run_until_rule(sampler, emcee.State(u0), rule)
+    if pilot is not None:  # the pilot is part of the sampling
+        log.wall_s += pilot.wall_s
     kept = kept_draws(sampler)
     message = rule.message(log.done, kept.n_steps, kept.tau_all, late_walkers(kept.log_prob))
     if pre.sentence():
@@ -485,7 +507,8 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     if not log.done:
         warnings.warn(message, ConvergenceWarning, stacklevel=2)
     return _joint_result(jl, data, ests, kept, log, message=message, seed=seed, setup_s=setup_s,
-                         log_likelihood=log_likelihood, coordinates=target.coordinates, pre=pre, choices=choices)
+                         log_likelihood=log_likelihood, coordinates=target.coordinates, pre=pre, choices=choices,
+                         moves=moves, pilot=pilot)
 
 
 def _joint_coordinates(jl: JointLogPosterior, coordinates) -> Coordinates:
@@ -654,7 +677,7 @@ def _start_ball(jl: JointLogPosterior, centres, n_walkers: int, rng: np.random.G
 
 def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws, log: RunLog, *, message: str,
                   seed, setup_s: float, log_likelihood: bool, coordinates: Coordinates,
-                  pre: PreBurn, choices: list | None = None) -> JointPosteriorResult:
+                  pre: PreBurn, choices: list | None = None, moves=None, pilot=None) -> JointPosteriorResult:
     """The InferenceData (records concatenated) and the result."""
     n_walkers = kept.chain.shape[1]
     edges = np.r_[0, np.cumsum([c.n_samples for c in jl.components])]
@@ -671,7 +694,9 @@ def _joint_result(jl: JointLogPosterior, data: list, ests: list, kept: KeptDraws
              "eiv": {lab: {"q": c.filter.q, "q_info": c.filter.q_info, "sigma0_x": c.filter.sigma0_x}
                      for lab, c in zip(jl.labels, jl.components) if isinstance(c, EIVPosterior)},
              "coordinates": coordinates.to_dict(),
-             "sampling_names": list(coordinates.names), "pre_burn": pre.to_dict()}
+             "sampling_names": list(coordinates.names), "pre_burn": pre.to_dict(),
+             "moves": [f"{type(m).__name__}:{w:g}" for m, w in moves_with_weights(moves or [])],
+             "pilot": pilot.describe() if pilot is not None else None}
     idata = _arviz.build_inference_data(
         names=jl.names, draws=kept.draws, log_prob=kept.lp_draws, acceptance=np.full(kept.lp_draws.shape, np.nan),
         z_obs=np.concatenate([c.z for c in jl.components]), t=np.concatenate([d.t for d in data]),

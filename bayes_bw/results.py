@@ -125,12 +125,15 @@ class PosteriorResult(PosteriorDraws):
         The stopping rule was met (chain longer than ``n_tau`` tau, tau settled).
     message : str
     wall_s : float
-        Wall time of the sampling, seconds (of this call, for a resumed run).
+        Wall time of the sampling, seconds: the pilot run (default moves) and the chain (of this call, for
+        a resumed run).
     start : ndarray, shape (n_walkers, ndim)
-        Initial walker positions (of the first run of a resumed chain: the
-        first step's predecessor is not stored, so this is the state the run
-        began from).
+        Initial walker positions of the chain (of the first run of a resumed
+        chain: the first step's predecessor is not stored, so this is the
+        state the run began from). With the default moves, where the pilot
+        ended (attribute ``pilot`` of the posterior group).
     start_source : str
+        Where the walkers (of the pilot, with the default moves) started:
         ``"estimate"``, ``"point"``, ``"walkers"``, ``"prior"`` or ``"backend"``.
     estimate : object or None
         The two-stage estimate used for the start, when one was run.

@@ -14,7 +14,17 @@ Choices, and the measurements behind them (canonical case: x0 = 1, 3 Hz,
 4000 steps started from the posterior, tau = integrated autocorrelation time
 in steps, largest over the seven coordinates):
 
-* **Moves**: ``DEMove`` (80 %) + ``DESnookerMove`` (20 %), the mixture with
+* **Pilot and independence move** (default, ``moves="auto"``): 200 steps
+  of the ensemble moves below from the start; a multivariate t (10 degrees
+  of freedom, the covariance of the pilot's second half) judged by
+  Pareto-smoothed importance sampling; when it fits, 80 % of the chain's
+  steps propose from it independently of the walker (Metropolis--Hastings
+  with the density ratio), the rest are the ensemble moves
+  (:mod:`bayes_bw._independence`). On the canonical case tau fell from 28
+  to 4-5 and the sampling (pilot included) from 3.4-5.6 s to about 0.5-1 s
+  (README, "Sampler"). Where the t does not fit (a curved ridge, a start
+  far out), the ensemble moves run alone, as with ``moves="ensemble"``.
+* **Ensemble moves**: ``DEMove`` (80 %) + ``DESnookerMove`` (20 %), the mixture with
   the most effective samples per second among those measured by
   ``benchmarks/bench_posterior.py --compare-moves`` (numbers in the README):
   its tau is about a third of that of emcee's default ``StretchMove``;
@@ -37,7 +47,8 @@ in steps, largest over the seven coordinates):
   1.5 times more per row). More walkers cost more per step, and the R-hat
   condition below needs about the same number of steps whatever the
   ensemble size.
-* **Steps in compiled blocks**: with the default moves and a compiled
+* **Steps in compiled blocks**: with the ensemble moves alone (the pilot,
+  ``moves="ensemble"``, a chain whose t did not fit) and a compiled
   log-density, the steps up to the next check run as one compiled loop
   (:mod:`bayes_bw._run`, "compiled blocks of steps"): the random numbers are
   drawn first by emcee's calls in emcee's order, then the DE half-steps --
@@ -112,8 +123,10 @@ from ._backend import (  # noqa: F401 -- the private names are re-exported for o
     HDF5_GROUP,
     BufferedHDFBackend,
     open_backend,
+    read_pilot,
     read_seed,
     read_start,
+    record_pilot,
     record_start,
     stored_problem,
 )
@@ -283,6 +296,7 @@ class _Start:
     seed: Any = "given"  # the chain's seed: "given" (this call's) or the stored one of a resumed chain
     note: str = ""  # why the walkers started from the prior (the violated bound or constraint), if they did
     eiv_start: dict = dataclasses.field(default_factory=dict)  # the errors-in-variables maximum, when used
+    sampling_positions: np.ndarray | None = None  # the positions in sampling coordinates, when known exactly
 
 
 def _check_stored_likelihood(stored: dict, choice: LikelihoodChoice, backend) -> None:
@@ -415,6 +429,46 @@ def _coordinates_of(lp: LogPosterior, coordinates) -> Coordinates:
     return default_coordinates(lp.prior, lp.data_scale, kind=coordinates)
 
 
+#: The ``moves`` that are names: the pilot's mixture (default) or the ensemble moves alone.
+MOVE_CHOICES = ("auto", "ensemble")
+
+
+def _check_moves(moves) -> None:
+    """``ValueError`` for a ``moves`` name that is not one of :data:`MOVE_CHOICES`."""
+    if isinstance(moves, str) and moves not in MOVE_CHOICES:
+        raise ValueError(f"moves must be one of {', '.join(map(repr, MOVE_CHOICES))}, emcee moves or None, "
+                         f"got {moves!r}")
+
+
+def _chain_moves(moves, start: _Start, target: SampledTarget, seed_seq, seed):
+    """``(moves, pilot)`` of the chain: the caller's moves (pilot None), the ensemble moves alone, or
+    (``"auto"``, default) the pilot's mixture -- run here for a new chain (which then starts where the pilot
+    ended), read from the backend for a resumed one (a chain stored without a pilot ran the ensemble moves)."""
+    from ._independence import Pilot, run_pilot
+
+    if moves is None:
+        moves = "auto"
+    if not isinstance(moves, str):
+        return moves, None
+    if moves == "ensemble":
+        return default_moves(), None
+    if start.resumed:
+        stored = read_pilot(start.backend)
+        if stored is None:
+            return default_moves(), None
+        pilot = Pilot.from_dict(stored, target.ndim, what=f"backend {start.backend.filename!r}: the stored pilot")
+        return pilot.moves(default_moves()), pilot
+    ss_run, ss_judge = seed_seq.spawn(2)
+    pilot = run_pilot(seeded_ensemble(start.positions.shape[0], target, default_moves(), ss_run),
+                      target.to_sampling(start.positions), ss_judge)
+    start.positions = target.from_sampling(pilot.positions)
+    start.sampling_positions = pilot.positions
+    if start.backend is not None:
+        record_start(start.backend, pilot.positions, start.source, seed)
+        record_pilot(start.backend, pilot.to_dict())
+    return pilot.moves(default_moves()), pilot
+
+
 def _initial_state(sampler, start: _Start, target: SampledTarget):
     """``(emcee state, start positions in sampling coordinates, source)``; a resumed chain's come from the backend."""
     import emcee
@@ -422,7 +476,7 @@ def _initial_state(sampler, start: _Start, target: SampledTarget):
     if start.resumed:
         positions, source = read_start(start.backend)
         return sampler.get_last_sample(), positions, source
-    u0 = target.to_sampling(start.positions)
+    u0 = start.sampling_positions if start.sampling_positions is not None else target.to_sampling(start.positions)
     return emcee.State(u0), u0, start.source
 
 
@@ -614,8 +668,18 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         Keyword arguments of :func:`~bayes_bw.estimate.estimate` (e.g. ``m0``, ``n0``).
     n_walkers : int
         Ensemble size, at least ``2 ndim``.
-    moves : list, optional
-        emcee moves (default :func:`default_moves`).
+    moves : {"auto", "ensemble"}, emcee moves or None
+        ``"auto"`` (default, also None): a pilot of 200 steps of the
+        ensemble moves from the start fits a Student t to the posterior; when
+        importance sampling judges it good (Pareto k below 0.7, efficiency at
+        least 0.2), 80 % of the chain's steps are independence
+        Metropolis--Hastings proposals from it and the rest the ensemble
+        moves, else the ensemble moves alone (:mod:`bayes_bw._independence`;
+        the pilot is stored in ``idata.posterior.attrs["pilot"]`` and in the
+        backend, so a resumed chain runs the same moves). The chain starts
+        where the pilot ended. ``"ensemble"``: the ensemble moves alone
+        (:func:`default_moves`). Or emcee moves (a move, or ``[(move,
+        weight), ...]``).
     seed : int or None
         Seeds the start ball, emcee and the posterior predictive. None: fresh entropy.
     max_steps : int
@@ -722,8 +786,8 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     _coordinates_of(lp, coordinates)  # a bad choice fails before the estimate
     choice = choose_likelihood(likelihood, data, model, lp.excitation, noise=noise, warmup=warmup,
                                excitation_given=excitation is not None)
-    moves = default_moves() if moves is None else moves
-    ss_start, ss_emcee, ss_pred = np.random.SeedSequence(seed).spawn(3)
+    _check_moves(moves)
+    ss_start, ss_emcee, ss_pred, ss_pilot = np.random.SeedSequence(seed).spawn(4)
     default_floor = sigma0 is None and eps is None
     stored = stored_problem(backend) if backend is not None else None
     if stored is not None:
@@ -743,12 +807,16 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
         ss_pred = np.random.SeedSequence(seed).spawn(3)[2]
     target = SampledTarget(lp, _coordinates_of(lp, coordinates))
     rule = dataclasses.replace(rule, view=lambda c: target.from_sampling(c.reshape(-1, c.shape[-1])).reshape(c.shape))
+    moves, pilot = _chain_moves(moves, begun, target, ss_pilot, seed)
     sampler = seeded_ensemble(n_walkers, target, moves, ss_emcee, backend=begun.backend)
     state, start_u, source = _initial_state(sampler, begun, target)
     done, tau_prev = rule.state_at(sampler.get_chain(), sampler.get_log_prob()) if begun.resumed else (False, None)
-    setup_s = time.perf_counter() - t_setup
+    ran_pilot = pilot is not None and not begun.resumed
+    setup_s = time.perf_counter() - t_setup - (pilot.wall_s if ran_pilot else 0.0)
     log = run_until_rule(sampler, state, rule, done=done, tau_prev=tau_prev, progress=progress,
                          backend=begun.backend)
+    if ran_pilot:  # the pilot is part of the sampling
+        log.wall_s += pilot.wall_s
     kept = kept_draws(sampler)
     message = rule.message(log.done, kept.n_steps, kept.tau, late_walkers(kept.log_prob))
     if begun.resumed:
@@ -759,6 +827,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     attrs = _run_attrs(lp, data, kept, sampler, converged=log.done, message=message, log=log, setup_s=setup_s,
                        source=source, seed=seed, moves=moves, hdi_prob=hdi_prob, coordinates=target.coordinates,
                        note=begun.note, resumed_from=begun.resumed_from, choice=choice, eiv_start=begun.eiv_start)
+    attrs["pilot"] = pilot.describe() if pilot is not None else None
     return _build_result(lp, data, begun, sampler, kept, log, start_pos=start_pos, source=source, message=message,
                          seed=seed, pred_seq=ss_pred, log_likelihood=log_likelihood,
                          posterior_predictive=posterior_predictive, attrs=attrs)

@@ -374,7 +374,15 @@ def split_timers():
         wrap(_compiled, "finish", "compiled sum of prior, likelihood, Jacobian (finish)")
     wrap(diagnostics.StoppingRule, "check", "convergence checks")
     wrap(_run._VectorAcceptance, "propose", "moves: propose (holds the log-density calls)")
-    wrap(_run, "run_until_rule", "sampling (wall_s)")
+    wrap(_run, "run_until_rule", "sampling: the chain (wall_s without the pilot)")
+    try:
+        from bayes_bw import _independence
+    except ImportError:
+        pass
+    else:
+        if hasattr(_independence, "run_pilot"):
+            wrap(_independence, "run_pilot", "pilot: 200 steps of the ensemble moves, the t judged")
+            wrap(_independence.IndependenceMove, "propose", "independence steps (holds their log-density calls)")
     _until[0] = _run.run_until_rule  # called by the CPU timer that sample() calls
     for k in ("_advance", "_draw", "_python_snooker_step", "_python_de_half"):  # the compiled blocks, where present
         if hasattr(_run, k):
@@ -399,14 +407,30 @@ def _timed_until(*a, **k):
     finally:
         _sampling_cpu[0] = time.process_time() - c0
 _S.run_until_rule = _timed_until
+# ... and of the pilot (the default moves' first 200 steps, part of the sampling: its wall time is in wall_s)
+_pilot_cpu = [0.0]
+try:
+    import bayes_bw._independence as _I
+    _real_pilot = _I.run_pilot
+except (ImportError, AttributeError):  # a revision without the pilot
+    _I = None
+else:
+    def _timed_pilot(*a, **k):
+        c0 = time.process_time()
+        try:
+            return _real_pilot(*a, **k)
+        finally:
+            _pilot_cpu[0] += time.process_time() - c0
+    _I.run_pilot = _timed_pilot
 
 
 def run(seed, acc=None):
+    _pilot_cpu[0] = 0.0
     t0, c0 = time.perf_counter(), time.process_time()
     res = sample(data, start=est, seed=seed, progress=False)
     total, cpu = time.perf_counter() - t0, time.process_time() - c0
     summ = res.summary()
-    out = dict(seed=seed, wall_s=res.wall_s, sampling_cpu=_sampling_cpu[0], total=total, cpu=cpu,
+    out = dict(seed=seed, wall_s=res.wall_s, sampling_cpu=_sampling_cpu[0] + _pilot_cpu[0], total=total, cpu=cpu,
                steps=int(res.n_steps), tau=float(np.max(res.tau)),
                ess=float(summ["ess_bulk"].min()), rhat=float(summ["r_hat"].max()), converged=bool(res.converged),
                mean=summ["mean"].tolist(), sd=summ["sd"].tolist(),

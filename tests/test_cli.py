@@ -336,3 +336,17 @@ def test_sensitivity_starts_are_bounded(tmp_path, capsys, no_fitting):
     assert _one_error_line(capsys, "sensitivity").endswith("error: --starts: 101 starts; at most 100 (each runs an "
                                                            "estimate and posteriors)")
     assert not (tmp_path / "s").exists()
+
+
+def test_moves_option_and_the_pilot_line(tmp_path, capsys):
+    """``--moves``: the default prints the pilot's verdict; ``ensemble`` runs without one; a bad name is one
+    error line, exit 2, nothing written."""
+    base = ["sample", "harmonic_3hz_5pct", "--max-steps", "100", "--walkers", "16", "--no-plots", "--no-progress"]
+    assert main([*base, "-o", str(tmp_path / "a")]) in (0, 3)
+    out = capsys.readouterr().out
+    assert re.search(r"moves: pilot of 200 steps; its Student t (fits|does not fit) \(k_hat -?\d", out), out
+    assert main([*base, "-o", str(tmp_path / "b"), "--moves", "ensemble"]) in (0, 3)
+    assert "moves: pilot" not in capsys.readouterr().out
+    assert main([*base, "-o", str(tmp_path / "c"), "--moves", "fast"]) == 2
+    assert "argument --moves: invalid choice: 'fast'" in _one_error_line(capsys, "sample")
+    assert not (tmp_path / "c").exists()

@@ -191,14 +191,15 @@ def test_mm_and_n_record_gives_the_same_chain_after_conversion():
     of a difference, grows them fastest): measured 3e-15 at the start, 6e-12 at step 50,
     2.7e-8 at step 100, 1.4e-6 at step 135, 0.28 at step 200 (relative; a decision taken the
     other way from there). After 100 steps the chains must agree to 1e-6, and every
-    accept/reject decision must be the same.
+    accept/reject decision must be the same. The ensemble moves alone: the default pilot's 200
+    steps before the chain would take the rounding differences past that point.
     """
     data = synthetic("present", CANONICAL_TRUTH, harmonic(1.0, 3.0), noise=0.05, seed=1)
     kx, kz = 1000.0, 250.0
     other = _converted(data, kx, kz)
     rng = np.random.default_rng(8)
     start = TRUTH * (1 + 0.005 * rng.standard_normal((32, 7)))
-    kw = dict(max_steps=100, check_every=100, progress=False, log_likelihood=False, seed=3)
+    kw = dict(max_steps=100, check_every=100, progress=False, log_likelihood=False, seed=3, moves="ensemble")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         a = sample(data, start=start, sigma0=0.002, **kw)

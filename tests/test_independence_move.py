@@ -109,3 +109,80 @@ def test_rejects_bad_proposals():
         IndependenceMove([0.0, 0.0], [[1.0]])
     with pytest.raises(ValueError, match=r"weight must be in \(0, 1\]"):
         independence_moves([0.0], [[1.0]], default_moves(), weight=0)
+
+
+# -- the pilot (the hysteresis sampler's default moves) ------------------------------------------------------
+class Banana:
+    """x0 ~ N(0, 1), x1 | x0 ~ N(2 x0^2, 0.1^2), x2 ~ N(0, 1): a curved ridge no Gaussian or t covers."""
+
+    ndim = 3
+
+    def __call__(self, x):
+        x = np.atleast_2d(x)
+        return -0.5 * (x[:, 0] ** 2 + ((x[:, 1] - 2.0 * x[:, 0] ** 2) / 0.1) ** 2 + x[:, 2] ** 2)
+
+
+def _pilot(target, u0, seed, steps=None):
+    """:func:`run_pilot` as the sampler calls it: the ensemble moves, the pilot's and the judge's seeds."""
+    from bayes_bw._independence import PILOT_STEPS, run_pilot
+
+    ss_run, ss_judge = np.random.SeedSequence(seed).spawn(2)
+    sampler = seeded_ensemble(u0.shape[0], target, default_moves(), ss_run)
+    return run_pilot(sampler, u0, ss_judge, steps=PILOT_STEPS if steps is None else steps)
+
+
+def test_pilot_fits_the_gaussian_and_its_mixture_samples_it():
+    """Started in a narrow ball one unit off the mean, the pilot's t lands on the target (its location
+    within 0.3 sd, its sds within 20 %: the pilot's second half holds 1600 draws of tau ~ 10, ESS ~ 160,
+    so the sd of a mean is ~ 0.08 sd and of an sd ~ 6 %; both bounds are > 3 of these), is judged good
+    (measured k_hat -0.07, efficiency 0.91), and the chain of the mixture from the pilot's last positions
+    passes the same checks as the fixed proposal's above, with tau <= 4 (1.9-2.2 measured)."""
+    from bayes_bw._independence import K_HAT_MAX, MIN_ESS_FRACTION
+
+    u0 = MU + 1.0 + 0.01 * np.random.default_rng(5).standard_normal((16, 3))
+    pilot = _pilot(Gaussian(), u0, 8)
+    assert pilot.used and pilot.k_hat < K_HAT_MAX and pilot.ess_fraction >= MIN_ESS_FRACTION
+    assert np.all(np.abs(pilot.mean - MU) < 0.3 * SD)
+    sd = np.sqrt(np.diag(pilot.scale) * pilot.dof / (pilot.dof - 2))
+    assert np.all(np.abs(sd / SD - 1) < 0.2)
+    moves = pilot.moves(default_moves())
+    assert [type(m).__name__ for m, _ in moves] == ["IndependenceMove", "DEMove", "DESnookerMove"]
+    sampler = seeded_ensemble(16, Gaussian(), moves, np.random.SeedSequence(9))
+    sampler.run_mcmc(pilot.positions, 3000, progress=False)
+    _check(sampler, 4.0)
+
+
+@pytest.mark.parametrize("case", ["banana", "start far out"])
+def test_pilot_keeps_the_ensemble_moves_where_the_t_does_not_fit(case):
+    """A curved ridge (over eight seeds k_hat 0.2-20, efficiency 0.014-0.14: k_hat alone would have passed
+    two of them, the efficiency bound catches both) and a 20-step pilot from a start 30 sd wide (a proposal
+    far wider than the target: efficiency 0.005-0.015): the ensemble moves run alone."""
+    rng = np.random.default_rng(11)
+    if case == "banana":
+        x0 = rng.standard_normal((16, 3))
+        x0[:, 1] = 2 * x0[:, 0] ** 2
+        pilot = _pilot(Banana(), x0, 3)
+    else:
+        pilot = _pilot(Gaussian(), MU + 30 * SD * rng.standard_normal((16, 3)), 3, steps=20)
+    assert not pilot.used, pilot.describe()
+    ensemble = default_moves()
+    assert pilot.moves(ensemble) == ensemble
+
+
+def test_pilot_round_trip_and_untrusted_input():
+    from bayes_bw._independence import Pilot
+
+    pilot = _pilot(Gaussian(), MU + 0.1 * np.random.default_rng(2).standard_normal((16, 3)), 4)
+    back = Pilot.from_dict(pilot.to_dict(), 3)
+    assert back.used == pilot.used and back.k_hat == pilot.k_hat and back.weight == pilot.weight
+    np.testing.assert_array_equal(back.mean, pilot.mean)
+    np.testing.assert_array_equal(back.scale, pilot.scale)
+    good = pilot.to_dict()
+    bad = [("not a dict", "not a mapping"), ({**good, "independence": "yes"}, "'independence' must be true or false"),
+           ({**good, "mean": [0.0, 1.0]}, r"shapes \(3,\) and \(3, 3\)"),
+           ({**good, "scale": [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}, "positive definite"),
+           ({**good, "mean": ["a", 0, 0]}, "numeric arrays"), ({**good, "weight": 1.5}, r"weight must be in \(0, 1\]"),
+           ({**good, "dof": "x"}, "must be numbers")]
+    for d, match in bad:
+        with pytest.raises(ValueError, match="the file's pilot: .*" + match if isinstance(d, dict) else match):
+            Pilot.from_dict(d, 3, what="the file's pilot")

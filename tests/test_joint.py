@@ -113,6 +113,10 @@ def test_sample_joint_recovers_each_noise_level(records):
     from bayes_bw._arviz import attrs
 
     assert attrs(res.idata)["pre_burn"]["steps"] == res.pre_burn.steps
+    # then the pilot (default moves), recorded with its verdict and the moves it chose
+    pilot = attrs(res.idata)["pilot"]
+    assert pilot["steps"] == 200 and isinstance(pilot["independence"], bool)
+    assert attrs(res.idata)["moves"][0] == ("IndependenceMove:0.8" if pilot["independence"] else "DEMove:0.8")
     ll = res.idata.log_likelihood["z"].values
     assert ll.shape[-1] == sum(r.n_samples for r in records)
     assert res.record_slices[1] == slice(records[0].n_samples, ll.shape[-1])

@@ -108,6 +108,7 @@ def no_sampling(monkeypatch):
         (dict(max_rhat=1.0), "max_rhat must be > 1"),
         (dict(start="middle"), "start must be"),
         (dict(start=np.zeros((32, 5))), "start positions must have shape \\(32, 7\\)"),
+        (dict(moves="fast"), "moves must be one of 'auto', 'ensemble', emcee moves or None, got 'fast'"),
     ],
 )
 def test_bad_arguments_raise_before_sampling(data, no_sampling, kwargs, match):
@@ -143,24 +144,36 @@ def test_same_seed_same_chain_and_global_state_untouched(data):
 @pytest.mark.parametrize("where", ["log-density call", "compiled block"])
 def test_interrupted_and_resumed_run_equals_uninterrupted(data, tmp_path, monkeypatch, where):
     """Ctrl-C in the middle of a step; rerun: one chain, no step lost or repeated. Interrupted in the
-    log-density's Python call (a replaced call: the step-by-step loop), or while a compiled block of steps
-    draws its random numbers (the block's steps are run, the first one kept: each step's random state is
-    stored, so the rerun continues from there)."""
-    from bayes_bw import _run
+    log-density's Python call of the default moves (the pilot's mixture, which the rerun reads back from the
+    file), or, with the ensemble moves alone, while a compiled block of steps draws its random numbers (the
+    block's steps are run, the first one kept: each step's random state is stored, so the rerun continues
+    from there)."""
+    from bayes_bw import _independence, _run
 
     kw = dict(SHORT, seed=4, max_steps=250, log_likelihood=False)
+    if where == "compiled block":
+        kw["moves"] = "ensemble"  # the compiled blocks run the ensemble moves
     ref = short_run(data, **kw)
     h5 = tmp_path / "chain.h5"
-    calls = {"n": 0}
+    calls = {"n": 0, "counting": where != "log-density call"}
     if where == "log-density call":
-        # the sampler's log-density call (the compiled path's, as in the reference run: the same log-probabilities)
-        owner, name, nth = SampledTarget, "__call__", 300  # two calls per step, plus the start: in step ~130
+        # the sampler's log-density call after the pilot: the start, then one call per independence step, two
+        # per DE step and four per snooker step (1.28 per step on average): in step ~120
+        owner, name, nth = SampledTarget, "__call__", 155
+        real_pilot = _independence.run_pilot
+
+        def pilot_then_count(*args, **kwargs):
+            out = real_pilot(*args, **kwargs)
+            calls["counting"] = True
+            return out
+
+        monkeypatch.setattr(_independence, "run_pilot", pilot_then_count)
     else:
         owner, name, nth = _run, "_draw", 2  # one call per block: the steps 101-200
     original = getattr(owner, name)
 
     def interrupting(*args):
-        calls["n"] += 1
+        calls["n"] += calls["counting"]
         if calls["n"] == nth:
             os.kill(os.getpid(), signal.SIGINT)
         return original(*args)
@@ -193,6 +206,51 @@ def test_backend_of_another_problem_is_refused(data, tmp_path):
         sample(canonical(22), backend=h5, **dict(SHORT, seed=1, max_steps=100))
     with pytest.raises(ValueError, match=r"\.h5"):
         sample(data, backend=tmp_path / "chain.txt", **SHORT)
+
+
+# -- the pilot -------------------------------------------------------------------------
+def _attr_json(res, key):
+    v = res.idata.posterior.attrs[key]
+    return json.loads(v) if isinstance(v, str) else v
+
+
+def test_default_moves_run_the_pilot_and_record_it(data):
+    """The default: the pilot's t fits the canonical posterior (measured k_hat -0.03 to 0.40, efficiency
+    0.59-0.73 on seeds 0-2 of the bundled record), 80 % of the steps are independence proposals, and the
+    chain, which starts where the pilot ended, converges within 1000 steps (400-600 measured)."""
+    from bayes_bw._independence import K_HAT_MAX, MIN_ESS_FRACTION, PILOT_STEPS
+
+    res = sample(data, start=CANONICAL_TRUTH, progress=False, seed=2, log_likelihood=False, max_steps=1000)
+    pilot = _attr_json(res, "pilot")
+    assert pilot["independence"] and pilot["steps"] == PILOT_STEPS
+    assert pilot["k_hat"] < K_HAT_MAX and pilot["ess_fraction"] >= MIN_ESS_FRACTION
+    assert _attr_json(res, "moves") == ["IndependenceMove:0.8", "DEMove:0.16", "DESnookerMove:0.04"]
+    assert res.converged and res.n_steps <= 1000
+    # the chain's start is the pilot's end, not the ball around the start point
+    assert np.max(np.abs(res.start[:, 0] / CANONICAL_TRUTH["c"] - 1)) > 0.02
+
+
+def test_ensemble_moves_have_no_pilot(data):
+    res = short_run(data, seed=2, max_steps=100, log_likelihood=False, moves="ensemble")
+    assert _attr_json(res, "pilot") is None
+    assert _attr_json(res, "moves") == ["DEMove:0.8", "DESnookerMove:0.2"]
+
+
+@pytest.mark.parametrize("stored, match", [
+    ("{", "the stored pilot is not valid JSON"),
+    (json.dumps({"independence": True, "mean": [0.0] * 7, "scale": [[1.0] * 7] * 7}), "positive definite"),
+    (json.dumps({"independence": 1}), "'independence' must be true or false"),
+])
+def test_tampered_pilot_in_a_backend_is_refused(data, tmp_path, stored, match):
+    """A backend file is untrusted: a pilot that does not read back is refused, naming the file."""
+    import h5py
+
+    h5 = tmp_path / "chain.h5"
+    short_run(data, backend=h5, seed=1, max_steps=100, log_likelihood=False)
+    with h5py.File(h5, "a") as f:
+        f["bayes_bw"].attrs["bayes_bw_pilot"] = stored
+    with pytest.raises(ValueError, match=r"chain\.h5.*" + match):
+        sample(data, backend=h5, **dict(SHORT, seed=1, max_steps=200))
 
 
 # -- results -------------------------------------------------------------------------

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
+from .._independence import pilot_line
 from .._io import dumps_json
 from .._version import __version__
 from ..models import MODELS
@@ -141,6 +142,9 @@ def _add_posterior_options(p, oscillators: bool = False):
                    "variables, the true input latent (present and bw models, eq15 noise); auto = conditional when "
                    "the input is known (measured xdot column, noise-free x, periodic record), eiv on a "
                    "non-periodic record with noise on x")
+    p.add_argument("--moves", default="auto", choices=["auto", "ensemble"],
+                   help="auto = a 200-step pilot fits a Student t to the posterior and, where it fits, 80 %% of "
+                   "the steps are independence proposals from it; ensemble = the DE and snooker moves alone")
     p.add_argument("--warmup", type=_float_type(0.0, None), default=0.0, metavar="SECONDS",
                    help="simulate the first SECONDS of the record but leave them out of the likelihood (an "
                    "unknown initial hysteretic state; 0: the state starts at z0 = 0 and every sample counts)")
@@ -203,7 +207,8 @@ def _posterior_run(args, data, start) -> int:
     res = sample(data, args.model, priors=priors or None, constraints=constraints, coordinates=args.coordinates,
                  eps=args.eps, start=start, n_walkers=args.walkers, seed=args.seed, max_steps=args.max_steps,
                  noise=args.noise, warmup=args.warmup, backend=args.backend, likelihood=args.likelihood,
-                 progress=False if args.no_progress else None, posterior_predictive=args.predictive)
+                 moves=args.moves, progress=False if args.no_progress else None,
+                 posterior_predictive=args.predictive)
     report_rc = []
     finish = (lambda staging: _fit_report(args, data, staging, out, report_rc)) if args.command == "fit" else None
     paths = res.save(out, plots=not args.no_plots, estimate=args.command == "fit", finish=finish)
@@ -221,6 +226,9 @@ def _posterior_run(args, data, start) -> int:
         print(f"  likelihood: {LikelihoodChoice(**json.loads(choice)).line()}")
     if res.resumed:
         print(f"  resumed the chain in {args.backend} at step {res.resumed_from} (seed {res.seed} of its first run)")
+    moves_line = pilot_line(res.idata.posterior.attrs.get("pilot"))
+    if moves_line:
+        print(f"  moves: {moves_line}")
     print(f"  {res.message}")
     print(f"  {res.n_walkers} walkers x {res.n_steps} steps in {res.wall_s:.1f} s; burn-in {res.burn}, thin "
           f"{res.thin}, {summary['n_draws']} draws; acceptance {summary['acceptance']:.2f}")

@@ -18,6 +18,7 @@ import numpy as np
 
 from .. import _arviz
 from .._format import NA, count, label, num, pc, pct, plain, short, size, val
+from .._independence import pilot_line
 from ..diagnostics import MAX_RHAT, MIN_ESS
 from .details import build_details
 from .figures import data_figure, data_uri, draws_trace_figure, fit_figure, png_bytes, residual_scale_figure
@@ -378,6 +379,7 @@ def _run(run: RunRecord) -> list[dict]:
             if isinstance(a.get("resumed_from"), int) else "no" if "resumed_from" in a else "not recorded"),
         _kv("start", a.get("start", "?")),
         _kv("moves", ", ".join(str(m) for m in moves) or "not recorded"),
+        _kv("pilot", pilot_line(a.get("pilot")) or ("none (the moves were given)" if "pilot" in a else "not recorded")),
         _kv("wall time", f"{num(a.get('wall_s'), 3)} s sampling" + (f" + {num(setup, 2)} s set-up"
                                                                      if setup is not None else "")),
         _kv("constraints", ", ".join(str(c) for c in cons) or "none"),

@@ -15,7 +15,11 @@ after the other in this process so that wall times are comparable as ratios
 ``scale-free``
     the default (:mod:`bayes_bw.likelihood.coordinates`);
 ``scale-free+log_n``
-    the default with log n as well.
+    the default with log n as well;
+``scale-free+ensemble``
+    the default coordinates with the ensemble moves alone (``moves="ensemble"``:
+    the sampler before the pilot and its independence move, which ``scale-free``
+    runs by default since commit de4afd9).
 
 The stopping rule is the sampler's default (> 50 tau, tau settled to 5 %,
 R-hat <= 1.01, bulk ESS >= 1000), capped at ``--max-steps``. One JSON line per
@@ -25,6 +29,7 @@ Usage::
 
     python benchmarks/bench_coordinates.py --variants old scale-free
     python benchmarks/bench_coordinates.py --cases table6_3hz --variants log scale-free scale-free+log_n
+    python benchmarks/bench_coordinates.py --variants scale-free+ensemble scale-free --seed 0 1 2
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ from bayes_bw.exceptions import ConvergenceWarning
 from bayes_bw.likelihood import Coordinates, LogPosterior, Transform, default_coordinates
 from bayes_bw.sampler import sample
 
-VARIANTS = ("old", "log", "scale-free", "scale-free+log_n")
+VARIANTS = ("old", "log", "scale-free", "scale-free+log_n", "scale-free+ensemble")
 RESULTS = Path(__file__).resolve().parent / "results" / "coordinates.jsonl"
 
 
@@ -72,7 +77,20 @@ def options(variant: str, data) -> dict:
         return dict(coordinates=variant)
     if variant == "scale-free+log_n":
         return dict(coordinates=_with_log_n(LogPosterior.from_data(data)))
+    if variant == "scale-free+ensemble":
+        return dict(coordinates="scale-free", moves="ensemble")
     raise ValueError(f"unknown variant {variant!r}; expected one of {', '.join(VARIANTS)}")
+
+
+def _json(v):
+    """An attribute as stored (arviz keeps lists and dicts as JSON text)."""
+    return json.loads(v) if isinstance(v, str) else v
+
+
+def _names(v) -> list:
+    # (lines written before 2026-12-15T12:30Z hold the JSON text split into characters)
+    v = _json(v)
+    return list(v) if v is not None else []
 
 
 def run(case: str, variant: str, seed: int, max_steps: int) -> dict:
@@ -89,7 +107,8 @@ def run(case: str, variant: str, seed: int, max_steps: int) -> dict:
     summ = res.summary()
     return {
         "case": case, "variant": variant, "seed": seed, "max_steps": max_steps, "n_steps": int(res.n_steps),
-        "converged": bool(res.converged), "sampling_names": list(res.idata.posterior.attrs.get("sampling_names", [])),
+        "converged": bool(res.converged), "sampling_names": _names(res.idata.posterior.attrs.get("sampling_names")),
+        "pilot": _json(res.idata.posterior.attrs.get("pilot")), "moves": _json(res.idata.posterior.attrs.get("moves")),
         "tau": {k: float(v) for k, v in zip(res.names, res.tau)}, "tau_max": float(np.max(res.tau)),
         "ess_bulk_min": float(summ["ess_bulk"].min()), "r_hat_max": float(summ["r_hat"].max()),
         "posterior_mean": {k: float(v) for k, v in zip(res.names, summ["mean"])},
@@ -103,19 +122,19 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     ap.add_argument("--variants", nargs="+", default=["old", "scale-free"], choices=VARIANTS)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, nargs="+", default=[0])
     ap.add_argument("--max-steps", type=int, default=20000)
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--no-save", action="store_true")
     args = ap.parse_args(argv)
     common = {"commit": _git_commit(), "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
               "cpus": os.cpu_count()}
-    print(f"{'case':<12}{'variant':<18}{'steps':>7}{'conv':>6}{'tau max':>9}{'ESS min':>9}{'R-hat':>8}"
+    print(f"{'case':<12}{'variant':<22}{'seed':>5}{'steps':>7}{'conv':>6}{'tau max':>9}{'ESS min':>9}{'R-hat':>8}"
           f"{'wall s':>8}", flush=True)
     for case in args.cases:
-        for variant in args.variants:
-            rec = {**common, **run(case, variant, args.seed, args.max_steps)}
-            print(f"{case:<12}{variant:<18}{rec['n_steps']:>7}{'yes' if rec['converged'] else 'no':>6}"
+        for variant, seed in [(v, s) for s in args.seed for v in args.variants]:
+            rec = {**common, **run(case, variant, seed, args.max_steps)}
+            print(f"{case:<12}{variant:<22}{seed:>5}{rec['n_steps']:>7}{'yes' if rec['converged'] else 'no':>6}"
                   f"{rec['tau_max']:>9.1f}{rec['ess_bulk_min']:>9.0f}{rec['r_hat_max']:>8.3f}"
                   f"{rec['wall_sample_s']:>8.1f}", flush=True)
             if not args.no_save:

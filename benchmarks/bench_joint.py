@@ -25,10 +25,16 @@ Variants (``--variants``, measured in the same run):
     the default pre-burn, which re-seeds walkers stranded more than
     ``RESEED_GAP`` log-posterior units below the best walker.
 
+``--moves``: ``auto`` (the default since commit de4afd9: after the pre-burn, a
+200-step pilot and, where its Student t fits, 80 % independence proposals) and/or
+``ensemble`` (the DE and snooker moves alone, the sampler before it); each line
+records which, and the pilot's verdict.
+
 Usage::
 
     python benchmarks/bench_joint.py --records canonical --coordinates scale-free paper
     python benchmarks/bench_joint.py --records table5 --variants before after --seeds 0 1 2
+    python benchmarks/bench_joint.py --moves ensemble auto --seeds 0 1 2
 """
 
 from __future__ import annotations
@@ -65,15 +71,19 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=6000)
     ap.add_argument("--variants", nargs="+", default=["after"], choices=list(VARIANTS))
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
+    ap.add_argument("--moves", nargs="+", default=["auto"], choices=["auto", "ensemble"])
     ap.add_argument("--tag", default="", help="stored with each line (e.g. the commit of the package measured)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
     for which in args.records:
         recs = [load_dataset(n) for n in RECORDS[which]]
-        for coords, variant, seed in [(c, v, s) for c in args.coordinates for v in args.variants for s in args.seeds]:
+        for coords, variant, seed, moves in [(c, v, s, m) for c in args.coordinates for v in args.variants
+                                             for s in args.seeds for m in args.moves]:
             t0 = time.perf_counter()
             has_gap = "reseed_gap" in inspect.signature(sample_joint).parameters
             opts = {"reseed_gap": VARIANTS[variant]} if has_gap else {}
+            if moves != "auto":
+                opts["moves"] = moves
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 r = sample_joint(recs, seed=seed, max_steps=args.max_steps, min_ess=400, coordinates=coords,
@@ -81,7 +91,8 @@ def main(argv=None) -> int:
             s = r.summary()
             level = np.median(np.asarray(r.idata.sample_stats["lp"]), axis=1)  # per walker, kept draws
             rec = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "records": RECORDS[which],
-                   "coordinates": coords, "variant": variant, "seed": seed, "load": os.getloadavg(),
+                   "coordinates": coords, "variant": variant, "seed": seed, "moves": moves,
+                   "pilot": r.idata.posterior.attrs.get("pilot"), "load": os.getloadavg(),
                    "tag": args.tag, "package": str(Path(bayes_bw.__file__).parent),
                    "pre_burn": r.pre_burn.to_dict() if getattr(r, "pre_burn", None) is not None else None,
                    "n_steps": int(r.n_steps), "converged": bool(r.converged),

@@ -255,37 +255,55 @@ def run_solve_ivp(data, steps, n_walkers=32, seed=0):
 
 
 def compare_moves(data, steps, n_walkers=32, seed=0):
-    exc = input_model(data)
-    lp = LogPosterior.from_data(data, excitation=exc)
+    """tau, acceptance and ESS per second of move mixtures, in the sampler's coordinates (scale-free), from
+    posterior draws; the pilot's row includes its 200 steps in the wall time (its chain starts where the pilot
+    ended)."""
+    from bayes_bw import _run
+    from bayes_bw.likelihood import SampledTarget
+    from bayes_bw.sampler import _coordinates_of
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        ref = sample(data, seed=seed, progress=False, log_likelihood=False)
-    flat = ref.flat_samples()
+        ref = sample(data, seed=seed, progress=False, log_likelihood=False, moves="ensemble")
+    lp = ref.log_posterior
+    target = SampledTarget(lp, _coordinates_of(lp, "scale-free"))
+    flat = target.to_sampling(ref.flat_samples())
     mu, cov = flat.mean(axis=0), np.cov(flat.T)
     M = emcee.moves
     options = {
-        "StretchMove (emcee default)": [M.StretchMove()],
-        "DE 0.8 + DESnooker 0.2 (default)": [(M.DEMove(), 0.8), (M.DESnookerMove(), 0.2)],
-        "DE 0.6 + DESnooker 0.2 + Stretch 0.2": [(M.DEMove(), 0.6), (M.DESnookerMove(), 0.2), (M.StretchMove(), 0.2)],
-        "DE": [M.DEMove()],
-        "KDE": [M.KDEMove()],
+        "StretchMove (emcee default)": lambda p0: ([M.StretchMove()], p0, 0.0),
+        "DE 0.8 + snooker 0.2 (moves='ensemble')": lambda p0: (_run.default_moves(), p0, 0.0),
+        "DE 0.6 + snooker 0.2 + Stretch 0.2": lambda p0: ([(_run.DEMove(), 0.6), (_run.DESnookerMove(), 0.2),
+                                                          (M.StretchMove(), 0.2)], p0, 0.0),
+        "DE": lambda p0: ([_run.DEMove()], p0, 0.0),
+        "KDE": lambda p0: ([M.KDEMove()], p0, 0.0),
+        "pilot t 0.8 + DE 0.16 + snooker 0.04 (default)": lambda p0: _pilot_moves(target, p0, seed),
     }
-    for name, moves in options.items():
+    for name, make in options.items():
         p0 = np.random.default_rng(seed).multivariate_normal(mu, cov, n_walkers)
-        saved = np.random.get_state()  # noqa: NPY002
-        np.random.seed(seed + 1)  # noqa: NPY002
-        s = emcee.EnsembleSampler(n_walkers, lp.ndim, lp, moves=moves, vectorize=True)
-        np.random.set_state(saved)  # noqa: NPY002
+        moves, p0, pilot_wall = make(p0)
+        s = _run.seeded_ensemble(n_walkers, target, moves, np.random.SeedSequence(seed + 1))
         t0 = time.perf_counter()
         s.run_mcmc(p0, steps, progress=False)
-        wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0 + pilot_wall
         burn = steps // 8
         tau = s.get_autocorr_time(discard=burn, tol=0)
         thin = max(1, int(tau.max() / 2))
         ess, rh = _arviz.ess_rhat(np.transpose(s.get_chain(discard=burn)[::thin], (1, 0, 2)))
-        print(f"  {name:38s} tau {tau.max():6.1f} steps  acceptance {s.acceptance_fraction.mean():.2f}  "
+        print(f"  {name:46s} tau {tau.max():6.1f} steps  acceptance {s.acceptance_fraction.mean():.2f}  "
               f"min ESS {ess.min():6.0f}  max R-hat {rh.max():.4f}  ESS/s {ess.min() / wall:6.1f}  ({wall:.1f} s)",
               flush=True)
+
+
+def _pilot_moves(target, p0, seed):
+    from bayes_bw import _run
+    from bayes_bw._independence import run_pilot
+
+    ss_run, ss_judge = np.random.SeedSequence(seed + 2).spawn(2)
+    t0 = time.perf_counter()
+    pilot = run_pilot(_run.seeded_ensemble(p0.shape[0], target, _run.default_moves(), ss_run), p0, ss_judge)
+    print(f"    (pilot: {pilot.describe()})", flush=True)
+    return pilot.moves(_run.default_moves()), pilot.positions, time.perf_counter() - t0
 
 
 def noise_study(levels, seeds=5):

@@ -390,3 +390,25 @@ def test_diagnostics_does_not_import_the_report():
         imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     assert "chains" in imported and "checks" in imported
     assert not {m for m in imported if m.lstrip(".").split(".")[0] in ("report", "sampler", "plots", "cli")}
+
+
+def test_run_section_shows_the_pilot_and_the_moves(run_dir, data, report, tmp_path):
+    """The run's pilot verdict and move mixture, as recorded; a run without a pilot (moves given) says so,
+    a hostile pilot attribute is shown as not readable, never as a verdict."""
+    from bayes_bw._independence import pilot_line
+
+    pilot = json.loads(str(_arviz.from_netcdf(run_dir / "posterior.nc").posterior.attrs["pilot"]))
+    text = " ".join(report[1].split())
+    assert html.escape(pilot_line(pilot)) in text and pilot_line(pilot).startswith("pilot of 200 steps")
+    assert ("IndependenceMove:0.8, DEMove:0.16, DESnookerMove:0.04" if pilot["independence"]
+            else "DEMove:0.8, DESnookerMove:0.2") in text
+    given = tmp_path / "given"
+    shutil.copytree(run_dir, given)
+    _set_posterior_attr(given, "pilot", "null")
+    assert "none (the ensemble moves alone, or emcee moves, were chosen)" in " ".join(
+        write_report(given, data=data).read_text().split())
+    hostile = tmp_path / "hostile"
+    shutil.copytree(run_dir, hostile)
+    _set_posterior_attr(hostile, "pilot", json.dumps({"independence": "<script>x</script>", "steps": 200}))
+    out = write_report(hostile, data=data).read_text()
+    assert "<script>x</script>" not in out and "not readable" in " ".join(out.split())

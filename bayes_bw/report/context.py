@@ -366,6 +366,16 @@ def _versions() -> str:
     return ", ".join(out)
 
 
+def _pilot_text(a: dict) -> str:
+    """The run's pilot in one line: its verdict, none (moves given or ensemble), or why it is not shown."""
+    if "pilot" not in a:
+        return "not recorded"
+    v = a.get("pilot")
+    if v is None or v == "null":
+        return "none (the ensemble moves alone, or emcee moves, were chosen)"
+    return pilot_line(v) or "not readable"
+
+
 def _run(run: RunRecord) -> list[dict]:
     a = run.attrs
     setup = a.get("setup_s")
@@ -379,7 +389,7 @@ def _run(run: RunRecord) -> list[dict]:
             if isinstance(a.get("resumed_from"), int) else "no" if "resumed_from" in a else "not recorded"),
         _kv("start", a.get("start", "?")),
         _kv("moves", ", ".join(str(m) for m in moves) or "not recorded"),
-        _kv("pilot", pilot_line(a.get("pilot")) or ("none (the moves were given)" if "pilot" in a else "not recorded")),
+        _kv("pilot", _pilot_text(a)),
         _kv("wall time", f"{num(a.get('wall_s'), 3)} s sampling" + (f" + {num(setup, 2)} s set-up"
                                                                      if setup is not None else "")),
         _kv("constraints", ", ".join(str(c) for c in cons) or "none"),

@@ -220,6 +220,8 @@ class PosteriorResult(PosteriorDraws):
             "input_model": dict(self.log_posterior.excitation.info),
             "likelihood": self.likelihood,
             "likelihood_choice": _arviz.attrs(self.idata).get("likelihood_choice"),
+            "moves": _arviz.attrs(self.idata).get("moves"),
+            "pilot": _arviz.attrs(self.idata).get("pilot"),
         }
 
     def predictive(self, n_draws: int | None = 400, seed: int | None = 0, noise: bool = True) -> np.ndarray:

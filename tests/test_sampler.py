@@ -225,6 +225,7 @@ def test_default_moves_run_the_pilot_and_record_it(data):
     assert pilot["independence"] and pilot["steps"] == PILOT_STEPS
     assert pilot["k_hat"] < K_HAT_MAX and pilot["ess_fraction"] >= MIN_ESS_FRACTION
     assert _attr_json(res, "moves") == ["IndependenceMove:0.8", "DEMove:0.16", "DESnookerMove:0.04"]
+    assert res.summary_dict()["pilot"] == pilot and res.summary_dict()["moves"] == _attr_json(res, "moves")
     assert res.converged and res.n_steps <= 1000
     # the chain's start is the pilot's end, not the ball around the start point
     assert np.max(np.abs(res.start[:, 0] / CANONICAL_TRUTH["c"] - 1)) > 0.02

@@ -68,6 +68,7 @@ from .likelihood.eiv_target import EIVPosterior
 from .likelihood.selection import check_likelihood, choose_likelihood
 from .models import get_model
 from .results import PosteriorDraws
+from .sampler import check_moves, default_pilot
 
 __all__ = ["JointLogPosterior", "JointPosteriorResult", "PreBurn", "sample_joint", "RESEED_GAP"]
 
@@ -435,9 +436,9 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     found uphill from each per-record estimate, from the theta minimising
     ``sum_d E_z,d^2`` (bounded least squares started at the best estimate) and
     from that theta with m set to each of :data:`N_M_STARTS` values over the
-    prior's m range, each ``eps_d`` at its moment estimate. The stopping
-    rule, burn-in and thinning are those of :func:`bayes_bw.sampler.sample`
-    (module notes there).
+    prior's m range, each ``eps_d`` at its moment estimate. The moves (the
+    pilot runs after the pre-burn), stopping rule, burn-in and thinning are
+    those of :func:`bayes_bw.sampler.sample`.
 
     Under a misfit the joint posterior has separate local modes (each a
     compromise theta with a different record's ``eps_d`` inflated; on the
@@ -450,10 +451,9 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     and ``pre_burn`` say how many moved and from how far below. The chain
     samples the highest mode found, not a mode proven global.
 
-    Under a misfit the multiplicative noise of Eq. 15 is dominated by the
-    samples next to the zero crossings of z, and one record's ``eps_d`` can
-    grow until the record is treated as noise (up to the prior bound): read a
-    joint ``eps_d`` far above the per-record eps as a misfit indicator.
+    Under a misfit, one record's ``eps_d`` can grow until the record is
+    treated as noise (Eq. 15's relative weights favour the zero crossings of
+    z): a joint ``eps_d`` far above the per-record eps is a misfit sign.
 
     Examples
     --------
@@ -468,14 +468,12 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     data, labels = _records(datasets, labels)
     rule = StoppingRule.validated(max_steps=max_steps, check_every=check_every, n_tau=n_tau, tau_rtol=tau_rtol,
                                   max_rhat=max_rhat, min_ess=min_ess)
-    if seed is not None:
-        seed = as_int("seed", seed, minimum=0, maximum=MAX_SEED - 1)
+    seed = None if seed is None else as_int("seed", seed, minimum=0, maximum=MAX_SEED - 1)
     check_likelihood(likelihood)
     jl, ests, choices = _build_joint_log_posterior(data, model, labels, priors=priors, constraints=constraints,
                                                    estimate_options=estimate_options, likelihood=likelihood)
     n_walkers = _check_n_walkers(n_walkers, jl.ndim)
-    if isinstance(moves, str) and moves not in ("auto", "ensemble"):
-        raise ValueError(f"moves must be one of 'auto', 'ensemble', emcee moves or None, got {moves!r}")
+    check_moves(moves)
     ss_start, ss_emcee, ss_pre, ss_pilot = np.random.SeedSequence(seed).spawn(4)
     target = SampledTarget(jl, _joint_coordinates(jl, coordinates))
     rule = dataclasses.replace(rule, view=lambda c: target.from_sampling(c.reshape(-1, c.shape[-1])).reshape(c.shape))
@@ -483,22 +481,13 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     if reseed_gap is None:  # without the pre-burn, walkers at a poor local maximum would stay there
         centres = centres[:1]
     pos = _start_ball(jl, centres, n_walkers, np.random.default_rng(ss_start))
-    auto = moves is None or moves == "auto"
-    moves = default_moves() if moves is None or isinstance(moves, str) else moves
-    u0, pre = _pre_burn(target, target.to_sampling(pos), moves, ss_pre,
-                        steps=min(5 * rule.check_every, rule.max_steps // 10), gap=reseed_gap)
-    pilot = None
-    if auto:  # after the pre-burn, the walkers are in the highest mode: the pilot fits it (sampler's notes)
-        from ._independence import run_pilot
-
-        ss_run, ss_judge = ss_pilot.spawn(2)
-        pilot = run_pilot(seeded_ensemble(n_walkers, target, default_moves(), ss_run), u0, ss_judge)
-        u0, moves = pilot.positions, pilot.moves(default_moves())
+    u0, pre, moves, pilot = _pre_burn_and_pilot(target, target.to_sampling(pos), moves, ss_pre, ss_pilot,
+                                                steps=min(5 * rule.check_every, rule.max_steps // 10),
+                                                gap=reseed_gap)
     sampler = seeded_ensemble(n_walkers, target, moves, ss_emcee)
     setup_s = time.perf_counter() - t_start - (pilot.wall_s if pilot is not None else 0.0)
     log = run_until_rule(sampler, emcee.State(u0), rule)
-    if pilot is not None:  # the pilot is part of the sampling
-        log.wall_s += pilot.wall_s
+    log.wall_s += pilot.wall_s if pilot is not None else 0.0  # the pilot is part of the sampling
     kept = kept_draws(sampler)
     message = rule.message(log.done, kept.n_steps, kept.tau_all, late_walkers(kept.log_prob))
     if pre.sentence():
@@ -509,6 +498,18 @@ def sample_joint(datasets: Sequence, model="present", *, labels: Sequence[str] |
     return _joint_result(jl, data, ests, kept, log, message=message, seed=seed, setup_s=setup_s,
                          log_likelihood=log_likelihood, coordinates=target.coordinates, pre=pre, choices=choices,
                          moves=moves, pilot=pilot)
+
+
+def _pre_burn_and_pilot(target, u: np.ndarray, moves, ss_pre, ss_pilot, *, steps: int, gap: float | None):
+    """``(u0, pre-burn, chain moves, pilot or None)``: the pre-burn with the ensemble moves (or the given
+    ones), then, for the default moves, the pilot from where it left the walkers (the highest mode)."""
+    auto = moves is None or moves == "auto"
+    moves = default_moves() if moves is None or isinstance(moves, str) else moves
+    u0, pre = _pre_burn(target, u, moves, ss_pre, steps=steps, gap=gap)
+    if not auto:
+        return u0, pre, moves, None
+    pilot = default_pilot(target, u0, ss_pilot)
+    return pilot.positions, pre, pilot.moves(default_moves()), pilot
 
 
 def _joint_coordinates(jl: JointLogPosterior, coordinates) -> Coordinates:

@@ -433,18 +433,27 @@ def _coordinates_of(lp: LogPosterior, coordinates) -> Coordinates:
 MOVE_CHOICES = ("auto", "ensemble")
 
 
-def _check_moves(moves) -> None:
+def check_moves(moves) -> None:
     """``ValueError`` for a ``moves`` name that is not one of :data:`MOVE_CHOICES`."""
     if isinstance(moves, str) and moves not in MOVE_CHOICES:
         raise ValueError(f"moves must be one of {', '.join(map(repr, MOVE_CHOICES))}, emcee moves or None, "
                          f"got {moves!r}")
 
 
+def default_pilot(target, u0: np.ndarray, seed_seq: np.random.SeedSequence):
+    """The pilot of the default moves (:func:`bayes_bw._independence.run_pilot`) from walkers ``u0`` (sampling
+    coordinates): the ensemble moves, then the judgement of the t, each on its own part of ``seed_seq``."""
+    from ._independence import run_pilot
+
+    ss_run, ss_judge = seed_seq.spawn(2)
+    return run_pilot(seeded_ensemble(u0.shape[0], target, default_moves(), ss_run), u0, ss_judge)
+
+
 def _chain_moves(moves, start: _Start, target: SampledTarget, seed_seq, seed):
     """``(moves, pilot)`` of the chain: the caller's moves (pilot None), the ensemble moves alone, or
     (``"auto"``, default) the pilot's mixture -- run here for a new chain (which then starts where the pilot
     ended), read from the backend for a resumed one (a chain stored without a pilot ran the ensemble moves)."""
-    from ._independence import Pilot, run_pilot
+    from ._independence import Pilot
 
     if moves is None:
         moves = "auto"
@@ -458,9 +467,7 @@ def _chain_moves(moves, start: _Start, target: SampledTarget, seed_seq, seed):
             return default_moves(), None
         pilot = Pilot.from_dict(stored, target.ndim, what=f"backend {start.backend.filename!r}: the stored pilot")
         return pilot.moves(default_moves()), pilot
-    ss_run, ss_judge = seed_seq.spawn(2)
-    pilot = run_pilot(seeded_ensemble(start.positions.shape[0], target, default_moves(), ss_run),
-                      target.to_sampling(start.positions), ss_judge)
+    pilot = default_pilot(target, target.to_sampling(start.positions), seed_seq)
     start.positions = target.from_sampling(pilot.positions)
     start.sampling_positions = pilot.positions
     if start.backend is not None:
@@ -786,7 +793,7 @@ def sample(data, model="present", *, priors: Mapping | None = None, constraints=
     _coordinates_of(lp, coordinates)  # a bad choice fails before the estimate
     choice = choose_likelihood(likelihood, data, model, lp.excitation, noise=noise, warmup=warmup,
                                excitation_given=excitation is not None)
-    _check_moves(moves)
+    check_moves(moves)
     ss_start, ss_emcee, ss_pred, ss_pilot = np.random.SeedSequence(seed).spawn(4)
     default_floor = sigma0 is None and eps is None
     stored = stored_problem(backend) if backend is not None else None

@@ -98,8 +98,8 @@ class PosteriorResult(PosteriorDraws):
         (``z``), ``constant_data`` (``t``, ``x``, ``x_model``),
         and, on request, ``log_likelihood`` (pointwise, float32 rounded to
         2^-14, on every ``attrs["log_likelihood_thin"]``-th kept draw: about
-        as many draws as the smallest bulk ESS; its ``draw`` coordinate holds
-        their indices) and ``posterior_predictive``.
+        as many draws as the smallest bulk ESS, at most about 4000; its
+        ``draw`` coordinate holds their indices) and ``posterior_predictive``.
     names : tuple of str
         Sampled coordinates: the model's parameters, then the noise parameters
         (``eps`` unless fixed; ``sigma``).

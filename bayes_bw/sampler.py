@@ -558,23 +558,28 @@ LL_STEP = 2.0**-14
 #: At most this many pointwise values are stored (8e6: ~11 MB in posterior.nc at the 1.4 bytes per value
 #: that zlib leaves of the rounded float32, 32 MB in memory): a 4000-sample sweep keeps ~2000 draws.
 LL_MAX_VALUES = 8_000_000
+#: ... and of at most about this many draws (4000, as many as Stan's default four chains of 1000 give PSIS-LOO):
+#: with the default moves the kept draws of the canonical case have a bulk ESS of 4000-9000 (the independence
+#: proposals make them nearly independent), and their 18,000-odd draws thinned to the ESS alone gave 11 MB.
+LL_MAX_DRAWS = 4000
 
 
 def pointwise_for_storage(lp: LogPosterior, draws: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """The pointwise log-likelihood as stored: ``(values (C, D', N) float32, draw indices (D',), thin)``.
 
-    Every ``thin``-th kept draw, ``thin`` the larger of ``floor(C D / min ESS)``
+    Every ``thin``-th kept draw, ``thin`` the largest of ``floor(C D / min ESS)``
     (about the draws' smallest bulk ESS: the thinned draws carry nearly all
-    the information) and ``ceil(C D N / LL_MAX_VALUES)`` (a bound on the
-    stored values, hence on the file and the memory whatever N), rounded to
-    :data:`LL_STEP`, computed in batches of rows.
+    the information), ``ceil(C D / LL_MAX_DRAWS)`` and ``ceil(C D N /
+    LL_MAX_VALUES)`` (bounds on the stored draws and values, hence on the file
+    and the memory whatever N), rounded to :data:`LL_STEP`, computed in
+    batches of rows.
     """
     from .diagnostics import ess_rhat
 
     n_chains, n_draws = draws.shape[:2]
     ess, _ = ess_rhat(draws)
     min_ess = float(np.min(ess)) if np.all(np.isfinite(ess)) else float(n_chains * n_draws)
-    thin = max(1, int(n_chains * n_draws // max(min_ess, 1.0)),
+    thin = max(1, int(n_chains * n_draws // max(min_ess, 1.0)), math.ceil(n_chains * n_draws / LL_MAX_DRAWS),
                math.ceil(n_chains * n_draws * lp.n_samples / LL_MAX_VALUES))
     idx = np.arange(0, n_draws, thin)
     sub = draws[:, idx].reshape(-1, draws.shape[-1])

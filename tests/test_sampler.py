@@ -263,12 +263,13 @@ def test_inference_data_groups_and_shapes(short, data):
     n_draws = len(range(short.burn, short.n_steps, short.thin))
     assert short.draws.shape == (32, n_draws, 7)
     # the pointwise log-likelihood: every thin-th kept draw, thin = floor(draws / min ESS bulk) or more when
-    # the values would exceed LL_MAX_VALUES
-    from bayes_bw.sampler import LL_MAX_VALUES
+    # the draws would exceed LL_MAX_DRAWS or the values LL_MAX_VALUES
+    from bayes_bw.sampler import LL_MAX_DRAWS, LL_MAX_VALUES
 
     thin = idata.posterior.attrs["log_likelihood_thin"]
     ess = short.summary()["ess_bulk"].min()
-    assert thin == max(1, int(32 * n_draws // ess), math.ceil(32 * n_draws * data.n_samples / LL_MAX_VALUES))
+    assert thin == max(1, int(32 * n_draws // ess), math.ceil(32 * n_draws / LL_MAX_DRAWS),
+                       math.ceil(32 * n_draws * data.n_samples / LL_MAX_VALUES))
     idx = np.arange(0, n_draws, thin)
     assert idata.log_likelihood["z"].shape == (32, idx.size, data.n_samples)
     np.testing.assert_array_equal(idata.log_likelihood["draw"].values, idx)

@@ -81,6 +81,8 @@ Usage::
     nice -n 10 python benchmarks/coverage_eiv.py --tag amfm --workers 1 --noise 0.05 --truth table6 \
         --out benchmarks/results/coverage_eiv_pilot.jsonl   # one setting with today's sampler
     python benchmarks/coverage_eiv.py --summary --out benchmarks/results/coverage_eiv_pilot.jsonl
+    nice -n 10 python benchmarks/coverage_eiv.py --tag amfm --workers 1 --excitation rail --seed0 13000 \
+        --out benchmarks/results/coverage_eiv_rail.jsonl       # the rail profile (RAIL), 2 %
 """
 
 from __future__ import annotations
@@ -129,25 +131,45 @@ def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:
     return int(binom.ppf(alpha_cell / 2, n_rep, p)), int(binom.isf(alpha_cell / 2, n_rep, p))
 
 
+#: ``--excitation rail``: the profile of the bundled ``rail_unevenness`` record and of docs/eiv.md's rail study
+#: (20 s at 200 Hz, 0.5-10 Hz, rms 0.5, -30 dB/decade, profile seed 11), the same for every record.
+RAIL = ["rail_unevenness", 20.0, 200.0, [0.5, 10.0], 0.5, -30.0, 11]
+
+
+def excitation_of(spec: list):
+    """The excitation stored in a setting: ``["swept_sine", f0, f1, duration, fs]`` or :data:`RAIL`'s form."""
+    from bayes_bw import rail_unevenness, swept_sine
+
+    if spec[0] == "swept_sine":
+        return swept_sine(*spec[1:])
+    if spec[0] == "rail_unevenness":
+        duration, fs, band_hz, rms, slope, seed = spec[1:]
+        return rail_unevenness(duration=duration, fs=fs, band=tuple(band_hz), rms=rms, slope_db_per_decade=slope,
+                               seed=seed)
+    raise ValueError(f"excitation: expected 'swept_sine' or 'rail_unevenness', got {spec[0]!r}")
+
+
 def setting(args) -> dict:
-    out = {"truth": TRUTHS[args.truth], "excitation": ["swept_sine", 1.0, 8.0, args.duration, 200.0],
-           "eps": args.noise, "max_steps": args.max_steps, "run": RUN}
+    exc = ["swept_sine", 1.0, 8.0, args.duration, 200.0] if args.excitation == "sweep" else list(RAIL)
+    out = {"truth": TRUTHS[args.truth], "excitation": exc, "eps": args.noise, "max_steps": args.max_steps,
+           "run": RUN}
     if args.tag:  # a new version of the likelihood: its runs are kept apart from the earlier ones
         out["tag"] = args.tag
     return out
 
 
 def one(i: int, seed0: int, duration: float, max_steps: int, likelihood: str, truth: str = "CANONICAL_TRUTH",
-        noise: float = EPS) -> dict:
+        noise: float = EPS, excitation: list | None = None) -> dict:
     """Sample record i under one likelihood (runs in a worker process)."""
     import warnings
 
-    from bayes_bw import _arviz, swept_sine, synthetic
+    from bayes_bw import _arviz, synthetic
     from bayes_bw.exceptions import ConvergenceWarning
     from bayes_bw.sampler import sample
 
     params = truth_params(truth)
-    data = synthetic("present", params, swept_sine(1.0, 8.0, duration, 200.0), noise=noise, seed=seed0 + i)
+    exc = excitation_of(excitation or ["swept_sine", 1.0, 8.0, duration, 200.0])
+    data = synthetic("present", params, exc, noise=noise, seed=seed0 + i)
     true = np.array([params[k] for k in NAMES[:6]] + [noise])
     w0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
@@ -272,7 +294,9 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=40)
     ap.add_argument("--first", type=int, default=0, help="first record index")
     ap.add_argument("--max-steps", type=int, default=3000)
-    ap.add_argument("--duration", type=float, default=DURATION)
+    ap.add_argument("--duration", type=float, default=DURATION, help="of the sweep (s)")
+    ap.add_argument("--excitation", choices=["sweep", "rail"], default="sweep",
+                    help="the swept sine (default) or the rail profile of RAIL (its duration is its own)")
     ap.add_argument("--noise", type=float, default=EPS, help="Eq. 15 noise level on x and z (default %(default)s)")
     ap.add_argument("--truth", choices=sorted(TRUTHS), default="canonical",
                     help="the true parameters: the Section 3.4 set (default) or the Table 6 set")
@@ -313,7 +337,8 @@ def main(argv=None) -> int:
     os.environ["NUMBA_NUM_THREADS"] = "1"  # one thread per worker process
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futs = {pool.submit(one, i, args.seed0, args.duration, args.max_steps, lk, want["truth"], args.noise): (i, lk)
+        futs = {pool.submit(one, i, args.seed0, args.duration, args.max_steps, lk, want["truth"], args.noise,
+                            want["excitation"]): (i, lk)
                 for i, lk in todo}
         for f in as_completed(futs):
             i, lk = futs[f]

@@ -181,6 +181,8 @@ def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random
         full_root = np.zeros((k + n_noise, k + n_noise))
         full_root[:k, :k] = root
         full_root[k:, k:] = np.diag(np.broadcast_to(e_sd, (n_noise,)))
+    if coordinates is not None and not coordinates.is_identity:
+        full = _off_log_bounds(lp, coordinates, full)
     u_root = _root_in(coordinates, full, full_root) if coordinates is not None and not coordinates.is_identity \
         else None
 
@@ -206,6 +208,25 @@ def _fill_ball(lp: LogPosterior, centre: _Centre, n_walkers: int, rng: np.random
         cand = base[rng.integers(0, base.shape[0], n_walkers - filled)]
         filled = _take_finite(lp, pos, filled, cand * (1 + 1e-4 * rng.standard_normal(cand.shape)))
     return pos
+
+
+#: A ball centre closer than this fraction of the prior's width to the lower bound of a parameter sampled in
+#: log (c, alpha, eps) is moved up to it: at the bound the log is -inf, the Jacobian zero, and the ball's
+#: spread in the log unbounded (a two-stage estimate that ended at c = 2.9e-17 put every walker at c = 0).
+LOG_BOUND_MARGIN = 1e-3
+
+
+def _off_log_bounds(lp: LogPosterior, coordinates: Coordinates, full: np.ndarray) -> np.ndarray:
+    """``full`` (theta and the noise parameters) with every log-sampled coordinate at least
+    :data:`LOG_BOUND_MARGIN` of the prior's width above its lower bound."""
+    lo, hi = lp.prior.low, lp.prior.high
+    out = np.array(full, dtype=float)
+    for i, t in enumerate(coordinates.transforms[: out.size]):
+        if t.kind == "log":
+            floor = lo[i] + LOG_BOUND_MARGIN * (hi[i] - lo[i])
+            if np.isfinite(floor) and out[i] < floor:
+                out[i] = floor
+    return out
 
 
 def _root_in(coordinates: Coordinates, centre: np.ndarray, root: np.ndarray) -> np.ndarray | None:

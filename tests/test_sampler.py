@@ -748,3 +748,21 @@ def test_integrated_time_equals_emcees_estimator():
         np.testing.assert_allclose(integrated_time(x), ref, rtol=1e-12)
     const = np.ones((100, 8, 1))
     assert np.isnan(integrated_time(const)[0])
+
+
+def test_point_start_at_the_bound_of_a_log_sampled_parameter_gives_a_full_ball(data):
+    """A start at c = 2.9e-17 (where a failed two-stage estimate of a Bouc-Wen record ended): the ball is drawn
+    around c moved up to 0.1 % of its prior width, so the walkers span every coordinate (at c itself the log is
+    -inf and every walker got c = 0 exactly, which emcee refuses: 'Initial state has a large condition number')."""
+    from bayes_bw._start import LOG_BOUND_MARGIN
+
+    lp = LogPosterior.from_data(data, excitation=data.excitation())
+    co = default_coordinates(lp.prior, lp.data_scale)
+    start = dict(CANONICAL_TRUTH, c=2.9e-17)
+    pos, source = initial_positions(lp, start, 32, np.random.default_rng(3), coordinates=co)
+    assert source == "point" and np.all(np.isfinite(lp(pos)))
+    floor = lp.prior.low[0] + LOG_BOUND_MARGIN * (lp.prior.high[0] - lp.prior.low[0])
+    assert np.all(pos[:, 0] > 0) and np.unique(pos[:, 0]).size == 32
+    assert 0.9 * floor < np.median(pos[:, 0]) < 1.1 * floor
+    u = co.to_sampling(pos)
+    assert np.linalg.matrix_rank(u - u.mean(axis=0)) == pos.shape[1]  # the walkers span all seven coordinates

@@ -12,10 +12,11 @@ import pytest
 
 from bayes_bw import CANONICAL_TRUTH, relative_error_Ez, swept_sine, synthetic
 from bayes_bw.cli import main
-from bayes_bw.compare import LFO_NOTE, ComparisonResult, compare_models
+from bayes_bw.compare import LFO_NOTE, ComparisonResult, _start_of, compare_models
 from bayes_bw.exceptions import ConvergenceWarning
 from bayes_bw.input_model import input_model
-from bayes_bw.lfo import elpd_difference
+from bayes_bw.lfo import eiv_lfo, elpd_difference
+from bayes_bw.sampler import sample
 
 # Short chains and refits: the ranking claim needs draws near the mode, not a converged posterior.
 SHORT = {"max_steps": 400, "max_rhat": None, "min_ess": None}
@@ -49,6 +50,40 @@ def test_the_criterion_prefers_the_true_model(eiv_comparison):
     assert d["elpd_diff"] > 4 * d["dse"] > 0, d
     assert d["dse"] >= d["dse_iid"]  # tau >= 1
     assert res.fits["present"].lfo.elpd > res.fits["bw"].lfo.elpd
+
+
+def test_the_criterion_is_not_met_between_two_fits_of_one_model(eiv_comparison):
+    """Negative control of the criterion above (``elpd_diff > 4 dse``): the same model against itself.
+
+    The comparison's fit of the present model (posterior seed 0, LFO refits seed 0) against a second,
+    independent fit of the same model to the same record (posterior and refits seed 1, the same options).
+    Both estimate the same elpd_LFO, so the true difference is 0 and ``elpd_diff`` is Monte Carlo error
+    only (the chains, the PSIS weights and where the refits fall). ``dse`` is the standard error of the
+    sum of the pointwise differences (with their autocorrelation time); if it estimates the sd of that
+    error, ``elpd_diff / dse`` is about standard normal and lies beyond +-4 with probability 6e-5, so
+    neither fit may "win" by the criterion. dse is not too wide for this to be empty: on this record
+    the six seeds 0-5 gave elpd 2851.82-2852.20 (sd 0.14, so sd of a difference about 0.2) against
+    dse 0.35-0.65 (15 pairs: elpd_diff / dse in [-0.44, 1.07]), while the Bouc-Wen fit loses by more
+    than 4 dse in the test above. The two fits must be different runs (a difference of exactly 0 with
+    dse 0 would fail ``> 4 dse > 0`` trivially).
+    """
+    data, res = eiv_comparison
+    first = res.fits["present"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        post = sample(data, "present", start=_start_of(first.estimate), seed=1, likelihood="eiv", progress=False,
+                      **SHORT)
+    second = eiv_lfo(post, seed=1, **LFO)
+    assert second.L == first.lfo.L and second.refits[0] == first.lfo.refits[0]
+    assert not np.array_equal(second.predicted, first.lfo.predicted)  # two different Monte Carlo runs
+    for a, b in ((first.lfo, second), (second, first.lfo)):
+        d = elpd_difference(a, b)
+        assert d["dse"] > 0 and d["elpd_diff"] != 0, d
+        assert not d["elpd_diff"] > 4 * d["dse"], d  # the criterion of the test above is not met either way
+    d = elpd_difference(first.lfo, second)
+    d_true = res.differences()["bw"]
+    # the control's |difference| in its own dse is far below the misspecified model's
+    assert abs(d["elpd_diff"]) / d["dse"] < 4 < d_true["elpd_diff"] / d_true["dse"], (d, d_true)
 
 
 def test_the_coupled_model_is_left_out_with_its_reason(eiv_comparison, tmp_path):

@@ -16,6 +16,20 @@ the machine and load, then per seed (one JSON line each to ``--out``):
   :func:`bayes_bw.sampler.sample` and of :func:`bayes_bw.eiv_posterior.sample_eiv` to the
   same stopping rule (R-hat <= 1.01, bulk ESS >= 1000), and whether each 90 %
   HDI covers the truth.
+* ``pair`` (``--pair``, instead of the above): the package's posterior under
+  both likelihoods, :func:`bayes_bw.sampler.sample` with
+  ``likelihood="conditional"`` and ``likelihood="eiv"``, each from the same
+  two-stage estimate (computed once per seed, not timed), default moves (the
+  pilot and, where it is judged good, the independence move) and the default
+  stopping rule (> 50 tau, R-hat <= 1.01, bulk ESS >= 1000). The order
+  alternates between seeds (even seeds: conditional first) so that a drift
+  of the machine's load does not favour one likelihood. Per run: wall and
+  CPU time (``time.process_time`` of this process) of the whole call and the
+  sampling wall time (pilot included), steps, tau, min bulk ESS, max R-hat,
+  the pilot (independence move used, ``k_hat``, efficiency) and the load;
+  then the EIV / conditional ratios of wall and CPU. With
+  ``NUMBA_NUM_THREADS=1`` the CPU time is the single-thread cost, an upper
+  bound on the wall time on two idle cores.
 """
 
 from __future__ import annotations
@@ -133,19 +147,103 @@ def run(seed, noise, posterior, rules, q_profile, duration, input_prior="resonat
     return out
 
 
+def _commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _pilot(res) -> dict | None:
+    p = res.idata.posterior.attrs.get("pilot")
+    if isinstance(p, str):
+        p = json.loads(p)
+    return p
+
+
+def _timed_sample(data, est, seed, likelihood):
+    from bayes_bw.sampler import sample
+
+    l0, t0, c0 = os.getloadavg()[0], time.perf_counter(), time.process_time()
+    res = sample(data, seed=seed, start=est, likelihood=likelihood, log_likelihood=False, progress=False)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    summ = res.summary()
+    pilot = _pilot(res)
+    return res, {
+        "likelihood": res.likelihood, "call_wall_s": wall, "call_cpu_s": cpu, "sampling_wall_s": res.wall_s,
+        "steps": int(res.n_steps), "tau": float(np.max(res.tau)), "ess_bulk_min": float(summ["ess_bulk"].min()),
+        "r_hat_max": float(summ["r_hat"].max()), "converged": bool(res.converged),
+        "pilot_independence": None if pilot is None else pilot.get("independence"),
+        "pilot_k_hat": None if pilot is None else pilot.get("k_hat"),
+        "pilot_ess_fraction": None if pilot is None else pilot.get("ess_fraction"),
+        "pilot_wall_s": None if pilot is None else pilot.get("wall_s"),
+        "load_start": l0, "load_end": os.getloadavg()[0],
+    }
+
+
+def run_pair(seed, noise, duration):
+    """Both posteriors of the package on one record, alternating order (module notes, ``pair``)."""
+    warnings.simplefilter("ignore")
+    data = record(seed, noise, duration)
+    truth = np.array(list(CANONICAL_TRUTH.values()) + [noise])
+    est = estimate(data)
+    order = ("conditional", "eiv") if seed % 2 == 0 else ("eiv", "conditional")
+    out = {"seed": seed, "noise": noise, "duration": duration, "order": list(order)}
+    for lik in order:
+        res, row = _timed_sample(data, est, seed, lik)
+        summ = res.summary()
+        row["cover90"] = hdi_covers(res.draws, truth)
+        row["z"] = ((summ["mean"].to_numpy() - truth) / summ["sd"].to_numpy()).tolist()
+        out[lik] = row
+        print(f"# seed {seed} {lik:11s}: call {row['call_wall_s']:.1f} s wall, {row['call_cpu_s']:.1f} s CPU; "
+              f"sampling {row['sampling_wall_s']:.1f} s wall; {row['steps']} steps, tau {row['tau']:.1f}, "
+              f"ESS {row['ess_bulk_min']:.0f}, R-hat {row['r_hat_max']:.4f}, converged {row['converged']}; "
+              f"pilot independence {row['pilot_independence']} (k_hat {row['pilot_k_hat']}); "
+              f"load {row['load_start']:.1f}-{row['load_end']:.1f}", flush=True)
+    e, c = out["eiv"], out["conditional"]
+    out["ratios"] = {"call_wall": e["call_wall_s"] / c["call_wall_s"], "call_cpu": e["call_cpu_s"] / c["call_cpu_s"],
+                     "sampling_wall": e["sampling_wall_s"] / c["sampling_wall_s"]}
+    print(f"# seed {seed} EIV / conditional: call wall {out['ratios']['call_wall']:.2f}, "
+          f"call CPU {out['ratios']['call_cpu']:.2f}, sampling wall {out['ratios']['sampling_wall']:.2f}", flush=True)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", default="0", help="comma-separated seeds")
     ap.add_argument("--noise", type=float, default=0.02)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--posterior", action="store_true")
+    ap.add_argument("--pair", action="store_true",
+                    help="only the package's posterior under both likelihoods, default moves and rule (notes)")
     ap.add_argument("--rules", default="cubature,cubature", help="prediction,update rule")
     ap.add_argument("--q-profile", default="constant")
     ap.add_argument("--input-prior", default="resonator")
     ap.add_argument("--out", default=None, help="append JSON lines here")
     args = ap.parse_args(argv)
     print(machine(), flush=True)
+    if args.pair:  # compile both likelihoods' kernels before any timed run (a 2 s record, short chains)
+        warnings.simplefilter("ignore")
+        from bayes_bw.sampler import sample
+
+        t0, c0 = time.perf_counter(), time.process_time()
+        small = record(99, args.noise, 2.0)
+        for lik in ("conditional", "eiv"):
+            sample(small, seed=0, likelihood=lik, max_steps=100, max_rhat=None, min_ess=None, progress=False)
+        print(f"# warm-up (compilation): {time.perf_counter() - t0:.1f} s wall, {time.process_time() - c0:.1f} s CPU",
+              flush=True)
     for s in [int(v) for v in args.seeds.split(",")]:
+        if args.pair:
+            out = {"mode": "pair", "machine": machine(), "commit": _commit(), **run_pair(s, args.noise, args.duration)}
+            line = json.dumps(out)
+            print(line, flush=True)
+            if args.out:
+                with open(args.out, "a") as fh:
+                    fh.write(line + "\n")
+            continue
         out = run(s, args.noise, args.posterior, args.rules.split(","), args.q_profile, args.duration,
                   args.input_prior)
         line = json.dumps(out)

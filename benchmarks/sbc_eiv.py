@@ -58,30 +58,34 @@ seeds or L kept), the summary (p-values, verdicts, machine, load, commit) to
 
 Pre-registration and result
 ---------------------------
-160 draws were planned from the CPU budget (45 core-minutes, about 7 s of
-CPU per draw measured on single records); when the machine's load (18-50
-from other jobs) made the wall time the limit, the number was fixed at 60
-(``--draws`` default) before any rank had been looked at (9 draws were done
-then; they are part of the 60). Result (seed 2, N = 60, L = 99, 10 bins;
-``results/sbc_eiv_summary.json``, ``results/sbc_eiv.png``): chi-square
-p = 0.0012 (c), 0.0070 (m), 0.50 (alpha), 0.95 (beta), 0.091 (gamma),
-0.35 (n), 0.0012 (eps): c, m and eps rejected at 0.0071. The truth ranks
-high in c and eps (the posterior sits below it) and low in m, the direction
-of the mean z of ``tests/test_calibration_eiv.py`` (-0.79, +0.88, -0.43).
-53 of the 60 two-stage estimates lay outside the box (the conditional
-estimate's eps, about twice the true noise level on a sweep, among the
-causes) and were clipped to just inside it, so those chains started around
-the clipped estimate rather than the filter's maximum, with q fitted there;
-of the other 7, 6 started around the two-stage estimate because the filter's
-maximum lay outside the box, 1 at the maximum. KS p-values: 0.0003 (c),
-0.0009 (m), < 1e-4 (eps), 0.07-0.52 for the others. 14 of 60 stopped at
-3000 steps without meeting the relaxed rule (kept). Whether the start
-contributes to the c, m and eps results is not separated.
+Today's code (the default moves with the 200-step pilot and the independence
+move, the corrected snooker, the input prior chosen by marginal likelihood):
+seed 2; N = 120 (``--draws`` default) fixed from the cost of the first 14
+draws (about 6 s of CPU each on one worker) before any of their ranks was
+looked at. 119 done (draw 92: the two-stage estimate did not converge). Result
+(``results/sbc_eiv_summary.json``, ``results/sbc_eiv.png``; commits 514a116 /
+3965a2f, same package code; load 3-7): chi-square p = 0.78 (c), 0.00032 (m),
+0.44 (alpha), 1.4e-7 (beta), 0.32 (gamma), 0.0053 (n), 0.020 (eps): m, beta
+and n rejected at 0.0071 (eps's KS p is 1.7e-4). The truth ranks high in beta,
+n and eps (the posterior about 0.5, 0.3 and 0.35 sd below it) and too rarely
+at either end in m (its posterior too wide). ``benchmarks/sbc_eiv_moves.py``
+shows the same posteriors under the ensemble moves alone on six of the
+records, so the sampler is not the cause (``docs/calibration.md`` section 5).
+
+The earlier run (commit a902348: emcee 3.1.6's snooker, no pilot, the phase
+resonator; ``results/sbc_eiv_old_sampler_a902348*``): 160 draws had been
+planned from the CPU budget; when the machine's load (18-50 from other jobs)
+made the wall time the limit, the number was fixed at 60 before any rank had
+been looked at (9 draws were done then). N = 60: chi-square p = 0.0012 (c),
+0.0070 (m), 0.50 (alpha), 0.95 (beta), 0.091 (gamma), 0.35 (n), 0.0012 (eps):
+c, m and eps rejected. 53 of the 60 two-stage estimates lay outside the box
+and were clipped into it; 14 of 60 stopped at 3000 steps without meeting the
+relaxed rule (1 of 119 in the new run).
 
 Usage (resumable)::
 
-    nice -n 10 python benchmarks/sbc_eiv.py --draws 60 --workers 2
-    python benchmarks/sbc_eiv.py --draws 60 --analyse          # tables and plot only
+    nice -n 10 python benchmarks/sbc_eiv.py --workers 1
+    python benchmarks/sbc_eiv.py --analyse          # tables and plot only
 """
 
 from __future__ import annotations
@@ -145,8 +149,8 @@ def git_commit() -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--draws", type=int, default=60,
-                   help="number of prior draws (default 60, the pre-registered number)")
+    p.add_argument("--draws", type=int, default=120,
+                   help="number of prior draws (default 120, the pre-registered number; 60 in the old run)")
     p.add_argument("--seed", type=int, default=2, help="master seed (default 2)")
     p.add_argument("--L", type=int, default=99, help="posterior draws per rank (default 99)")
     p.add_argument("--thin", type=int, default=2, help="extra thinning of the kept draws (default 2)")

@@ -61,11 +61,12 @@ def test_the_criterion_is_not_met_between_two_fits_of_one_model(eiv_comparison):
     only (the chains, the PSIS weights and where the refits fall). ``dse`` is the standard error of the
     sum of the pointwise differences (with their autocorrelation time); if it estimates the sd of that
     error, ``elpd_diff / dse`` is about standard normal and lies beyond +-4 with probability 6e-5, so
-    neither fit may "win" by the criterion. dse is not too wide for this to be empty: on this record
-    the six seeds 0-5 gave elpd 2851.82-2852.20 (sd 0.14, so sd of a difference about 0.2) against
-    dse 0.35-0.65 (15 pairs: elpd_diff / dse in [-0.44, 1.07]), while the Bouc-Wen fit loses by more
-    than 4 dse in the test above. The two fits must be different runs (a difference of exactly 0 with
-    dse 0 would fail ``> 4 dse > 0`` trivially).
+    neither fit may "win" by the criterion. Measured on this record (``benchmarks/lfo_same_model.py``,
+    seeds 0-5): elpd 2851.82-2852.20, sd 0.15, so a difference has sd about 0.21, against dse
+    0.35-0.65 (15 pairs: elpd_diff / dse in [-0.44, 1.07]): here dse is about twice the Monte Carlo
+    sd, so the Monte Carlo error alone stays far from 4 dse, while the Bouc-Wen fit, the misspecified
+    model, loses by 16 dse in the test above. The two fits must be different runs (a difference of
+    exactly 0 with dse 0 would fail ``> 4 dse > 0`` trivially, which would show nothing).
     """
     data, res = eiv_comparison
     first = res.fits["present"]

@@ -19,7 +19,9 @@ With an importance ESS in the thousands the weighted sd is exact to about
 than a few times sqrt(1 / (2 ESS_chain) + 1 / (2 ESS_is)) (1.5-2 % here) is
 the chain's error.
 
-``--moves default`` uses the sampler's moves (:func:`bayes_bw._run.default_moves`);
+``--moves default`` uses the sampler's default moves (since de4afd9 the pilot's Student t with
+independence proposals; before, :func:`bayes_bw._run.default_moves`), ``--moves ensemble`` the
+latter alone (``moves="ensemble"``);
 ``--moves emcee`` emcee's own ``DEMove`` (80 %) and ``DESnookerMove`` (20 %)
 classes (emcee 3.1.6's snooker, whose proposal and acceptance
 :class:`bayes_bw._run.DESnookerMove` corrects). One JSON line per record is
@@ -62,6 +64,8 @@ RUN = dict(n_walkers=32, max_steps=20000, check_every=100, n_tau=50.0, tau_rtol=
 def moves(kind: str):
     if kind == "default":
         return None
+    if kind == "ensemble":
+        return "ensemble"
     import emcee
 
     return [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
@@ -123,7 +127,7 @@ def commit() -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[6100, 6101, 6102])
-    p.add_argument("--moves", choices=["default", "emcee"], default="default")
+    p.add_argument("--moves", choices=["default", "ensemble", "emcee"], default="default")
     p.add_argument("--draws", type=int, default=40000, help="importance draws per record (default 40000)")
     p.add_argument("--out", type=Path, default=HERE / "results" / "posterior_vs_importance.jsonl")
     args = p.parse_args(argv)

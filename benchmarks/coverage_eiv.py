@@ -6,7 +6,13 @@ The setting: the present model with the Section 3.4 truth
 1600 samples; ``benchmarks/bench_eiv.py`` uses 20 s, which costs about 500 s
 per errors-in-variables posterior on the loaded machine, too slow for
 replicates -- gamma's information sits in the first two cycles, which every
-duration keeps) and Eq. 15 noise 2 % on x and z. ``R`` records (noise seeds
+duration keeps) and Eq. 15 noise 2 % on x and z. Other settings: ``--noise``
+(the Eq. 15 level on x and z, default 0.02) and ``--truth table6`` (the
+Table 6 set of ``tests/test_calibration_table6.py``, c = 0.0055, m = 0.77,
+alpha = 0.9614, beta = 1.1226, gamma = -0.6724, n = 2.8639, inside the default
+prior box and the default constraint set "bounded"; default ``canonical``);
+both are stored in each line's setting (``truth``, ``eps``), so settings
+never mix, and the default setting is the one of the earlier lines. ``R`` records (noise seeds
 ``SEED0 + i``, sampler seed i) are each sampled twice from the sampler's
 default start: with ``likelihood="eiv"`` (the filter,
 :mod:`bayes_bw.likelihood.eiv`) and with ``likelihood="conditional"`` (the
@@ -49,11 +55,21 @@ kept (dropping them would select on the data) and flagged.
 One JSON line per record and likelihood is appended to ``--out`` (default
 ``benchmarks/results/coverage_eiv.jsonl``): the intervals, mean, sd, hits,
 z, steps, converged, ESS, R-hat, wall and CPU time of the sampling call
-(estimate, filter maximum and q fit included), the load average. Runs
+(estimate, filter maximum and q fit included), the pilot of the default
+moves (``pilot``: its k_hat, ESS fraction and whether the independence
+proposals were used), the load average. Runs
 already in the file (same setting, seed and likelihood) are skipped, so an
-interrupted study resumes where it stopped. ``--summary`` prints the counts
-against the band and the rms z of the records in the file (and writes
-nothing). Records run in ``--workers`` processes (one numba thread each).
+interrupted study resumes where it stopped. ``--summary`` prints, for every
+setting in the file, the counts against the band and the rms z of its
+records (and writes nothing).  Records run in ``--workers`` processes (one
+numba thread each).
+
+Results files: ``coverage_eiv.jsonl`` (default; phase resonator) and
+``coverage_eiv_amfm.jsonl`` (tag ``amfm``) were measured with emcee 3.1.6's
+DE snooker move and the ensemble moves alone; the runs with the corrected
+snooker and the default pilot-and-independence moves are in
+``coverage_eiv_pilot.jsonl`` (tag ``amfm``: same likelihood), a file of
+their own so that the two samplers' lines never mix.
 
 Usage::
 
@@ -62,6 +78,9 @@ Usage::
         --out benchmarks/results/coverage_eiv_amfm.jsonl      # the AM-FM resonator (docs/eiv.md)
     python benchmarks/coverage_eiv.py --summary
     python benchmarks/coverage_eiv.py --reps 1 --workers 1 --out /tmp/one.jsonl   # cost of one record
+    nice -n 10 python benchmarks/coverage_eiv.py --tag amfm --workers 1 --noise 0.05 --truth table6 \
+        --out benchmarks/results/coverage_eiv_pilot.jsonl   # one setting with today's sampler
+    python benchmarks/coverage_eiv.py --summary --out benchmarks/results/coverage_eiv_pilot.jsonl
 """
 
 from __future__ import annotations
@@ -88,6 +107,21 @@ RMS_Z_MAX = 1.3
 RUN = dict(n_walkers=32, check_every=100, n_tau=30.0, tau_rtol=0.05, max_rhat=None, min_ess=300.0,
            progress=False, log_likelihood=False)
 RESULTS = Path(__file__).resolve().parent / "results" / "coverage_eiv.jsonl"
+#: The Table 6 set (``tests/test_calibration_table6.py``'s ``TABLE6``).
+TABLE6 = dict(c=0.0055, m=0.7700, alpha=0.9614, beta=1.1226, gamma=-0.6724, n=2.8639)
+#: ``--truth`` -> the name stored in the setting.
+TRUTHS = {"canonical": "CANONICAL_TRUTH", "table6": "TABLE6"}
+
+
+def truth_params(name: str) -> dict:
+    """The parameter set stored under ``name`` in a setting (``"CANONICAL_TRUTH"`` or ``"TABLE6"``)."""
+    if name == "TABLE6":
+        return dict(TABLE6)
+    if name == "CANONICAL_TRUTH":
+        from bayes_bw import CANONICAL_TRUTH
+
+        return dict(CANONICAL_TRUTH)
+    raise ValueError(f"truth: expected one of {sorted(TRUTHS.values())}, got {name!r}")
 
 
 def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:
@@ -96,24 +130,25 @@ def band(n_rep: int, p: float, alpha_cell: float) -> tuple[int, int]:
 
 
 def setting(args) -> dict:
-    out = {"truth": "CANONICAL_TRUTH", "excitation": ["swept_sine", 1.0, 8.0, args.duration, 200.0],
-           "eps": EPS, "max_steps": args.max_steps, "run": RUN}
+    out = {"truth": TRUTHS[args.truth], "excitation": ["swept_sine", 1.0, 8.0, args.duration, 200.0],
+           "eps": args.noise, "max_steps": args.max_steps, "run": RUN}
     if args.tag:  # a new version of the likelihood: its runs are kept apart from the earlier ones
         out["tag"] = args.tag
     return out
 
 
-def one(i: int, seed0: int, duration: float, max_steps: int, likelihood: str) -> dict:
+def one(i: int, seed0: int, duration: float, max_steps: int, likelihood: str, truth: str = "CANONICAL_TRUTH",
+        noise: float = EPS) -> dict:
     """Sample record i under one likelihood (runs in a worker process)."""
     import warnings
 
-    from bayes_bw import CANONICAL_TRUTH, _arviz, swept_sine, synthetic
+    from bayes_bw import _arviz, swept_sine, synthetic
     from bayes_bw.exceptions import ConvergenceWarning
     from bayes_bw.sampler import sample
 
-    data = synthetic("present", CANONICAL_TRUTH, swept_sine(1.0, 8.0, duration, 200.0), noise=EPS,
-                     seed=seed0 + i)
-    true = np.array([CANONICAL_TRUTH[k] for k in NAMES[:6]] + [EPS])
+    params = truth_params(truth)
+    data = synthetic("present", params, swept_sine(1.0, 8.0, duration, 200.0), noise=noise, seed=seed0 + i)
+    true = np.array([params[k] for k in NAMES[:6]] + [noise])
     w0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
@@ -128,7 +163,7 @@ def one(i: int, seed0: int, duration: float, max_steps: int, likelihood: str) ->
     eiv = attrs.get("eiv") or {}
     return {
         "i": i, "seed": seed0 + i, "likelihood": likelihood, "used": str(res.likelihood),
-        "q": eiv.get("q"),
+        "q": eiv.get("q"), "pilot": attrs.get("pilot"),
         "truth": dict(zip(NAMES, true.tolist())),
         "interval50": {k: [float(qs[1, j]), float(qs[2, j])] for j, k in enumerate(NAMES)},
         "interval90": {k: [float(qs[0, j]), float(qs[3, j])] for j, k in enumerate(NAMES)},
@@ -173,12 +208,22 @@ def summarize(rows: list[dict]) -> dict:
             ok &= all(inside.values())
             cell[f"{int(level * 100)}"] = {"band": [lo, hi], "counts": counts, "inside": inside}
         rmsz = {k: float(np.sqrt(np.mean([r["z"][k] ** 2 for r in rs]))) for k in NAMES}
+        meanz = {k: float(np.mean([r["z"][k] for r in rs])) for k in NAMES}
+        pilots = [r.get("pilot") for r in rs]
         rms_ok = all(v <= RMS_Z_MAX for v in rmsz.values())
         out[lk] = {"cells": cell, "counts_inside": bool(ok), "rms_z": rmsz, "rms_z_ok": bool(rms_ok),
+                   "mean_z": meanz, "independence": sum(bool(p and p.get("independence")) for p in pilots),
+                   "no_pilot": sum(p is None for p in pilots),
                    "passes": bool(ok and rms_ok), "converged": sum(r["converged"] for r in rs),
                    "steps": [r["steps"] for r in rs], "wall_s_median": float(np.median([r["wall_s"] for r in rs])),
                    "cpu_s_median": float(np.median([r["cpu_s"] for r in rs])),
-                   "ess_min": float(min(r["ess_bulk_min"] for r in rs))}
+                   "ess_min": float(min(r["ess_bulk_min"] for r in rs)),
+                   "r_hat_max": float(max(r["r_hat_max"] for r in rs)),
+                   "cpu_s_range": [float(min(r["cpu_s"] for r in rs)), float(max(r["cpu_s"] for r in rs))],
+                   "wall_s_range": [float(min(r["wall_s"] for r in rs)), float(max(r["wall_s"] for r in rs))],
+                   "load": [float(min(r["load"][0] for r in rs)), float(max(r["load"][0] for r in rs))],
+                   "dates": [min(r["date"] for r in rs), max(r["date"] for r in rs)],
+                   "not_converged": [r["i"] for r in rs if not r["converged"]]}
     return out
 
 
@@ -188,12 +233,18 @@ def print_summary(s: dict) -> None:
         if lk not in s:
             continue
         d = s[lk]
-        print(f"{lk}: {d['converged']}/{s['R']} met the relaxed rule, steps {min(d['steps'])}-{max(d['steps'])}, "
-              f"median wall {d['wall_s_median']:.0f} s, CPU {d['cpu_s_median']:.0f} s, min ESS {d['ess_min']:.0f}")
+        print(f"{lk}: {d['converged']}/{s['R']} met the relaxed rule (not: {d['not_converged']}), "
+              f"steps {min(d['steps'])}-{max(d['steps'])}, median wall {d['wall_s_median']:.0f} s "
+              f"({d['wall_s_range'][0]:.0f}-{d['wall_s_range'][1]:.0f}), CPU {d['cpu_s_median']:.1f} s "
+              f"({d['cpu_s_range'][0]:.1f}-{d['cpu_s_range'][1]:.1f}), min ESS {d['ess_min']:.0f}, "
+              f"max R-hat {d['r_hat_max']:.3f}")
+        print(f"  independence move on {d['independence']}/{s['R']} (no pilot recorded: {d['no_pilot']}); "
+              f"{d['dates'][0]} - {d['dates'][1]}, load(1 min) {d['load'][0]:.1f}-{d['load'][1]:.1f}")
         for lev, c in d["cells"].items():
             print(f"  {lev} %: band {c['band']}  " + " ".join(
                 f"{k}={v}{'' if c['inside'][k] else '*'}" for k, v in c["counts"].items()))
         print("  rms z: " + " ".join(f"{k}={v:.2f}{'' if v <= RMS_Z_MAX else '*'}" for k, v in d["rms_z"].items()))
+        print("  mean z: " + " ".join(f"{k}={v:+.2f}" for k, v in d["mean_z"].items()))
         print(f"  counts inside: {d['counts_inside']}, rms z <= {RMS_Z_MAX}: {d['rms_z_ok']} -> passes: {d['passes']}")
 
 
@@ -203,19 +254,35 @@ def main(argv=None) -> int:
     ap.add_argument("--first", type=int, default=0, help="first record index")
     ap.add_argument("--max-steps", type=int, default=3000)
     ap.add_argument("--duration", type=float, default=DURATION)
+    ap.add_argument("--noise", type=float, default=EPS, help="Eq. 15 noise level on x and z (default %(default)s)")
+    ap.add_argument("--truth", choices=sorted(TRUTHS), default="canonical",
+                    help="the true parameters: the Section 3.4 set (default) or the Table 6 set")
     ap.add_argument("--seed0", type=int, default=SEED0, help="record i has noise seed SEED0 + i")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--likelihoods", default=",".join(LIKELIHOODS))
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--tag", default="", help="a name for the likelihood's version, stored in the setting "
                     "(runs of another tag are not mixed in); 'amfm': the AM-FM resonator among the input priors")
-    ap.add_argument("--summary", action="store_true", help="print the summary of --out and exit")
+    ap.add_argument("--summary", action="store_true",
+                    help="print the summary of every setting in --out and exit (0 if the EIV posterior passes on all)")
     args = ap.parse_args(argv)
+    if not (0.0 < args.noise < 1.0):
+        ap.error(f"--noise: expected a level in (0, 1), got {args.noise}")
     want = setting(args) | {"seed0": args.seed0}
     if args.summary:
-        s = summarize(read_rows(args.out, want))
-        print_summary(s)
-        return 0 if s.get("eiv", {}).get("passes") else 1
+        settings = []
+        for r in read_rows(args.out):
+            if r.get("setting") not in settings:
+                settings.append(r.get("setting"))
+        passes = bool(settings)
+        for st in settings:
+            tag = f", tag {st['tag']}" if st.get("tag") else ""
+            print(f"== truth {st['truth']}, {st['excitation']}, eps {st['eps']}, seed0 {st.get('seed0')}, "
+                  f"max_steps {st['max_steps']}{tag}")
+            s = summarize(read_rows(args.out, st))
+            print_summary(s)
+            passes &= bool(s.get("eiv", {}).get("passes"))
+        return 0 if passes else 1
     done = {(r["i"], r["likelihood"]) for r in read_rows(args.out, want)}
     # records in order, EIV first within a record: a stopped study holds complete pairs
     todo = [(i, lk) for i in range(args.first, args.first + args.reps) for lk in args.likelihoods.split(",")
@@ -224,7 +291,8 @@ def main(argv=None) -> int:
     os.environ["NUMBA_NUM_THREADS"] = "1"  # one thread per worker process
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futs = {pool.submit(one, i, args.seed0, args.duration, args.max_steps, lk): (i, lk) for i, lk in todo}
+        futs = {pool.submit(one, i, args.seed0, args.duration, args.max_steps, lk, want["truth"], args.noise): (i, lk)
+                for i, lk in todo}
         for f in as_completed(futs):
             i, lk = futs[f]
             try:
@@ -236,7 +304,9 @@ def main(argv=None) -> int:
             row["setting"] = want
             with open(args.out, "a") as fh:
                 fh.write(json.dumps(row) + "\n")
+            pilot = row.get("pilot") or {}
             print(f"record {i:2d} {lk:11s}: {row['steps']} steps, conv {row['converged']}, "
+                  f"indep {pilot.get('independence')}, "
                   f"ESS {row['ess_bulk_min']:.0f}, {row['wall_s']:.0f} s wall, {row['cpu_s']:.0f} s CPU, "
                   f"90 % {''.join('x' if row['hit90'][k] else '.' for k in NAMES)}, "
                   "z " + " ".join(f"{row['z'][k]:+.1f}" for k in NAMES), flush=True)

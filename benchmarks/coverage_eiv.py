@@ -248,6 +248,25 @@ def print_summary(s: dict) -> None:
         print(f"  counts inside: {d['counts_inside']}, rms z <= {RMS_Z_MAX}: {d['rms_z_ok']} -> passes: {d['passes']}")
 
 
+def markdown(s: dict) -> str:
+    """The summary as the table of ``docs/eiv.md`` (bold: outside the band or above the rms-z bound)."""
+    head = "| likelihood | | band | " + " | ".join(NAMES) + " |"
+    lines = [head, "|" + "---|" * (3 + len(NAMES))]
+    for lk, label in (("eiv", "EIV"), ("conditional", "conditional")):
+        if lk not in s:
+            continue
+        d = s[lk]
+        for lev in ("90", "50"):
+            c = d["cells"][lev]
+            cells = [str(v) if c["inside"][k] else f"**{v}**" for k, v in c["counts"].items()]
+            lines.append(f"| {label} | {lev} % | [{c['band'][0]}, {c['band'][1]}] | " + " | ".join(cells) + " |")
+        cells = [f"{v:.2f}" if v <= RMS_Z_MAX else f"**{v:.2f}**" for v in d["rms_z"].values()]
+        lines.append(f"| {label} | rms z | ≤ {RMS_Z_MAX} | " + " | ".join(cells) + " |")
+        lines.append(f"| {label} | mean z | | " + " | ".join(f"{v:+.2f}".replace("-", "−")
+                                                            for v in d["mean_z"].values()) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=40)
@@ -263,6 +282,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--tag", default="", help="a name for the likelihood's version, stored in the setting "
                     "(runs of another tag are not mixed in); 'amfm': the AM-FM resonator among the input priors")
+    ap.add_argument("--markdown", action="store_true", help="with --summary: also print each setting's table")
     ap.add_argument("--summary", action="store_true",
                     help="print the summary of every setting in --out and exit (0 if the EIV posterior passes on all)")
     args = ap.parse_args(argv)
@@ -281,6 +301,8 @@ def main(argv=None) -> int:
                   f"max_steps {st['max_steps']}{tag}")
             s = summarize(read_rows(args.out, st))
             print_summary(s)
+            if args.markdown and s["R"]:
+                print(markdown(s))
             passes &= bool(s.get("eiv", {}).get("passes"))
         return 0 if passes else 1
     done = {(r["i"], r["likelihood"]) for r in read_rows(args.out, want)}

@@ -3,9 +3,10 @@
 The setting: the present model with the Section 3.4 truth
 (``CANONICAL_TRUTH``), a swept sine 1--8 Hz at 200 Hz (amplitude 1 at 1 Hz,
 -30 dB/decade; ``swept_sine(1, 8, DURATION)``, default ``DURATION`` = 8 s,
-1600 samples; ``benchmarks/bench_eiv.py`` uses 20 s, which costs about 500 s
-per errors-in-variables posterior on the loaded machine, too slow for
-replicates -- gamma's information sits in the first two cycles, which every
+1600 samples; ``benchmarks/bench_eiv.py`` uses 20 s, which cost about 500 s
+per errors-in-variables posterior on the loaded machine with the ensemble
+moves alone and 25 s of CPU (median) with the pilot's independence
+proposals, ``--duration 20`` -- gamma's information sits in the first two cycles, which every
 duration keeps) and Eq. 15 noise 2 % on x and z. Other settings: ``--noise``
 (the Eq. 15 level on x and z, default 0.02) and ``--truth table6`` (the
 Table 6 set of ``tests/test_calibration_table6.py``, c = 0.0055, m = 0.77,

@@ -9,6 +9,7 @@ of :func:`bayes_bw.joint.sample_joint` both build on it.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,8 @@ from .data import Dataset
 from .likelihood import LogPosterior
 from .models import HysteresisModel, Parameters
 
-__all__ = ["PosteriorResult", "PosteriorDraws", "RUN_FILES", "HDI_PROB"]
+__all__ = ["PosteriorResult", "PosteriorDraws", "RUN_FILES", "HDI_PROB", "pointwise_for_storage", "LL_STEP",
+           "LL_MAX_VALUES", "LL_MAX_DRAWS"]
 
 #: Default credible mass of the intervals of the summary.
 HDI_PROB = 0.9
@@ -323,3 +325,41 @@ class PosteriorResult(PosteriorDraws):
     def __repr__(self) -> str:
         return (f"PosteriorResult(model={self.model.name!r}, n_walkers={self.n_walkers}, n_steps={self.n_steps}, "
                 f"tau={np.max(self.tau):.1f}, converged={self.converged})")
+
+
+#: The stored pointwise log-likelihood is rounded to a multiple of this (2^-14, exact in float32 for
+#: |value| < 1024): the importance weights of PSIS-LOO, exp(-value), change by at most 3e-5 relative,
+#: and zlib compresses the zeroed low bits (canonical case: 11.1 -> 8.3 MB for 4768 x 667 values).
+LL_STEP = 2.0**-14
+#: At most this many pointwise values are stored (8e6: ~11 MB in posterior.nc at the 1.4 bytes per value
+#: that zlib leaves of the rounded float32, 32 MB in memory): a 4000-sample sweep keeps ~2000 draws.
+LL_MAX_VALUES = 8_000_000
+#: ... and of at most about this many draws (4000, as many as Stan's default four chains of 1000 give PSIS-LOO):
+#: with the default moves the kept draws of the canonical case have a bulk ESS of 4000-9000 (the independence
+#: proposals make them nearly independent), and their 18,000-odd draws thinned to the ESS alone gave 11 MB.
+LL_MAX_DRAWS = 4000
+
+
+def pointwise_for_storage(lp: LogPosterior, draws: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The pointwise log-likelihood as stored: ``(values (C, D', N) float32, draw indices (D',), thin)``.
+
+    Every ``thin``-th kept draw, ``thin`` the largest of ``floor(C D / min ESS)``
+    (about the draws' smallest bulk ESS: the thinned draws carry nearly all
+    the information), ``ceil(C D / LL_MAX_DRAWS)`` and ``ceil(C D N /
+    LL_MAX_VALUES)`` (bounds on the stored draws and values, hence on the file
+    and the memory whatever N), rounded to :data:`LL_STEP`, computed in
+    batches of rows.
+    """
+    from .diagnostics import ess_rhat
+
+    n_chains, n_draws = draws.shape[:2]
+    ess, _ = ess_rhat(draws)
+    min_ess = float(np.min(ess)) if np.all(np.isfinite(ess)) else float(n_chains * n_draws)
+    thin = max(1, int(n_chains * n_draws // max(min_ess, 1.0)), math.ceil(n_chains * n_draws / LL_MAX_DRAWS),
+               math.ceil(n_chains * n_draws * lp.n_samples / LL_MAX_VALUES))
+    idx = np.arange(0, n_draws, thin)
+    sub = draws[:, idx].reshape(-1, draws.shape[-1])
+    ll = lp.log_likelihood_pointwise(sub, dtype=np.float32)
+    with np.errstate(invalid="ignore"):
+        ll = (np.round(ll / np.float32(LL_STEP)) * np.float32(LL_STEP)).astype(np.float32)
+    return ll.reshape(n_chains, idx.size, lp.n_samples), idx, thin

@@ -5,9 +5,12 @@ output noise, bounded priors) with an affine-invariant ensemble sampler and
 returns a :class:`PosteriorResult` holding an arviz ``InferenceData`` and the
 diagnostics.
 
-Size: :func:`sample` is about 210 lines, of which about 165 are its numpydoc
+Size: :func:`sample` is about 225 lines, of which about 180 are its numpydoc
 docstring (some 25 keyword arguments, each with its default and its effect);
-its body is some 45 lines of named steps, the functions of this module.
+its body is some 45 lines of named steps, the functions of this module. The
+module is about 820 lines for the same reason (with these notes, about 250
+lines of documentation); the pointwise log-likelihood's storage lives in
+:mod:`bayes_bw.results`.
 
 Choices, and the measurements behind them (canonical case: x0 = 1, 3 Hz,
 200 Hz, 10 cycles, Section 3.4 truth, eps = 5 % on x and z; 32 walkers,
@@ -171,7 +174,17 @@ from .likelihood import (
 from .likelihood.eiv_target import EIVPosterior
 from .likelihood.selection import LikelihoodChoice, check_likelihood, choose_likelihood
 from .models import HysteresisModel, Parameters, get_model
-from .results import HDI_PROB, RUN_FILES, PosteriorResult, _json_default, _write_text  # noqa: F401
+from .results import (  # noqa: F401  # noqa: F401 -- stored with the result
+    HDI_PROB,
+    LL_MAX_DRAWS,
+    LL_MAX_VALUES,
+    LL_STEP,
+    RUN_FILES,
+    PosteriorResult,
+    _json_default,
+    _write_text,
+    pointwise_for_storage,
+)
 
 __all__ = ["sample", "PosteriorResult", "default_moves", "initial_positions", "BufferedHDFBackend", "HDF5_GROUP",
            "RUN_FILES"]
@@ -549,44 +562,6 @@ def _eiv_attrs(lp, kept: KeptDraws, eiv_start: dict | None) -> dict:
     return {"eiv": {"q": lp.filter.q, "q_info": lp.filter.q_info, "sigma0_x": lp.filter.sigma0_x,
                     "start": eiv_start or {}},
             "innovations": {**lp.innovation_stats(mean), "at": "posterior mean"}}
-
-
-#: The stored pointwise log-likelihood is rounded to a multiple of this (2^-14, exact in float32 for
-#: |value| < 1024): the importance weights of PSIS-LOO, exp(-value), change by at most 3e-5 relative,
-#: and zlib compresses the zeroed low bits (canonical case: 11.1 -> 8.3 MB for 4768 x 667 values).
-LL_STEP = 2.0**-14
-#: At most this many pointwise values are stored (8e6: ~11 MB in posterior.nc at the 1.4 bytes per value
-#: that zlib leaves of the rounded float32, 32 MB in memory): a 4000-sample sweep keeps ~2000 draws.
-LL_MAX_VALUES = 8_000_000
-#: ... and of at most about this many draws (4000, as many as Stan's default four chains of 1000 give PSIS-LOO):
-#: with the default moves the kept draws of the canonical case have a bulk ESS of 4000-9000 (the independence
-#: proposals make them nearly independent), and their 18,000-odd draws thinned to the ESS alone gave 11 MB.
-LL_MAX_DRAWS = 4000
-
-
-def pointwise_for_storage(lp: LogPosterior, draws: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """The pointwise log-likelihood as stored: ``(values (C, D', N) float32, draw indices (D',), thin)``.
-
-    Every ``thin``-th kept draw, ``thin`` the largest of ``floor(C D / min ESS)``
-    (about the draws' smallest bulk ESS: the thinned draws carry nearly all
-    the information), ``ceil(C D / LL_MAX_DRAWS)`` and ``ceil(C D N /
-    LL_MAX_VALUES)`` (bounds on the stored draws and values, hence on the file
-    and the memory whatever N), rounded to :data:`LL_STEP`, computed in
-    batches of rows.
-    """
-    from .diagnostics import ess_rhat
-
-    n_chains, n_draws = draws.shape[:2]
-    ess, _ = ess_rhat(draws)
-    min_ess = float(np.min(ess)) if np.all(np.isfinite(ess)) else float(n_chains * n_draws)
-    thin = max(1, int(n_chains * n_draws // max(min_ess, 1.0)), math.ceil(n_chains * n_draws / LL_MAX_DRAWS),
-               math.ceil(n_chains * n_draws * lp.n_samples / LL_MAX_VALUES))
-    idx = np.arange(0, n_draws, thin)
-    sub = draws[:, idx].reshape(-1, draws.shape[-1])
-    ll = lp.log_likelihood_pointwise(sub, dtype=np.float32)
-    with np.errstate(invalid="ignore"):
-        ll = (np.round(ll / np.float32(LL_STEP)) * np.float32(LL_STEP)).astype(np.float32)
-    return ll.reshape(n_chains, idx.size, lp.n_samples), idx, thin
 
 
 def _build_result(lp: LogPosterior, data: Dataset, start: _Start, sampler, kept: KeptDraws, log: RunLog, *,

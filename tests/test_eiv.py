@@ -134,10 +134,10 @@ def test_eiv_maximum_is_closer_to_the_truth_than_the_conditional_one(sweep):
         est = estimate(sweep)
     cond = np.r_[est.params.to_array(), est.sigma]
     lik = EIVLikelihood(sweep, start=est)
-    # the default input prior on a sweep: the AM-FM resonator, by 342 log-units over the phase resonator,
-    # 420 over the window one and 1685 over the Wiener prior in marginal likelihood at the start (measured
-    # on this record)
-    assert (lik.input_prior, lik.frequency) == ("resonator", "amfm")
+    # the default input prior on a sweep: the resonator of the parametric sweep law, by 1.6 log-units over
+    # the AM-FM spline's, 344 over the phase resonator, 422 over the window one and 1686 over the Wiener
+    # prior in marginal likelihood at the start (measured on this record)
+    assert (lik.input_prior, lik.frequency) == ("resonator", "sweep")
     eiv = lik.maximize()["point"]
     rel_c = np.abs(cond / truth - 1)
     rel_e = np.abs(eiv / truth - 1)
@@ -295,3 +295,29 @@ def test_amfm_fit_follows_the_sweep(sweep):
     assert np.sqrt(np.mean((fit["rate"] + 1.05 / f) ** 2)) < 0.1
     with pytest.raises(ValueError, match="amfm_fit: x has 10 samples"):
         amfm_fit(sweep.x[:10], 0.005)
+
+
+@pytest.mark.parametrize("law", ["linear", "log"])
+def test_sweep_fit_recovers_the_generators_law(law):
+    """Against the closed form of swept_sine (f = 1 + 7 t / T or 1 * 8^(t / T), amplitude f^-1.5): on the
+    noise-free x the amplitude exponent (-1.5 linear, -1.0 log: the -30 dB/decade spectrum) to 1e-6 and the
+    frequency to 1e-9 rms (measured 1e-16); with 2 %
+    Eq. 15 noise on x the frequency within 1e-3 rms and the exponent within 0.01 (measured 6e-5 and
+    0.001 on the linear sweep), and the law is chosen by the residual."""
+    from bayes_bw.likelihood.eiv import amfm_coefficients, sweep_fit
+
+    T = 4.0
+    exc = swept_sine(1.0, 8.0, T, 200.0, sweep=law)
+    t = np.asarray(exc.t)
+    f = 1.0 + 7.0 * t / T if law == "linear" else 8.0 ** (t / T)
+    p = -1.5 if law == "linear" else -1.0
+    for noise, tol_f, tol_p in ((0.0, 1e-9, 1e-6), (0.02, 1e-3, 0.01)):
+        x = synthetic("present", CANONICAL_TRUTH, exc, noise=noise, seed=3).x
+        fit = sweep_fit(x, 0.005)
+        assert fit["law"] == law
+        assert np.sqrt(np.mean((fit["omega"] / (2 * np.pi * f) - 1) ** 2)) < tol_f
+        assert fit["params"][2] == pytest.approx(p, abs=tol_p)
+        a1, a2 = amfm_coefficients(fit)
+        assert np.all(np.isfinite(a1)) and np.all(np.isfinite(a2))
+    with pytest.raises(ValueError, match="law must be one of linear, log or None, got 'cubic'"):
+        sweep_fit(exc.x, 0.005, law="cubic")

@@ -68,7 +68,7 @@ def test_the_laplace_standard_errors_cover_the_truth_the_conditional_ones_do_not
         assert abs(z_e) <= 3 < abs(z_c), (name, z_e, z_c)
     assert abs(eiv.eps - 0.02) / se["eps"] <= 3
     assert eiv.q > 0 and eiv.q_info["at"][:6] == pytest.approx(cond.params.to_array().tolist())
-    assert eiv.frequency == "amfm" and eiv.nfev > 0 and np.isfinite(eiv.log_likelihood)
+    assert eiv.frequency == "sweep" and eiv.nfev > 0 and np.isfinite(eiv.log_likelihood)
 
 
 def test_sample_starts_from_it_without_a_new_search(sweep, both):

@@ -20,7 +20,8 @@ from scipy import optimize
 
 from .._validation import as_int
 
-__all__ = ["AMFM_CYCLES", "AMFM_DEGREE", "amfm_fit", "amfm_coefficients", "general_transition"]
+__all__ = ["AMFM_CYCLES", "AMFM_DEGREE", "SWEEP_LAWS", "amfm_fit", "sweep_fit", "amfm_coefficients",
+           "general_transition"]
 
 #: Knot spacing (cycles of the fitted phase) and degree of the splines of :func:`amfm_fit`.
 AMFM_CYCLES = 3.0
@@ -95,6 +96,80 @@ def amfm_fit(x, dt: float, cycles: float = AMFM_CYCLES, degree: int = AMFM_DEGRE
         out[name + "rate"] = sa.derivative(j)(t)
         out[name + "omega"] = sp.derivative(j)(t)
     return out
+
+
+#: Frequency laws of :func:`sweep_fit`.
+SWEEP_LAWS = ("linear", "log")
+
+
+def _sweep_parts(p, t, law):
+    """Instantaneous frequency ``f`` (Hz) and its first three derivatives, and the phase, of a sweep law."""
+    f0, k = p[4], p[5]
+    if law == "linear":
+        f = f0 + k * t
+        return f, np.full_like(t, k), np.zeros_like(t), np.zeros_like(t), 2 * math.pi * (f0 * t + 0.5 * k * t * t)
+    e = np.exp(k * t)
+    f = f0 * e
+    ph = 2 * math.pi * f0 * (np.expm1(k * t) / k if k != 0 else t)
+    return f, k * f, k * k * f, k**3 * f, ph
+
+
+def sweep_fit(x, dt: float, law: str | None = None, max_nfev: int = 200) -> dict:
+    """Least-squares parametric sweep ``x ~ x0 + exp(a0) f(t)^p cos(phi0 + 2 pi int f)`` of a record.
+
+    The laws of :func:`bayes_bw.excitation.swept_sine`: a linear (``f = f0 + k
+    t``) or logarithmic (``f = f0 exp(k t)``) frequency law with a power-law
+    amplitude ``A ~ f^p`` (a constant slope of the displacement spectrum), six
+    parameters ``(x0, a0, p, phi0, f0, k)`` fitted to ``x`` by
+    Levenberg--Marquardt from the :func:`amfm_fit` of the record (``f0``, ``k``
+    by regression of its frequency, ``p`` of its log amplitude rate, the rest
+    linear). ``law=None`` fits both and keeps the one of smaller residual.
+    Returns the dict of :func:`amfm_fit` (``rate``, ``omega`` and their first
+    and second derivatives, ``x0``, ``rms``) plus ``law`` and ``params``.
+    Where it applies it is exact for the sweep's modulation, where the
+    spline fit of :func:`amfm_fit` is only as good as its knot spacing (on the
+    4 s, 1--8 Hz sweep the spline's law biases beta by about one sd;
+    docs/eiv.md).
+    """
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    if law is None:
+        fits = [sweep_fit(x, dt, lw, max_nfev) for lw in SWEEP_LAWS]
+        return min(fits, key=lambda f: f["rms"])
+    if law not in SWEEP_LAWS:
+        raise ValueError(f"law must be one of {', '.join(SWEEP_LAWS)} or None, got {law!r}")
+    t = np.arange(n) * float(dt)
+    spl = amfm_fit(x, dt)
+    fr = np.abs(spl["omega"]) / (2 * math.pi)
+    if law == "linear":
+        k, f0 = np.polyfit(t, fr, 1)
+    else:
+        k, lf0 = np.polyfit(t, np.log(np.maximum(fr, 1e-12)), 1)
+        f0 = math.exp(lf0)
+    f, fd, _, _, _ = _sweep_parts(np.r_[0, 0, 0, 0, f0, k], t, law)
+    if np.any(f <= 0):
+        raise ValueError("sweep_fit: the record's frequency does not follow a positive sweep law")
+    pw = float(np.median(spl["rate"] * f / fd)) if np.all(fd != 0) else 0.0
+    ph = _sweep_parts(np.r_[0, 0, 0, 0, f0, k], t, law)[4]
+    A = np.c_[np.ones(n), f**pw * np.cos(ph), -(f**pw) * np.sin(ph)]
+    x0, cc, ss = np.linalg.lstsq(A, x, rcond=None)[0]
+    p0 = np.r_[x0, math.log(max(math.hypot(cc, ss), 1e-300)), pw, math.atan2(ss, cc), f0, k]
+
+    def res(p):
+        f, _, _, _, ph = _sweep_parts(p, t, law)
+        with np.errstate(all="ignore"):
+            return p[0] + np.exp(p[1] + p[2] * np.log(np.abs(f))) * np.cos(p[3] + ph) - x
+
+    r = optimize.least_squares(res, p0, method="lm", max_nfev=max_nfev * p0.size)
+    p = r.x
+    f, f1, f2, f3, _ = _sweep_parts(p, t, law)
+    if not (np.all(np.isfinite(r.fun)) and np.all(f > 0)):
+        raise ValueError("sweep_fit: the fit left the positive-frequency sweeps")
+    pw = p[2]
+    return {"x0": float(p[0]), "rms": _rms(r.fun), "law": law, "params": [float(v) for v in p],
+            "rate": pw * f1 / f, "drate": pw * (f2 / f - (f1 / f) ** 2),
+            "ddrate": pw * (f3 / f - 3 * f1 * f2 / f**2 + 2 * (f1 / f) ** 3),
+            "omega": 2 * math.pi * f, "domega": 2 * math.pi * f1, "ddomega": 2 * math.pi * f2}
 
 
 def amfm_coefficients(fit: Mapping) -> tuple[np.ndarray, np.ndarray]:

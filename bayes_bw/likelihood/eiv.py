@@ -69,12 +69,12 @@ from .._validation import as_float, as_int
 from ..input_model import relative_input_noise
 from ..models import _kernels, get_model
 from . import _eiv_kernels
-from ._amfm import AMFM_CYCLES, AMFM_DEGREE, amfm_coefficients, amfm_fit, general_transition
+from ._amfm import AMFM_CYCLES, AMFM_DEGREE, amfm_coefficients, amfm_fit, general_transition, sweep_fit
 from .base import Prior, as_dataset
 from .noise import SIGMA0_NOISE_REL, default_sigma0
 
 __all__ = ["EIVLikelihood", "point_set", "jerk_envelope", "local_frequency", "phase_frequency",
-           "amfm_fit", "amfm_coefficients", "transition", "general_transition", "RULES", "Q_PROFILES",
+           "amfm_fit", "sweep_fit", "amfm_coefficients", "transition", "general_transition", "RULES", "Q_PROFILES",
            "INPUT_PRIORS", "PRIOR_CANDIDATES", "FREQUENCIES", "laplace", "AMFM_CYCLES", "AMFM_DEGREE"]
 
 #: Sigma-point rules: the spherical-radial cubature rule (degree 3, ``2 d``
@@ -86,13 +86,16 @@ RULES = ("cubature", "gh3", "gh5")
 #: integrated Wiener process, "wiener").
 INPUT_PRIORS = ("auto", "resonator", "wiener")
 #: The candidates of ``input_prior="auto"`` (with ``q="ml"``): the generalised
-#: resonator of the AM-FM fit, the resonator with the phase frequency, the
-#: resonator with the window frequency, the Wiener prior; the one of highest
-#: marginal likelihood at the starting estimate (each with its own
-#: maximum-marginal-likelihood q) is used. On swept sines that is
-#: the AM-FM resonator; on broadband (rail-profile) records the window resonator
-#: (docs/eiv.md, "Broadband inputs").
-PRIOR_CANDIDATES = (("resonator", "amfm"), ("resonator", "phase"), ("resonator", "window"), ("wiener", "none"))
+#: resonator of the parametric sweep law, that of the AM-FM spline fit, the
+#: resonator with the phase frequency, the resonator with the window frequency,
+#: the Wiener prior; the one of highest marginal likelihood at the starting
+#: estimate (each with its own maximum-marginal-likelihood q) is used. On the
+#: swept sines of :func:`bayes_bw.excitation.swept_sine` that is the sweep law;
+#: on broadband (rail-profile) records the window resonator (docs/eiv.md,
+#: "Broadband inputs", "The beta bias of the fast sweep"). A candidate that does
+#: not apply to a record (a sweep law that does not fit) is skipped.
+PRIOR_CANDIDATES = (("resonator", "sweep"), ("resonator", "amfm"), ("resonator", "phase"), ("resonator", "window"),
+                    ("wiener", "none"))
 #: Time profiles of the input-prior intensity: constant, or following the
 #: local jerk power of the smoothing input model (:func:`jerk_envelope`).
 Q_PROFILES = ("constant", "envelope")
@@ -104,8 +107,11 @@ Q_PROFILES = ("constant", "envelope")
 #: or "amfm": the generalised resonator ``d(xddot)/dt = a2(t) xddot + a1(t) xdot + w``
 #: whose noise-free paths include the AM-FM signal ``x0 + A(t) cos phi(t)`` fitted
 #: to the measured x (:func:`amfm_fit`, :func:`amfm_coefficients`: the amplitude's
-#: rate and the frequency's drift, which the plain resonator leaves to the white noise).
-FREQUENCIES = ("phase", "window", "amfm")
+#: rate and the frequency's drift, which the plain resonator leaves to the white noise),
+#: or "sweep": the same with the modulation of a linear or logarithmic sweep with
+#: a power-law amplitude fitted to x (:func:`sweep_fit`; six parameters, exact
+#: for such a sweep where the spline's knot spacing is not).
+FREQUENCIES = ("phase", "window", "amfm", "sweep")
 #: Window of the phase difference of :func:`phase_frequency`, in local periods.
 PHASE_CYCLES = 1.0
 #: Length, in local periods, of the ends of the record where :func:`phase_frequency`
@@ -314,12 +320,14 @@ class EIVLikelihood:
         ``q_info["prior_choice"]`` and ``describe()["prior_choice"]``; with a
         ``frequency`` given, the resonator at that frequency; with a given
         ``q``, the phase resonator.
-    frequency : {"phase", "window"}, array of shape (N,) or None
+    frequency : {"phase", "window", "amfm", "sweep"}, array of shape (N,) or None
         The resonator's local angular frequency ``omega(t)`` (rad/s):
         :func:`phase_frequency` of the smoothing input model (the default of
         ``input_prior="resonator"``), :func:`local_frequency` over 0.5 s
-        (biased at low frequencies on sweeps), or given. Ignored with
-        ``input_prior="wiener"``.
+        (biased at low frequencies on sweeps), or given; or the generalised
+        resonator of the AM-FM spline fit (:func:`amfm_fit`) or of the
+        parametric sweep law (:func:`sweep_fit`) of x (:data:`FREQUENCIES`).
+        Ignored with ``input_prior="wiener"``.
 
     Attributes
     ----------
@@ -429,7 +437,7 @@ class EIVLikelihood:
         """Set the input prior, ``omega`` and the interval transitions ``_F``, ``_Q``."""
         self.input_prior = input_prior
         self.frequency = self._initial_frequency(frequency, exc, self._x.size)
-        if self.frequency == "amfm":
+        if self.frequency in ("amfm", "sweep"):
             self._F, self._Q = general_transition(*self._amfm_coef, self.dt, self.q_scale)
         else:
             self._F, self._Q = transition(self.omega, self.dt, self.q_scale)
@@ -464,11 +472,11 @@ class EIVLikelihood:
             if frequency not in FREQUENCIES:
                 raise ValueError(f"frequency must be one of {', '.join(FREQUENCIES)} or an array of shape "
                                  f"({n},), got {frequency!r}")
-            if frequency == "amfm":
-                fit = amfm_fit(self._x, self.dt)
+            if frequency in ("amfm", "sweep"):
+                fit = amfm_fit(self._x, self.dt) if frequency == "amfm" else sweep_fit(self._x, self.dt)
                 a1, a2 = amfm_coefficients(fit)
                 if not (np.all(np.isfinite(a1)) and np.all(np.isfinite(a2))):
-                    raise ValueError("frequency='amfm': the AM-FM fit of x gives a degenerate oscillator "
+                    raise ValueError(f"frequency={frequency!r}: the fit of x gives a degenerate oscillator "
                                      "(non-finite coefficients); use 'phase' or 'window'")
                 self._amfm_coef = (a1, a2)
                 self.omega = np.ascontiguousarray(np.abs(fit["omega"]))

@@ -91,7 +91,7 @@ class EIVPosterior(Likelihood):
             sigma0_x = SIGMA0_NOISE_REL * float(eps_ref) * math.sqrt(float(np.mean(np.square(data.x))))
         chosen = (q_info or {}).get("prior_choice") or {}  # resuming: the input prior the run chose
         kind = {"input_prior": chosen["input_prior"]} if "input_prior" in chosen else {}
-        if chosen.get("frequency") in ("phase", "window", "amfm"):
+        if chosen.get("frequency") in ("phase", "window", "amfm", "sweep"):
             kind["frequency"] = chosen["frequency"]
         filt = EIVLikelihood(data, conditional.model, prior=conditional.prior, start=start,
                              sigma0=conditional.sigma0, sigma0_x=sigma0_x, z0=conditional.z0, q=q, **kind)

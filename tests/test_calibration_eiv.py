@@ -33,45 +33,38 @@ The test (the acceptance criteria of the errors-in-variables calibration)
 2. **rms z <= 1.3 per coordinate** (``RMS_Z_MAX``). For an unbiased posterior
    whose sd is the sampling sd, z is about standard normal and R rms z^2 is
    about chi2_R: P(rms z > 1.3) = P(chi2_40 > 67.6) = 0.41 % per coordinate
-   at R = 40, at most 2.5 % over the six asserted coordinates (Bonferroni),
-   so a correct posterior fails the whole test (1 and 2) with probability at
-   most 1 % + 2.5 % = 3.5 %. The threshold is the acceptance criterion's, not
+   at R = 40, at most 2.9 % over the seven coordinates (Bonferroni), so a
+   correct posterior fails the whole test (1 and 2) with probability at most
+   1 % + 2.9 % = 3.9 %. The threshold is the acceptance criterion's, not
    tuned to the number of coordinates. The rms-z test catches a bias the
    counts miss: a mean z of 0.9 (rms z 1.35 at unit spread) moves the 90 %
    coverage only from 0.90 to 0.77, which the 90 % band [28, 40] flags with
    probability 0.12.
 :func:`test_band_and_false_alarm_rates` recomputes these numbers.
 
-Asserted and printed coordinates
---------------------------------
-c, m, alpha, gamma, n and eps are asserted (``ASSERTED``); beta is printed,
-not asserted (``PRINTED``), because on these records the present likelihood
-is not calibrated in it. Measured on the R = 40 records of this test with
-the AM-FM resonator input prior, the corrected snooker and the default moves
-of de4afd9 (the pilot's Student t; * outside the band [28, 40] at 90 %,
-[10, 30] at 50 %, or rms z above 1.3)::
+Asserted coordinates
+--------------------
+All seven (``ASSERTED``; ``PRINTED`` is empty). Measured on the R = 40
+records of this test with the default input prior of 94ea16a (the
+resonator of the parametric sweep law, ``frequency="sweep"``), the
+corrected snooker and the pilot's moves (band [28, 40] at 90 %, [10, 30]
+at 50 %)::
 
                   c      m  alpha   beta  gamma      n    eps
-    90 % count   37     37     35     31     32     34     35
-    50 % count   21     22     20     13     13     19     18
-    rms z      0.95   0.89   1.09  1.43*   1.24   1.11   1.10
+    90 % count   38     37     35     35     34     36     34
+    50 % count   21     25     21     16     15     20     17
+    rms z      0.92   0.87   1.10   1.14   1.20   0.97   1.11
+    mean z    -0.27  +0.20  -0.10  -0.44  +0.12  -0.28  -0.43
 
-With the ensemble moves alone (790ea94) the same records gave rms z 0.95,
-0.89, 1.10, 1.42, 1.23, 1.11, 1.12 and mean z -0.35, +0.37, -0.04, -1.12,
-+0.42, -0.74, -0.38 with sd of z 0.90, 0.82, 1.11, 0.88, 1.17, 0.84, 1.06:
-beta's failure is a bias of about one posterior sd (its spread is below 1),
-not intervals too narrow. ``docs/eiv.md`` traces the beta and n offsets to
-the fitted amplitude rate of the AM-FM input prior (with the sweep's exact
-law in the same filter the maxima's beta z averages +0.01).
-
-History: with the phase resonator as input prior c, m, beta and gamma all
-failed here (rms z 1.34, 1.37, 1.40, 1.88; gamma 24 of 40 at 90 %); the
-AM-FM resonator removed the (c, m) and gamma failures, and c, m and gamma
-were then moved to ``ASSERTED``. Which coordinates are asserted was chosen
-on these records, so at the commit the assertion holds by construction; it
-guards them against a regression, and a change that removes the beta bias
-shows in the printed table (beta is then to be moved to ``ASSERTED``). The
-bands were not widened for any coordinate.
+History. With the AM-FM spline's law as input prior (knots every 3 cycles;
+de4afd9) beta failed here (rms z 1.43, mean z -1.12, 90 % count 31) and was
+printed, not asserted: the spline's modulation law is not exact on this
+fast sweep, and the one-step Newton estimate from the truth over 16 of these
+records put beta at mean z -1.28 and n at -0.89 with it, -0.11 and -0.11 with
+the generator's exact law and with the fitted sweep law
+(``benchmarks/eiv_sweep_law.py``, docs/eiv.md). With the phase resonator
+before it c, m, beta and gamma all failed (rms z 1.34, 1.37, 1.40, 1.88).
+The bands were not widened for any coordinate.
 
 Can the test fail? Run once with the noise level misspecified (the first 10
 records sampled with ``OPTIONS["eiv"] = {"likelihood": "eiv", "eps": EPS / 2}``,
@@ -106,9 +99,11 @@ table.
 
 Run diagnostics
 ---------------
-With the default moves of de4afd9: errors-in-variables 40 of 40 met the
-relaxed rule (min bulk ESS median 5099, min 2740; 219 s of sampling wall for
-the 40); conditional 17 of 20 (min bulk ESS median 2973, min 132; 50 s).
+With the default moves and the sweep-law prior of 94ea16a: errors-in-variables
+40 of 40 met the relaxed rule (min bulk ESS median 4864, min 2885; 203 s of
+sampling wall for the 40, one worker, load 2-3); conditional 17 of 20 (min
+bulk ESS median 2973, min 132; 49 s). With the AM-FM spline prior (de4afd9):
+40 of 40 (median 5099, min 2740; 219 s).
 Before, with the ensemble moves: 37 of 40 (700-3000 steps, median 1100; min
 bulk ESS median 1067, min 131) and 12 of 20 (1000-3000 steps, median 1950).
 
@@ -159,8 +154,8 @@ SEED0 = 12000
 MAX_STEPS = _coverage.RELAXED_RUN["max_steps"]
 #: Relaxed stopping rule (see the module notes).
 RUN = dict(_coverage.RELAXED_RUN)  # a copy per module
-ASSERTED = ("c", "m", "alpha", "gamma", "n", "eps")
-PRINTED = ("beta",)
+ASSERTED = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
+PRINTED = ()
 #: The control must be flagged in every asserted coordinate.
 CONTROL_FLAGGED = ASSERTED
 #: Options of each likelihood's records (the errors-in-variables posterior's are what a misspecification
@@ -247,7 +242,7 @@ def test_band_and_false_alarm_rates():
     np.testing.assert_allclose([binom.cdf(lo90 - 1, R, 0.7), binom.cdf(lo90 - 1, R, 0.6)], [0.42, 0.87], atol=0.006)
     p_rms = chi2.sf(R * RMS_Z_MAX**2, R)
     np.testing.assert_allclose(p_rms, 0.0041, atol=0.0001)
-    assert len(ASSERTED) * p_rms <= 0.025  # the rms part of the 3.5 % of the module notes
+    assert len(ASSERTED) * p_rms <= 0.029  # the rms part of the 3.9 % of the module notes
     assert set(ASSERTED) | set(PRINTED) == set(NAMES) and not set(ASSERTED) & set(PRINTED)
     assert set(CONTROL_FLAGGED) <= set(ASSERTED)
     assert band(R_NEG, 0.9, a) == (12, 20) and band(R_NEG, 0.5, a) == (3, 17)

@@ -8,7 +8,8 @@ xdot + w`` of a modulation law, q by maximum marginal likelihood at the two-stag
 
 * ``exact``: the law of the generator (``f = 1 + 7 t / D``, amplitude ``f^-1.5``);
 * ``spline K``: :func:`bayes_bw.likelihood.eiv.amfm_fit` of the measured x with a knot every K cycles
-  (K = 3 is the package's ``AMFM_CYCLES``);
+  (K = 3 is the package's ``AMFM_CYCLES``); ``clean spline K`` the same fit of the noise-free x
+  (is the spline's error its representation or the noise?);
 * ``sweep``: :func:`bayes_bw.likelihood.eiv.sweep_fit` of the measured x (``frequency="sweep"``).
 
 It stores the one-step Newton estimate's z from the truth, ``z = (C g) / sqrt(diag C)`` with ``g`` and
@@ -88,7 +89,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--durations", default="4,8,20")
     ap.add_argument("--reps", type=int, default=16, help="records per duration (8 on the 20 s sweep)")
-    ap.add_argument("--priors", default="exact,spline 3,spline 2,spline 1.5,sweep")
+    ap.add_argument("--priors", default="exact,spline 3,spline 2,spline 1.5,sweep",
+                    help="comma-separated: exact, spline K, clean spline K, sweep")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--summary", action="store_true")
     args = ap.parse_args(argv)
@@ -116,6 +118,9 @@ def main(argv=None) -> None:
                     elif prior.startswith("spline"):
                         cyc = float(prior.split()[1])
                         eiv.amfm_fit = lambda x, dt, cyc=cyc, **kw: amfm_fit(x, dt, cycles=cyc)
+                    elif prior.startswith("clean spline"):
+                        clean = amfm_fit(np.asarray(exc.x), float(exc.t[1] - exc.t[0]), cycles=float(prior.split()[2]))
+                        eiv.amfm_fit = lambda x, dt, clean=clean, **kw: clean
                     lik = eiv.EIVLikelihood(data, start=est, input_prior="resonator", frequency=freq)
                     z, ll = newton_z(lik)
                 finally:

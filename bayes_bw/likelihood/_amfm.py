@@ -146,8 +146,9 @@ def sweep_fit(x, dt: float, law: str | None = None, max_nfev: int = 200) -> dict
     else:
         k, lf0 = np.polyfit(t, np.log(np.maximum(fr, 1e-12)), 1)
         f0 = math.exp(lf0)
-    f, fd, _, _, _ = _sweep_parts(np.r_[0, 0, 0, 0, f0, k], t, law)
-    if np.any(f <= 0):
+    with np.errstate(all="ignore"):
+        f, fd, _, _, _ = _sweep_parts(np.r_[0, 0, 0, 0, f0, k], t, law)
+    if not np.all(f > 0):
         raise ValueError("sweep_fit: the record's frequency does not follow a positive sweep law")
     pw = float(np.median(spl["rate"] * f / fd)) if np.all(fd != 0) else 0.0
     ph = _sweep_parts(np.r_[0, 0, 0, 0, f0, k], t, law)[4]
@@ -162,7 +163,8 @@ def sweep_fit(x, dt: float, law: str | None = None, max_nfev: int = 200) -> dict
 
     r = optimize.least_squares(res, p0, method="lm", max_nfev=max_nfev * p0.size)
     p = r.x
-    f, f1, f2, f3, _ = _sweep_parts(p, t, law)
+    with np.errstate(all="ignore"):
+        f, f1, f2, f3, _ = _sweep_parts(p, t, law)
     if not (np.all(np.isfinite(r.fun)) and np.all(f > 0)):
         raise ValueError("sweep_fit: the fit left the positive-frequency sweeps")
     pw = p[2]

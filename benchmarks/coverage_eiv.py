@@ -216,12 +216,14 @@ def read_rows(path: Path, want: dict | None = None) -> list[dict]:
 def summarize(rows: list[dict]) -> dict:
     """Counts against the family-wise band and rms z, per likelihood (records present under both only)."""
     by = {lk: {r["i"]: r for r in rows if r["likelihood"] == lk} for lk in LIKELIHOODS}
-    common = sorted(set(by["eiv"]) & set(by["conditional"]))
+    common = sorted(set(by["eiv"]) & set(by["conditional"]) if by["conditional"] else set(by["eiv"]))
     a = ALPHA_FAMILY / (len(NAMES) * len(LEVELS))
     out = {"R": len(common), "records": common, "alpha_cell": a}
     if not common:
         return out
     for lk in LIKELIHOODS:
+        if not by[lk]:
+            continue
         rs = [by[lk][i] for i in common]
         cell, ok = {}, True
         for level in LEVELS:
@@ -251,7 +253,8 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def print_summary(s: dict) -> None:
-    print(f"R = {s['R']} records with both likelihoods, per-cell alpha {s['alpha_cell']:.3g}")
+    both = "conditional" in s and "eiv" in s
+    print(f"R = {s['R']} records{' with both likelihoods' if both else ''}, per-cell alpha {s['alpha_cell']:.3g}")
     for lk in LIKELIHOODS:
         if lk not in s:
             continue
@@ -310,6 +313,10 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", action="store_true", help="with --summary: also print each setting's table")
     ap.add_argument("--summary", action="store_true",
                     help="print the summary of every setting in --out and exit (0 if the EIV posterior passes on all)")
+    ap.add_argument("--control-from", type=Path, default=None,
+                    help="with --summary: take the conditional control of a setting run with --likelihoods eiv "
+                    "from this file (its runs of the same setting under any tag: the conditional likelihood does "
+                    "not depend on the filter's input prior)")
     args = ap.parse_args(argv)
     if not (0.0 < args.noise < 1.0):
         ap.error(f"--noise: expected a level in (0, 1), got {args.noise}")
@@ -324,7 +331,12 @@ def main(argv=None) -> int:
             tag = f", tag {st['tag']}" if st.get("tag") else ""
             print(f"== truth {st['truth']}, {st['excitation']}, eps {st['eps']}, seed0 {st.get('seed0')}, "
                   f"max_steps {st['max_steps']}{tag}")
-            s = summarize(read_rows(args.out, st))
+            rows = read_rows(args.out, st)
+            if args.control_from is not None and not any(r["likelihood"] == "conditional" for r in rows):
+                bare = {k: v for k, v in st.items() if k != "tag"}
+                rows += [r for r in read_rows(args.control_from) if r["likelihood"] == "conditional"
+                         and {k: v for k, v in r.get("setting", {}).items() if k != "tag"} == bare]
+            s = summarize(rows)
             print_summary(s)
             if args.markdown and s["R"]:
                 print(markdown(s))

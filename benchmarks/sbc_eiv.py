@@ -58,6 +58,14 @@ seeds or L kept), the summary (p-values, verdicts, machine, load, commit) to
 
 Pre-registration and result
 ---------------------------
+With the sweep-law input prior (commit 45c56ae, the present default): seed 3, N = 120 fixed
+before the run, ``--out results/sbc_eiv_sweep.jsonl`` (and ``_summary.json``, ``.png``). 118 done
+(draws 4 and 16: no two-stage point to fit the filter's q at). Chi-square p = 0.14 (c), 0.069
+(m), 0.23 (alpha), 0.35 (beta), 0.80 (gamma), 0.036 (n), 0.034 (eps): none rejected at 0.0071.
+eps's KS p is 0.001 (its ECDF outside the simultaneous band: the posterior a little low); m,
+beta, n have KS p 0.012-0.029. The run below, with the AM-FM spline prior, is the one this
+replaced as the default's evidence.
+
 Today's code (the default moves with the 200-step pilot and the independence
 move, the corrected snooker, the input prior chosen by marginal likelihood):
 seed 2; N = 120 (``--draws`` default) fixed from the cost of the first 14

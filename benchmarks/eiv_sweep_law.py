@@ -40,11 +40,16 @@ import bayes_bw.likelihood.eiv as eiv  # noqa: E402
 from bayes_bw import CANONICAL_TRUTH, swept_sine, synthetic  # noqa: E402
 from bayes_bw.estimate import estimate  # noqa: E402
 from bayes_bw.likelihood._amfm import amfm_fit  # noqa: E402
+from bayes_bw.likelihood.noise import SIGMA0_NOISE_REL  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "eiv_sweep_law.jsonl"
 NAMES = ("c", "m", "alpha", "beta", "gamma", "n", "eps")
 TRUTH = np.r_[[CANONICAL_TRUTH[k] for k in NAMES[:6]], 0.02]
 SEED0 = {4.0: 12000, 8.0: 11000, 20.0: 11000}
+
+
+def _rms(a) -> float:
+    return float(np.sqrt(np.mean(np.square(a))))
 
 
 def exact_law(duration: float, t: np.ndarray) -> dict:
@@ -91,6 +96,9 @@ def main(argv=None) -> None:
     ap.add_argument("--reps", type=int, default=16, help="records per duration (8 on the 20 s sweep)")
     ap.add_argument("--priors", default="exact,spline 3,spline 2,spline 1.5,sweep",
                     help="comma-separated: exact, spline K, clean spline K, sweep")
+    ap.add_argument("--floors-at", type=float, default=None,
+                    help="set the filter's variance floors from this eps instead of the two-stage estimate's "
+                    "(SIGMA0_NOISE_REL eps rms(.)); stored as the prior's name suffix")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--summary", action="store_true")
     args = ap.parse_args(argv)
@@ -121,11 +129,17 @@ def main(argv=None) -> None:
                     elif prior.startswith("clean spline"):
                         clean = amfm_fit(np.asarray(exc.x), float(exc.t[1] - exc.t[0]), cycles=float(prior.split()[2]))
                         eiv.amfm_fit = lambda x, dt, clean=clean, **kw: clean
-                    lik = eiv.EIVLikelihood(data, start=est, input_prior="resonator", frequency=freq)
+                    floors = {}
+                    if args.floors_at is not None:
+                        floors = {"sigma0_x": SIGMA0_NOISE_REL * args.floors_at * _rms(data.x),
+                                  "sigma0": SIGMA0_NOISE_REL * args.floors_at * _rms(data.z)}
+                    lik = eiv.EIVLikelihood(data, start=est, input_prior="resonator", frequency=freq, **floors)
                     z, ll = newton_z(lik)
                 finally:
                     eiv.amfm_fit = real_fit
-                out = {"duration": dur, "seed": seed, "prior": prior, "q": lik.q, "log_likelihood_truth": ll,
+                name = prior if args.floors_at is None else f"{prior}, floors at eps {args.floors_at:g}"
+                out = {"duration": dur, "seed": seed, "prior": name, "eps_ref": lik.eps_ref, "q": lik.q,
+                       "log_likelihood_truth": ll,
                        "z": dict(zip(NAMES, [None if not np.isfinite(v) else float(v) for v in z])),
                        "cpu_s": time.process_time() - t0, **head, "load": os.getloadavg()[0]}
                 with open(args.out, "a") as fh:

@@ -184,9 +184,11 @@ def one(i: int, seed0: int, duration: float, max_steps: int, likelihood: str, tr
     summ = res.summary()
     attrs = _arviz.attrs(res.idata)
     eiv = attrs.get("eiv") or {}
+    choice = (eiv.get("q_info") or {}).get("prior_choice") or {}
     return {
         "i": i, "seed": seed0 + i, "likelihood": likelihood, "used": str(res.likelihood),
-        "q": eiv.get("q"), "input_prior": [eiv.get("input_prior"), eiv.get("frequency")], "pilot": attrs.get("pilot"),
+        "q": eiv.get("q"), "input_prior": [choice.get(k) for k in ("input_prior", "frequency")],
+        "pilot": attrs.get("pilot"),
         "truth": dict(zip(NAMES, true.tolist())),
         "interval50": {k: [float(qs[1, j]), float(qs[2, j])] for j, k in enumerate(NAMES)},
         "interval90": {k: [float(qs[0, j]), float(qs[3, j])] for j, k in enumerate(NAMES)},

@@ -90,7 +90,8 @@ INPUT_PRIORS = ("auto", "resonator", "wiener")
 #: resonator with the phase frequency, the resonator with the window frequency,
 #: the Wiener prior; the one of highest marginal likelihood at the starting
 #: estimate (each with its own maximum-marginal-likelihood q) is used. On the
-#: swept sines of :func:`bayes_bw.excitation.swept_sine` that is the sweep law;
+#: swept sines of :func:`bayes_bw.excitation.swept_sine` that is mostly the sweep law (the AM-FM
+#: spline on a few records, where the two are within a few log-units);
 #: on broadband (rail-profile) records the window resonator (docs/eiv.md,
 #: "Broadband inputs", "The beta bias of the fast sweep"). A candidate that does
 #: not apply to a record (a sweep law that does not fit) is skipped.

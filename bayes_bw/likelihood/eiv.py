@@ -91,9 +91,9 @@ INPUT_PRIORS = ("auto", "resonator", "wiener")
 #: the Wiener prior; the one of highest marginal likelihood at the starting
 #: estimate (each with its own maximum-marginal-likelihood q) is used. On the
 #: swept sines of :func:`bayes_bw.excitation.swept_sine` that is mostly the sweep law (the AM-FM
-#: spline on a few records, where the two are within a few log-units);
+#: spline on a few records, where the two are within a log-unit);
 #: on broadband (rail-profile) records the window resonator (docs/eiv.md,
-#: "Broadband inputs", "The beta bias of the fast sweep"). A candidate that does
+#: "Broadband inputs", "The beta and n bias of the fast sweep"). A candidate that does
 #: not apply to a record (a sweep law that does not fit) is skipped.
 PRIOR_CANDIDATES = (("resonator", "sweep"), ("resonator", "amfm"), ("resonator", "phase"), ("resonator", "window"),
                     ("wiener", "none"))

@@ -302,9 +302,13 @@ def test_sweep_fit_recovers_the_generators_law(law):
     """Against the closed form of swept_sine (f = 1 + 7 t / T or 1 * 8^(t / T), amplitude f^-1.5): on the
     noise-free x the amplitude exponent (-1.5 linear, -1.0 log: the -30 dB/decade spectrum) to 1e-6 and the
     frequency to 1e-9 rms (measured 1e-16); with 2 %
-    Eq. 15 noise on x the frequency within 1e-3 rms and the exponent within 0.01 (measured 6e-5 and
-    0.001 on the linear sweep), and the law is chosen by the residual."""
-    from bayes_bw.likelihood.eiv import amfm_coefficients, sweep_fit
+    Eq. 15 noise on x the frequency within 1e-3 rms and the exponent within 0.01 (measured 2.4e-5 and
+    0.001 on the linear sweep), and the law is chosen by the residual. The point of the fit is to be
+    more exact than the AM-FM spline (whose law biased beta on this 4 s sweep, docs/eiv.md), so with
+    noise its frequency error must also be below the spline's on the same x (measured 2.4e-5 against
+    6.7e-4 on the linear sweep, 3.1e-5 against 5.7e-4 on the log sweep); the 1e-3 bound is a loose
+    absolute guard on top of that comparison."""
+    from bayes_bw.likelihood.eiv import amfm_coefficients, amfm_fit, sweep_fit
 
     T = 4.0
     exc = swept_sine(1.0, 8.0, T, 200.0, sweep=law)
@@ -313,9 +317,14 @@ def test_sweep_fit_recovers_the_generators_law(law):
     p = -1.5 if law == "linear" else -1.0
     for noise, tol_f, tol_p in ((0.0, 1e-9, 1e-6), (0.02, 1e-3, 0.01)):
         x = synthetic("present", CANONICAL_TRUTH, exc, noise=noise, seed=3).x
+        spline = amfm_fit(x, 0.005)
         fit = sweep_fit(x, 0.005)
         assert fit["law"] == law
-        assert np.sqrt(np.mean((fit["omega"] / (2 * np.pi * f) - 1) ** 2)) < tol_f
+        err = np.sqrt(np.mean((fit["omega"] / (2 * np.pi * f) - 1) ** 2))
+        assert err < tol_f
+        if noise:
+            assert err < np.sqrt(np.mean((spline["omega"] / (2 * np.pi * f) - 1) ** 2))
+        assert sweep_fit(x, 0.005, spline=spline)["params"] == fit["params"]  # a given spline is the same start
         assert fit["params"][2] == pytest.approx(p, abs=tol_p)
         a1, a2 = amfm_coefficients(fit)
         assert np.all(np.isfinite(a1)) and np.all(np.isfinite(a2))

@@ -114,7 +114,7 @@ def _sweep_parts(p, t, law):
     return f, k * f, k * k * f, k**3 * f, ph
 
 
-def sweep_fit(x, dt: float, law: str | None = None, max_nfev: int = 200) -> dict:
+def sweep_fit(x, dt: float, law: str | None = None, max_nfev: int = 200, spline: Mapping | None = None) -> dict:
     """Least-squares parametric sweep ``x ~ x0 + exp(a0) f(t)^p cos(phi0 + 2 pi int f)`` of a record.
 
     The laws of :func:`bayes_bw.excitation.swept_sine`: a linear (``f = f0 + k
@@ -124,6 +124,7 @@ def sweep_fit(x, dt: float, law: str | None = None, max_nfev: int = 200) -> dict
     Levenberg--Marquardt from the :func:`amfm_fit` of the record (``f0``, ``k``
     by regression of its frequency, ``p`` of its log amplitude rate, the rest
     linear). ``law=None`` fits both and keeps the one of smaller residual.
+    ``spline``: the :func:`amfm_fit` of ``x`` when the caller has it already.
     Returns the dict of :func:`amfm_fit` (``rate``, ``omega`` and their first
     and second derivatives, ``x0``, ``rms``) plus ``law`` and ``params``.
     Where it applies it is exact for the sweep's modulation, where the
@@ -133,13 +134,13 @@ def sweep_fit(x, dt: float, law: str | None = None, max_nfev: int = 200) -> dict
     """
     x = np.asarray(x, dtype=float)
     n = x.size
-    if law is None:
-        fits = [sweep_fit(x, dt, lw, max_nfev) for lw in SWEEP_LAWS]
-        return min(fits, key=lambda f: f["rms"])
-    if law not in SWEEP_LAWS:
+    if law is not None and law not in SWEEP_LAWS:
         raise ValueError(f"law must be one of {', '.join(SWEEP_LAWS)} or None, got {law!r}")
+    spl = amfm_fit(x, dt) if spline is None else spline
+    if law is None:
+        fits = [sweep_fit(x, dt, lw, max_nfev, spl) for lw in SWEEP_LAWS]
+        return min(fits, key=lambda f: f["rms"])
     t = np.arange(n) * float(dt)
-    spl = amfm_fit(x, dt)
     fr = np.abs(spl["omega"]) / (2 * math.pi)
     if law == "linear":
         k, f0 = np.polyfit(t, fr, 1)

@@ -474,7 +474,9 @@ class EIVLikelihood:
                 raise ValueError(f"frequency must be one of {', '.join(FREQUENCIES)} or an array of shape "
                                  f"({n},), got {frequency!r}")
             if frequency in ("amfm", "sweep"):
-                fit = amfm_fit(self._x, self.dt) if frequency == "amfm" else sweep_fit(self._x, self.dt)
+                if getattr(self, "_spline", None) is None:  # one spline fit for both candidates
+                    self._spline = amfm_fit(self._x, self.dt)
+                fit = self._spline if frequency == "amfm" else sweep_fit(self._x, self.dt, spline=self._spline)
                 a1, a2 = amfm_coefficients(fit)
                 if not (np.all(np.isfinite(a1)) and np.all(np.isfinite(a2))):
                     raise ValueError(f"frequency={frequency!r}: the fit of x gives a degenerate oscillator "
@@ -588,6 +590,7 @@ class EIVLikelihood:
         n = as_int("n", n, minimum=8, maximum=self.n_samples)
         out = copy.copy(self)
         out._x, out._z = np.ascontiguousarray(self._x[:n]), np.ascontiguousarray(self._z[:n])
+        out._spline = None  # the whole record's AM-FM fit, not the prefix's
         out._F, out._Q = np.ascontiguousarray(self._F[: n - 1]), np.ascontiguousarray(self._Q[: n - 1])
         return out
 

@@ -188,6 +188,7 @@ def one(i: int, seed0: int, duration: float, max_steps: int, likelihood: str, tr
     return {
         "i": i, "seed": seed0 + i, "likelihood": likelihood, "used": str(res.likelihood),
         "q": eiv.get("q"), "input_prior": [choice.get(k) for k in ("input_prior", "frequency")],
+        "forcing": [choice.get(k) for k in ("forcing", "corner")],
         "pilot": attrs.get("pilot"),
         "truth": dict(zip(NAMES, true.tolist())),
         "interval50": {k: [float(qs[1, j]), float(qs[2, j])] for j, k in enumerate(NAMES)},

@@ -49,13 +49,21 @@ def test_auto_takes_the_candidate_of_highest_marginal_likelihood_and_beats_the_c
         kw = {"input_prior": "wiener"} if prior == "wiener" else {"input_prior": prior, "frequency": freq}
         alone = EIVLikelihood(data, start=est, **kw)
         own[(prior, freq)] = (alone.q, alone.q_info["log_likelihood"])
-    for c in choice["candidates"]:
+    white = [c for c in choice["candidates"] if c["forcing"] == "white"]
+    for c in white:
         q, ll = own[(c["input_prior"], c["frequency"])]
         assert c["q"] == pytest.approx(q, rel=1e-9) and c["log_likelihood"] == pytest.approx(ll, abs=1e-6)
     best = max(own, key=lambda k: own[k][1])
     assert (choice["input_prior"], choice["frequency"]) == best == ("resonator", "window")
-    assert (lik.input_prior, lik.frequency) == best and lik.q == pytest.approx(own[best][0], rel=1e-9)
+    assert (lik.input_prior, lik.frequency) == best
     assert own[best][1] > max(v[1] for k, v in own.items() if k != best) + 50
+    # then the chosen candidate with the low-pass forcing (q and corner fitted), kept: the input is band-limited
+    (lp,) = [c for c in choice["candidates"] if c["forcing"] == "lowpass"]
+    alone = EIVLikelihood(data, start=est, input_prior="resonator", frequency="window", forcing="lowpass")
+    assert lp["corner"] == alone.corner and lp["q"] == pytest.approx(alone.q, rel=1e-9)
+    assert lp["log_likelihood"] == pytest.approx(alone.q_info["log_likelihood"], abs=1e-6)
+    assert lp["log_likelihood"] > own[best][1] + lp["penalty"]
+    assert lik.forcing == choice["forcing"] == "lowpass" and lik.q == pytest.approx(alone.q, rel=1e-9)
 
     eiv = lik.maximize()["point"]
     start = np.r_[est.params.to_array(), est.sigma]
@@ -78,5 +86,6 @@ def test_a_resumed_filter_keeps_the_chosen_prior(rail):
     f = first.filter
     again = EIVPosterior.build(lp, data, start=f.start, q=f.q, q_info=f.q_info, sigma0_x=f.sigma0_x).filter
     assert (again.input_prior, again.frequency) == (f.input_prior, f.frequency) == ("resonator", "window")
+    assert (again.forcing, again.corner) == (f.forcing, f.corner) and f.forcing == "lowpass"
     assert again.fingerprint() == f.fingerprint()
     assert again.log_likelihood(TRUTH[None])[0] == f.log_likelihood(TRUTH[None])[0]

@@ -198,13 +198,20 @@ def amfm_coefficients(fit: Mapping) -> tuple[np.ndarray, np.ndarray]:
     return a1, a2
 
 
-def general_transition(a1, a2, dt: float, q_scale=None) -> tuple[np.ndarray, np.ndarray]:
+def general_transition(a1, a2, dt: float, q_scale=None, corner: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Transition ``F_k`` and process noise ``Q_k`` (per unit q) of ``d(xddot)/dt = a2 xddot + a1 xdot + w``.
 
     The coefficients are held at their values at ``t_k`` over ``[t_k, t_k+1]``;
     ``F`` and ``Q`` from Van Loan's matrix exponential (Särkkä 2013, Sect. 4.3),
     all intervals in one batched call. With ``a2 = 0`` and ``a1 = -omega^2`` it
     equals :func:`transition`. Returns arrays of shape ``(N - 1, 3, 3)``.
+
+    With ``corner`` (rad/s) the forcing is low-pass white noise instead:
+    ``d(xddot)/dt = a2 xddot + a1 xdot + f``, ``df/dt = -corner f + w``, and the
+    state is ``(x, xdot, xddot, f)`` (arrays of shape ``(N - 1, 4, 4)``). The
+    forcing's spectrum ``q / (corner^2 + omega^2)`` falls as ``omega^-2`` above
+    the corner, where white forcing keeps its level: the prior of a
+    band-limited input.
     """
     from scipy.linalg import expm
 
@@ -212,19 +219,26 @@ def general_transition(a1, a2, dt: float, q_scale=None) -> tuple[np.ndarray, np.
     a2 = np.asarray(a2, dtype=float)
     n = a1.size - 1
     scale = np.ones(a1.size) if q_scale is None else np.asarray(q_scale, dtype=float)
-    A = np.zeros((n, 3, 3))
+    d = 3 if corner is None else 4
+    A = np.zeros((n, d, d))
     A[:, 0, 1] = 1.0
     A[:, 1, 2] = 1.0
     A[:, 2, 1] = a1[:-1]
     A[:, 2, 2] = a2[:-1]
-    M = np.zeros((n, 6, 6))
-    M[:, :3, :3] = -A
-    M[:, 2, 5] = 1.0  # the noise enters d(xddot)/dt: G G^T = e3 e3^T
-    M[:, 3:, 3:] = np.transpose(A, (0, 2, 1))
+    if corner is not None:
+        corner = float(corner)
+        if not (math.isfinite(corner) and corner > 0):
+            raise ValueError(f"corner must be a finite angular frequency > 0 (rad/s), got {corner!r}")
+        A[:, 2, 3] = 1.0
+        A[:, 3, 3] = -corner
+    M = np.zeros((n, 2 * d, 2 * d))
+    M[:, :d, :d] = -A
+    M[:, d - 1, 2 * d - 1] = 1.0  # the noise enters the last state: G G^T = e_d e_d^T
+    M[:, d:, d:] = np.transpose(A, (0, 2, 1))
     E = expm(M * float(dt))
-    F = np.transpose(E[:, 3:, 3:], (0, 2, 1))
-    Q = F @ E[:, :3, 3:]
+    F = np.transpose(E[:, d:, d:], (0, 2, 1))
+    Q = F @ E[:, :d, d:]
     Q = 0.5 * (Q + np.transpose(Q, (0, 2, 1))) * scale[:-1, None, None]
-    F[:, 0, 0], F[:, 1, 0], F[:, 2, 0] = 1.0, 0.0, 0.0  # exact: nothing acts on x
+    F[:, 0, 0] = 1.0
+    F[:, 1:, 0] = 0.0  # exact: nothing acts on x
     return np.ascontiguousarray(F), np.ascontiguousarray(Q)
-

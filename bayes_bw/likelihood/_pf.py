@@ -233,6 +233,9 @@ def pf_log_likelihood(lik, coords, npart: int = 4000, seeds=0, q: float | None =
     ``log p(y_k0+1..N | y_0..k0)`` under that distribution.
     Returns ``(log_likelihood (P,), ess (P, N))``.
     """
+    if lik._F.shape[1] != 3:
+        raise ValueError(f"the particle filter supports the four-state filter (white forcing) only; lik has "
+                         f"forcing={lik.forcing!r}")
     th, eps = lik._split(coords)
     p = len(th)
     qq = np.full(p, lik.q if q is None else q, dtype=float)

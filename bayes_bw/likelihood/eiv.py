@@ -68,14 +68,14 @@ from scipy import optimize
 from .._validation import as_float, as_int
 from ..input_model import relative_input_noise
 from ..models import _kernels, get_model
-from . import _eiv_kernels
+from . import _eiv_general, _eiv_kernels
 from ._amfm import AMFM_CYCLES, AMFM_DEGREE, amfm_coefficients, amfm_fit, general_transition, sweep_fit
 from .base import Prior, as_dataset
 from .noise import SIGMA0_NOISE_REL, default_sigma0
 
 __all__ = ["EIVLikelihood", "point_set", "jerk_envelope", "local_frequency", "phase_frequency",
            "amfm_fit", "sweep_fit", "amfm_coefficients", "transition", "general_transition", "RULES", "Q_PROFILES",
-           "INPUT_PRIORS", "PRIOR_CANDIDATES", "FREQUENCIES", "laplace", "AMFM_CYCLES", "AMFM_DEGREE"]
+           "INPUT_PRIORS", "PRIOR_CANDIDATES", "FREQUENCIES", "FORCINGS", "laplace", "AMFM_CYCLES", "AMFM_DEGREE"]
 
 #: Sigma-point rules: the spherical-radial cubature rule (degree 3, ``2 d``
 #: points) and Gauss--Hermite product rules of order 3 and 5 (``3^d``, ``5^d``).
@@ -97,6 +97,12 @@ INPUT_PRIORS = ("auto", "resonator", "wiener")
 #: not apply to a record (a sweep law that does not fit) is skipped.
 PRIOR_CANDIDATES = (("resonator", "sweep"), ("resonator", "amfm"), ("resonator", "phase"), ("resonator", "window"),
                     ("wiener", "none"))
+#: What drives the input prior: white noise, or white noise through a first-order low-pass
+#: (:func:`general_transition` with ``corner``; "auto": chosen by marginal likelihood).
+FORCINGS = ("auto", "white", "lowpass")
+#: Corners tried by the maximum-marginal-likelihood fit of the low-pass forcing, as fractions of
+#: the sampling rate (Hz; then refined between the neighbours of the best).
+LOWPASS_CORNERS = (1 / 160, 1 / 80, 1 / 40, 1 / 20, 1 / 10)
 #: Time profiles of the input-prior intensity: constant, or following the
 #: local jerk power of the smoothing input model (:func:`jerk_envelope`).
 Q_PROFILES = ("constant", "envelope")
@@ -329,6 +335,25 @@ class EIVLikelihood:
         resonator of the AM-FM spline fit (:func:`amfm_fit`) or of the
         parametric sweep law (:func:`sweep_fit`) of x (:data:`FREQUENCIES`).
         Ignored with ``input_prior="wiener"``.
+    forcing : {"auto", "white", "lowpass"}
+        What drives the input prior (:data:`FORCINGS`): white noise of
+        intensity ``q`` (state ``(x, xdot, xddot, z_BW)``), or white noise
+        through a first-order low-pass of corner ``corner`` (a fifth state, the
+        forcing ``f``: ``d(xddot)/dt = ... + f``, ``df/dt = -corner f + w``;
+        :func:`general_transition`), whose spectrum falls above the corner as
+        that of a band-limited input does. ``"auto"`` (default): with the
+        automatic choice of ``input_prior``, the chosen candidate is refitted
+        with the low-pass forcing (``q`` and ``corner`` by maximum marginal
+        likelihood) and kept if its marginal likelihood is higher by more than
+        ``log(2 N) / 2`` (the Bayesian information criterion's price of its
+        extra parameter, the corner, with ``2 N`` observations), as on the
+        band-limited rail profile (about 100 log-units); on the swept sines the
+        two are within a log-unit and the white forcing is kept. The choice is
+        recorded in ``q_info["prior_choice"]``. Otherwise white.
+    corner : float or None
+        Corner angular frequency (rad/s) of the low-pass forcing; ``None``: by
+        maximum marginal likelihood at ``start`` together with ``q`` (needs
+        ``q="ml"``).
 
     Attributes
     ----------
@@ -357,7 +382,7 @@ class EIVLikelihood:
                  sigma0_x: float | None = None, z0: float = 0.0, prediction_rule: str = "cubature",
                  update_rule: str = "cubature", initial_state=None, q_profile: str = "constant",
                  input_prior: str = "auto", iterations: int = 0, frequency=None,
-                 prior: Prior | None = None):
+                 prior: Prior | None = None, forcing: str = "auto", corner: float | None = None):
         self.data = data = as_dataset(data)
         self.model = model = get_model(model)
         if model.code == _kernels.COUPLED:
@@ -374,8 +399,21 @@ class EIVLikelihood:
         self.iterations = as_int("iterations", iterations, minimum=0)
         self.prediction_rule = prediction_rule
         self.update_rule = update_rule
-        self._xi_p, self._w_p = point_set(3, prediction_rule)
         self._xi_u, self._w_u = point_set(2, update_rule)
+        if forcing not in FORCINGS:
+            raise ValueError(f"forcing must be one of {', '.join(FORCINGS)}, got {forcing!r}")
+        if corner is not None:
+            corner = as_float("corner", corner, positive=True)
+            if forcing == "white":
+                raise ValueError(f"corner={corner!r} is the corner of the low-pass forcing; got forcing='white'")
+            forcing = "lowpass"
+        elif forcing == "lowpass" and not (isinstance(q, str) and q == "ml"):
+            raise ValueError(f"forcing='lowpass' with corner=None fits the corner with q by maximum marginal "
+                             f"likelihood and needs q='ml'; got q={q!r} (give corner=)")
+        if initial_state is not None and forcing == "auto":
+            forcing = "white"  # the initial state given is that of the four-state filter
+        self.forcing = forcing
+        self.corner = self._corner_given = corner
         t = np.asarray(data.t, dtype=float)
         if data.n_samples < 8:
             raise ValueError(f"data has {data.n_samples} samples; the filter needs at least 8")
@@ -387,20 +425,19 @@ class EIVLikelihood:
         self._z = np.ascontiguousarray(data.z, dtype=float)
         # initial state from the smoothing input model (a constant of the likelihood)
         exc = data.excitation()
-        if initial_state is None:
-            self.mu0 = np.array([exc.x[0], exc.xdot[0], exc.xddot[0], self.z0])
-            sd = [r * _rms(a) for r, a in zip(_INIT_SD_REL, (exc.x, exc.xdot, exc.xddot))]
-            sd.append(_INIT_SD_ZBW_REL * _rms(data.z))
-            self.P0 = np.diag(np.square(sd))
-        else:
+        self._initial_state = None
+        if initial_state is not None:
             mu0, P0 = initial_state
-            self.mu0 = np.ascontiguousarray(mu0, dtype=float)
-            self.P0 = np.ascontiguousarray(P0, dtype=float)
-            if self.mu0.shape != (4,) or self.P0.shape != (4, 4) or not np.all(np.isfinite(self.P0)):
-                raise ValueError("initial_state must be (mean of shape (4,), covariance of shape (4, 4)) of "
-                                 f"(x, xdot, xddot, z_BW), got shapes {self.mu0.shape} and {self.P0.shape}")
-            if np.any(np.linalg.eigvalsh((self.P0 + self.P0.T) / 2) <= 0):
+            mu0 = np.ascontiguousarray(mu0, dtype=float)
+            P0 = np.ascontiguousarray(P0, dtype=float)
+            dim = 5 if forcing == "lowpass" else 4
+            names = "(x, xdot, xddot, z_BW)" if dim == 4 else "(x, xdot, xddot, f, z_BW)"
+            if mu0.shape != (dim,) or P0.shape != (dim, dim) or not np.all(np.isfinite(P0)):
+                raise ValueError(f"initial_state must be (mean of shape ({dim},), covariance of shape ({dim}, {dim}))"
+                                 f" of {names}, got shapes {mu0.shape} and {P0.shape}")
+            if np.any(np.linalg.eigvalsh((P0 + P0.T) / 2) <= 0):
                 raise ValueError("initial_state covariance must be positive definite")
+            self._initial_state = (mu0, P0)
         if q_profile not in Q_PROFILES:
             raise ValueError(f"q_profile must be one of {', '.join(Q_PROFILES)}, got {q_profile!r}")
         self.q_profile = q_profile
@@ -410,9 +447,11 @@ class EIVLikelihood:
         choose = input_prior == "auto" and frequency is None and isinstance(q, str) and q == "ml"
         if input_prior == "auto":
             input_prior = "resonator"
-        self._set_input_prior(input_prior, "phase" if frequency is None else frequency, exc)
+        if forcing == "auto" and not choose:
+            self.forcing = forcing = "white"
+        self._set_input_prior(input_prior, "phase" if frequency is None else frequency, exc,
+                              None if self.forcing == "auto" else self.corner)
         # the starting point: floors and q
-
         self.start = self._start_point(start)
         eps_ref = float(self.start[-1]) if self.prior.eps_fixed is None else self.prior.eps_fixed
         if not np.isfinite(eps_ref) or eps_ref <= 0:
@@ -428,20 +467,48 @@ class EIVLikelihood:
                 raise ValueError(f"q must be a positive float or 'ml', got {q!r}")
             if choose:
                 self._choose_input_prior(exc)
+            elif self.forcing == "lowpass" and self.corner is None:
+                self.q, self.q_info = self._fit_lowpass(self.start, exc)
             else:
                 self.q, self.q_info = self.fit_q(self.start)
         else:
             self.q = as_float("q", q, positive=True)
             self.q_info = {"method": "fixed"}
 
-    def _set_input_prior(self, input_prior: str, frequency, exc) -> None:
-        """Set the input prior, ``omega`` and the interval transitions ``_F``, ``_Q``."""
+    def _set_input_prior(self, input_prior: str, frequency, exc, corner=None) -> None:
+        """Set the input prior, ``omega``, the interval transitions ``_F``, ``_Q`` and the initial state.
+
+        ``corner``: the low-pass forcing's corner (rad/s); ``None``: white forcing.
+        """
         self.input_prior = input_prior
         self.frequency = self._initial_frequency(frequency, exc, self._x.size)
         if self.frequency in ("amfm", "sweep"):
-            self._F, self._Q = general_transition(*self._amfm_coef, self.dt, self.q_scale)
+            a1, a2 = self._amfm_coef
+        else:
+            a1, a2 = -np.square(self.omega), np.zeros(self.omega.size)
+        if corner is not None:
+            self._F, self._Q = general_transition(a1, a2, self.dt, self.q_scale, corner=corner)
+        elif self.frequency in ("amfm", "sweep"):
+            self._F, self._Q = general_transition(a1, a2, self.dt, self.q_scale)
         else:
             self._F, self._Q = transition(self.omega, self.dt, self.q_scale)
+        self.corner = corner
+        dim = self._F.shape[1]
+        self._xi_p, self._w_p = point_set(dim, self.prediction_rule)
+        if self._initial_state is not None and self._initial_state[0].size == dim + 1:
+            self.mu0, self.P0 = self._initial_state
+            return
+        # from the smoothing input model (a constant of the likelihood)
+        mu = [exc.x[0], exc.xdot[0], exc.xddot[0]]
+        sd = [r * _rms(a) for r, a in zip(_INIT_SD_REL, (exc.x, exc.xdot, exc.xddot))]
+        if corner is not None:  # the forcing f = xddot' - a2 xddot - a1 xdot of the input model
+            f = np.gradient(exc.xddot, self.dt) - a2 * exc.xddot - a1 * exc.xdot
+            mu.append(f[0])
+            sd.append(_INIT_SD_REL[2] * _rms(f))
+        mu.append(self.z0)
+        sd.append(_INIT_SD_ZBW_REL * _rms(self.data.z))
+        self.mu0 = np.array(mu, dtype=float)
+        self.P0 = np.diag(np.square(sd))
 
     def _choose_input_prior(self, exc) -> None:
         """The candidate of :data:`PRIOR_CANDIDATES` of highest marginal likelihood at the start, with its q."""
@@ -456,13 +523,32 @@ class EIVLikelihood:
             found.append((info["log_likelihood"], prior, freq, q, info))
         ll = [f[0] if np.isfinite(f[0]) else -np.inf for f in found]
         best, prior, freq, q, info = found[int(np.argmax(ll))]
-        self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc)
+        candidates = [{"input_prior": p, "frequency": f, "forcing": "white", "q": qq if np.isfinite(v) else None,
+                       "log_likelihood": v if np.isfinite(v) else None} for v, p, f, qq, _ in found]
+        corner = None
+        if self.forcing != "white":  # the chosen candidate with low-pass forcing
+            given = self._corner_given
+            self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc, given)
+            if given is None:
+                q_lp, info_lp = self._fit_lowpass(self.start, exc)
+            else:
+                q_lp, info_lp = self.fit_q(self.start)
+                info_lp["corner"] = given
+            v = info_lp["log_likelihood"]
+            candidates.append({"input_prior": prior, "frequency": freq, "forcing": "lowpass",
+                               "corner": info_lp["corner"], "q": q_lp if np.isfinite(v) else None,
+                               "log_likelihood": v if np.isfinite(v) else None})
+            penalty = 0.5 * math.log(2 * self._x.size)  # BIC's price of the corner (2N observations)
+            candidates[-1]["penalty"] = penalty
+            if self.forcing == "lowpass" or (np.isfinite(v) and v > best + penalty):
+                best, q, info, corner = v, q_lp, info_lp, info_lp["corner"]
+        self.forcing = "white" if corner is None else "lowpass"
+        self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc, corner)
         self.q = q
         self.q_info = {**info, "prior_choice": {
             "method": "maximum marginal likelihood at the starting estimate, each candidate with its own q",
-            "input_prior": prior, "frequency": freq,
-            "candidates": [{"input_prior": p, "frequency": f, "q": qq if np.isfinite(v) else None,
-                            "log_likelihood": v if np.isfinite(v) else None} for v, p, f, qq, _ in found]}}
+            "input_prior": prior, "frequency": freq, "forcing": self.forcing, "corner": corner,
+            "candidates": candidates}}
 
     def _initial_frequency(self, frequency, exc, n) -> str:
         """Set ``self.omega`` (the resonator's local frequency, rad/s); return the method's name."""
@@ -550,10 +636,11 @@ class EIVLikelihood:
     def _run(self, coords, q=None, pointwise=False):
         th, eps = self._split(coords)
         qq = np.full(len(th), self.q if q is None else q, dtype=float)
+        kernel = _eiv_kernels if self._F.shape[1] == 3 else _eiv_general
         with np.errstate(all="ignore"):
-            return _eiv_kernels.filter_batch(self.model.code, th, eps, qq, self._F, self._Q, self._x, self._z,
-                                             self.dt, self.mu0, self.P0, self.sigma0_x, self.sigma0, self._xi_p,
-                                             self._w_p, self._xi_u, self._w_u, self.iterations, pointwise)
+            return kernel.filter_batch(self.model.code, th, eps, qq, self._F, self._Q, self._x, self._z, self.dt,
+                                       self.mu0, self.P0, self.sigma0_x, self.sigma0, self._xi_p, self._w_p,
+                                       self._xi_u, self._w_u, self.iterations, pointwise)
 
     # -- the interface --------------------------------------------------------
     def log_likelihood(self, theta_batch, *, q: float | None = None) -> np.ndarray:
@@ -627,7 +714,8 @@ class EIVLikelihood:
             "name": self.name,
             "formula": ("log p(x~, z~ | theta, eps, q) by a cubature Kalman filter on the state "
                         "(x, xdot, xddot, z_BW); input prior d(xddot)/dt = -omega(t)^2 xdot + white noise of "
-                        "intensity q (omega = 0 for the Wiener prior); "
+                        "intensity q (omega = 0 for the Wiener prior), or + f with df/dt = -corner f + white "
+                        "noise (low-pass forcing, a fifth state f); "
                         "z = z_BW + c |xdot|^m sgn(xdot)"),
             "noise": ("Eq. 15 on x and z: x~ = x + eps|x|n1, z~ = z + eps|z|n2; variances "
                       "max(eps^2 E[x^2], sigma0_x^2) and E[max(eps^2 z^2, sigma0^2)] over the filter's state"),
@@ -637,6 +725,8 @@ class EIVLikelihood:
             "q_profile": self.q_profile,
             "input_prior": self.input_prior,
             "frequency": self.frequency,
+            "forcing": self.forcing,
+            "corner": self.corner,
             "prior_choice": (self.q_info or {}).get("prior_choice"),
             "sigma0": self.sigma0,
             "sigma0_x": self.sigma0_x,
@@ -674,6 +764,38 @@ class EIVLikelihood:
         q = float(10.0**res.x)
         return q, {"method": "maximum marginal likelihood at the starting estimate", "log10_q": float(res.x),
                    "log_likelihood": float(-res.fun), "at": [float(v) for v in point[0]]}
+
+    def _fit_lowpass(self, point, exc) -> tuple[float, dict]:
+        """``q`` and the low-pass corner by maximum marginal likelihood at ``point``; sets the transitions.
+
+        The corner is searched in log-frequency: on :data:`LOWPASS_CORNERS` times the sampling rate,
+        then by a bounded search between the neighbours of the best, each corner with its own
+        maximum-marginal-likelihood q (:meth:`fit_q`).
+        """
+        prior, freq = self.input_prior, self.frequency
+        fs = 1.0 / self.dt
+        fits = {}
+
+        def at(log_corner):
+            corner = float(2 * math.pi * fs * 10.0**log_corner)
+            self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc, corner)
+            q, info = self.fit_q(point)
+            fits[log_corner] = (q, info, corner)
+            v = info["log_likelihood"]
+            return -v if np.isfinite(v) else 1e300
+
+        grid = np.log10(LOWPASS_CORNERS)
+        vals = [at(g) for g in grid]
+        i = int(np.argmin(vals))
+        if i < grid.size - 1:  # at the highest corner the forcing is as good as white: no refinement
+            lo, hi = grid[max(i - 1, 0)], grid[i + 1]
+            optimize.minimize_scalar(at, bounds=(lo, hi), method="bounded", options={"xatol": 0.01})
+        best = min(fits, key=lambda g: -fits[g][1]["log_likelihood"] if np.isfinite(fits[g][1]["log_likelihood"])
+                   else np.inf)
+        q, info, corner = fits[best]
+        self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc, corner)
+        return q, {**info, "method": "maximum marginal likelihood at the starting estimate (q and the low-pass "
+                                     "corner)", "corner": corner, "corner_hz": corner / (2 * math.pi)}
 
     # -- the maximum ---------------------------------------------------------------
     def maximize(self, start=None, *, maxiter: int = 4000) -> dict:

@@ -18,7 +18,9 @@ estimate). For each record, at the true model parameters:
   part) against the mean of ``innovation^2 - eps^2 z_true^2`` (the realised state part), over the
   samples where the noise is above the floor.
 
-``--q-scan`` adds, for the first record, the same at q times 0.1, 0.3, 3, 10 (the filter's q is
+``--forcing auto`` uses the default's forcing (the low-pass forcing on this profile; its filtered
+states are not exposed, so ``state_ratio`` is None there). ``--q-scan`` adds, for the first record,
+the same at q times 0.1, 0.3, 3, 10 (the filter's q is
 the maximum-marginal-likelihood one); ``--floors`` the eps peak with the floors set from eps = 0.02
 instead of the two-stage estimate's eps. One JSON line per record (and setting) to ``--out``;
 ``--summary`` prints the means.
@@ -74,8 +76,12 @@ def measure(lik: EIVLikelihood, true_state, z_true, q=None) -> dict:
         parts["x"].append(lx[1:].sum())
         parts["z"].append(lz[1:].sum())
         parts["total"].append(lx[1:].sum() + lz[1:].sum())
-    total, _, mu, P = ckf_states(lik, np.r_[TRUTH, EPS][None], q=q)
-    err2 = (mu[0] - true_state)[1:] ** 2 / np.diagonal(P[0], axis1=1, axis2=2)[1:]
+    if lik._F.shape[1] == 3:
+        total, _, mu, P = ckf_states(lik, np.r_[TRUTH, EPS][None], q=q)
+        err2 = (mu[0] - true_state)[1:] ** 2 / np.diagonal(P[0], axis1=1, axis2=2)[1:]
+        ratio = dict(zip(("x", "xdot", "xddot", "z_bw"), np.mean(err2, axis=0).round(4).tolist()))
+    else:  # the filtered states of the low-pass-forced filter are not exposed
+        total, ratio = lik.log_likelihood(np.r_[TRUTH, EPS][None], q=q), None
     inn = lik.innovations(np.r_[TRUTH, EPS]) if q is None else _innovations_at_q(lik, np.r_[TRUTH, EPS], q)
     noise = EPS**2 * z_true**2
     above = noise > lik.sigma0**2
@@ -85,7 +91,7 @@ def measure(lik: EIVLikelihood, true_state, z_true, q=None) -> dict:
         "q": float(lik.q if q is None else q),
         "log_likelihood_truth": float(total[0]),
         "eps_peak": {k: _peak(v) for k, v in parts.items()},
-        "state_ratio": dict(zip(("x", "xdot", "xddot", "z_bw"), np.mean(err2, axis=0).round(4).tolist())),
+        "state_ratio": ratio,
         "z_state": {"claimed": float(claimed[above].mean()), "realised": float(realised[above].mean()),
                     "noise": float(noise[above].mean()), "fraction_above_floor": float(above.mean())},
         "innovation_ms": {"x": float(np.mean(inn["x"] ** 2 / inn["var_x"])),
@@ -108,6 +114,9 @@ def main(argv=None) -> None:
     ap.add_argument("--seed0", type=int, default=13000)
     ap.add_argument("--q-scan", action="store_true")
     ap.add_argument("--floors", action="store_true")
+    ap.add_argument("--forcing", choices=("white", "auto"), default="white",
+                    help="the filter's forcing: white (the four-state filter) or the default's choice (low-pass "
+                         "on this profile); recorded in each line's 'setting'")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--summary", action="store_true")
     args = ap.parse_args(argv)
@@ -123,8 +132,8 @@ def main(argv=None) -> None:
         t0 = time.process_time()
         d = synthetic("present", CANONICAL_TRUTH, exc, noise=EPS, seed=seed)
         est = estimate(d)
-        lik = EIVLikelihood(d, start=est)
-        settings = [("default", lik, None)]
+        lik = EIVLikelihood(d, start=est, forcing=args.forcing)
+        settings = [("default" if args.forcing == "white" else f"forcing {lik.forcing}", lik, None)]
         if args.q_scan and i == 0:
             settings += [(f"q x{f:g}", lik, f * lik.q) for f in (0.1, 0.3, 3.0, 10.0)]
         if args.floors:
@@ -133,7 +142,8 @@ def main(argv=None) -> None:
                 sigma0=SIGMA0_NOISE_REL * EPS * _rms(d.z))
             settings.append(("floors at eps = 0.02", lik_f, None))
         for name, lk, q in settings:
-            out = {"seed": seed, "setting": name, "prior": f"{lk.input_prior} {lk.frequency}",
+            prior = f"{lk.input_prior} {lk.frequency} {lk.forcing} {lk.corner}"
+            out = {"seed": seed, "setting": name, "prior": prior,
                    "eps_ref": lk.eps_ref, **measure(lk, true_state, sim.z, q), **head,
                    "load": os.getloadavg()[0]}
             with open(args.out, "a") as fh:
@@ -148,7 +158,8 @@ def summary(path: Path) -> None:
     for name in dict.fromkeys(r["setting"] for r in rows):
         sel = [r for r in rows if r["setting"] == name]
         pk = {k: np.array([r["eps_peak"][k] for r in sel]) for k in ("x", "z", "total")}
-        sr = {k: np.mean([r["state_ratio"][k] for r in sel]) for k in ("x", "xdot", "xddot", "z_bw")}
+        sr = {k: np.mean([r["state_ratio"][k] for r in sel]) if sel[0]["state_ratio"] else float("nan")
+              for k in ("x", "xdot", "xddot", "z_bw")}
         zc = np.mean([r["z_state"]["claimed"] / r["z_state"]["realised"] for r in sel])
         se = {k: v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else float("nan") for k, v in pk.items()}
         print(f"{name} ({len(sel)} records): eps peak / truth " + ", ".join(

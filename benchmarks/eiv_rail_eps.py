@@ -23,7 +23,9 @@ states are not exposed, so ``state_ratio`` is None there). ``--q-scan`` adds, fo
 the same at q times 0.1, 0.3, 3, 10 (the filter's q is
 the maximum-marginal-likelihood one); ``--floors`` the eps peak with the floors set from eps = 0.02
 instead of the two-stage estimate's eps. One JSON line per record (and setting) to ``--out``;
-``--summary`` prints the means.
+``--summary`` prints the means. Each line also has ``newton_z``: the one-step Newton estimate's z from
+the truth (``benchmarks/eiv_sweep_law.py``'s ``newton_z``; a mean over the records away from 0 by more
+than about 2 / sqrt(R) is a bias of the maximum in its own sd).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _eiv_ref import ckf_states  # noqa: E402
 from _machine import cpu_model  # noqa: E402
+from eiv_sweep_law import newton_z  # noqa: E402
 
 from bayes_bw import CANONICAL_TRUTH, get_model, synthetic  # noqa: E402
 from bayes_bw.estimate import estimate  # noqa: E402
@@ -87,7 +90,9 @@ def measure(lik: EIVLikelihood, true_state, z_true, q=None) -> dict:
     above = noise > lik.sigma0**2
     claimed = inn["var_z"] - np.maximum(noise, lik.sigma0**2)
     realised = inn["z"] ** 2 - noise
+    nz = newton_z(lik)[0] if q is None else np.full(7, np.nan)
     return {
+        "newton_z": dict(zip(("c", "m", "alpha", "beta", "gamma", "n", "eps"), np.round(nz, 4).tolist())),
         "q": float(lik.q if q is None else q),
         "log_likelihood_truth": float(total[0]),
         "eps_peak": {k: _peak(v) for k, v in parts.items()},
@@ -166,6 +171,11 @@ def summary(path: Path) -> None:
             f"{k} {v.mean():.4f} (median {np.median(v):.4f}, se {se[k]:.4f})" for k, v in pk.items())
               + "; state (mu - s)^2 / P " + ", ".join(f"{k} {v:.3f}" for k, v in sr.items())
               + f"; z state variance claimed / realised {zc:.3f}")
+        nz = [r.get("newton_z") for r in sel if r.get("newton_z")]
+        if nz:
+            zz = np.array([[v[k] for k in v] for v in nz])
+            print("   one-step Newton z from the truth, mean (rms) over " + f"{len(nz)} records: " + ", ".join(
+                f"{k} {m:+.2f} ({r:.2f})" for k, m, r in zip(nz[0], zz.mean(axis=0), np.sqrt(np.mean(zz**2, axis=0)))))
 
 
 if __name__ == "__main__":

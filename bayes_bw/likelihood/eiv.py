@@ -822,7 +822,9 @@ class EIVLikelihood:
                 "seconds": time.perf_counter() - t0, "success": bool(res.success)}
 
     def __repr__(self) -> str:
+        corner = "" if self.corner is None else f", corner={self.corner:.4g}"
         return (f"EIVLikelihood(model={self.model.name!r}, n_samples={self.n_samples}, q={self.q:.3g}, "
+                f"input_prior={self.input_prior!r}, frequency={self.frequency!r}, forcing={self.forcing!r}{corner}, "
                 f"rules=({self.prediction_rule}, {self.update_rule}))")
 
 

@@ -75,7 +75,8 @@ from .noise import SIGMA0_NOISE_REL, default_sigma0
 
 __all__ = ["EIVLikelihood", "point_set", "jerk_envelope", "local_frequency", "phase_frequency",
            "amfm_fit", "sweep_fit", "amfm_coefficients", "transition", "general_transition", "RULES", "Q_PROFILES",
-           "INPUT_PRIORS", "PRIOR_CANDIDATES", "FREQUENCIES", "FORCINGS", "laplace", "AMFM_CYCLES", "AMFM_DEGREE"]
+           "INPUT_PRIORS", "PRIOR_CANDIDATES", "FREQUENCIES", "FORCINGS", "UPDATE_RULES", "laplace", "AMFM_CYCLES",
+           "AMFM_DEGREE"]
 
 #: Sigma-point rules: the spherical-radial cubature rule (degree 3, ``2 d``
 #: points) and Gauss--Hermite product rules of order 3 and 5 (``3^d``, ``5^d``).
@@ -103,6 +104,8 @@ FORCINGS = ("auto", "white", "lowpass")
 #: Corners tried by the maximum-marginal-likelihood fit of the low-pass forcing, as fractions of
 #: the sampling rate (Hz; then refined between the neighbours of the best).
 LOWPASS_CORNERS = (1 / 160, 1 / 80, 1 / 40, 1 / 20, 1 / 10)
+#: The update rule of ``update_rule="auto"``: with white forcing, with the low-pass forcing.
+UPDATE_RULES = ("cubature", "gh3")
 #: Time profiles of the input-prior intensity: constant, or following the
 #: local jerk power of the smoothing input model (:func:`jerk_envelope`).
 Q_PROFILES = ("constant", "envelope")
@@ -317,8 +320,13 @@ class EIVLikelihood:
     z0 : float
         Initial Bouc--Wen state (known).
     prediction_rule, update_rule : {"cubature", "gh3", "gh5"}
-        Sigma points of the prediction (in 3 dimensions) and of the update
-        with z (in 2), see :func:`point_set`.
+        Sigma points of the prediction (in 3 dimensions, 4 with the low-pass
+        forcing) and of the update with z (in 2), see :func:`point_set`.
+        ``update_rule="auto"`` (default): :data:`UPDATE_RULES`, the cubature
+        rule with white forcing and the 3-point Gauss--Hermite rule with the
+        low-pass forcing, whose filtered velocity is precise enough for the
+        cubature rule's error in ``E[c |xdot|^m]`` to bias c, m and eps on the
+        rail profile (docs/eiv.md, "Low-pass forcing").
     input_prior : {"auto", "resonator", "wiener"}
         The input prior (:data:`INPUT_PRIORS`). ``"auto"`` (default): with
         ``q="ml"`` and no ``frequency`` given, the candidate of
@@ -380,7 +388,7 @@ class EIVLikelihood:
     def __init__(self, data, model="present", *, priors: Mapping | None = None, constraints="physical",
                  eps: float | None = None, q="ml", start=None, sigma0: float | None = None,
                  sigma0_x: float | None = None, z0: float = 0.0, prediction_rule: str = "cubature",
-                 update_rule: str = "cubature", initial_state=None, q_profile: str = "constant",
+                 update_rule: str = "auto", initial_state=None, q_profile: str = "constant",
                  input_prior: str = "auto", iterations: int = 0, frequency=None,
                  prior: Prior | None = None, forcing: str = "auto", corner: float | None = None):
         self.data = data = as_dataset(data)
@@ -398,8 +406,9 @@ class EIVLikelihood:
         self.z0 = as_float("z0", z0)
         self.iterations = as_int("iterations", iterations, minimum=0)
         self.prediction_rule = prediction_rule
-        self.update_rule = update_rule
-        self._xi_u, self._w_u = point_set(2, update_rule)
+        if update_rule != "auto" and update_rule not in RULES:
+            raise ValueError(f"update_rule must be 'auto' or one of {', '.join(RULES)}, got {update_rule!r}")
+        self._update_rule = update_rule
         if forcing not in FORCINGS:
             raise ValueError(f"forcing must be one of {', '.join(FORCINGS)}, got {forcing!r}")
         if corner is not None:
@@ -495,6 +504,8 @@ class EIVLikelihood:
         self.corner = corner
         dim = self._F.shape[1]
         self._xi_p, self._w_p = point_set(dim, self.prediction_rule)
+        self.update_rule = self._update_rule if self._update_rule != "auto" else UPDATE_RULES[corner is not None]
+        self._xi_u, self._w_u = point_set(2, self.update_rule)
         if self._initial_state is not None and self._initial_state[0].size == dim + 1:
             self.mu0, self.P0 = self._initial_state
             return

@@ -26,6 +26,10 @@ are ordinary loops rather than unrolled, which makes it about twice as slow
 as the hand-unrolled four-state kernel (32 rows of a 4000-sample record: 37 ms
 with ``d = 4`` against 19 ms for that kernel with ``d = 3``, one thread).
 That kernel is used wherever the input prior has three input states.
+
+Size: ``_filter_block`` is one function of about 370 lines on purpose, as in
+the four-state kernel: it is the whole time loop of one block, and split into
+helper functions it would pass some 40 work arrays per call at every sample.
 """
 
 from __future__ import annotations

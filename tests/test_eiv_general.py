@@ -143,6 +143,7 @@ def test_default_takes_the_lowpass_forcing_on_a_band_limited_input(rail, sweep):
     lik = EIVLikelihood(rail, start=start)
     pc = lik.q_info["prior_choice"]
     assert lik.forcing == pc["forcing"] == "lowpass" and lik.describe()["forcing"] == "lowpass"
+    assert lik.update_rule == "gh3" and lik._xi_u.shape == (9, 2) and lik._xi_p.shape == (8, 4)
     assert 2 * np.pi * 3 < lik.corner < 2 * np.pi * 30 and lik.corner == pc["corner"]
     white = [c for c in pc["candidates"] if c["forcing"] == "white"]
     lowpass = [c for c in pc["candidates"] if c["forcing"] == "lowpass"]
@@ -151,6 +152,7 @@ def test_default_takes_the_lowpass_forcing_on_a_band_limited_input(rail, sweep):
     assert lik.q_info["log_likelihood"] == pytest.approx(lik.log_likelihood(np.atleast_2d(lik.start))[0])
     on_sweep = EIVLikelihood(sweep, start=start)
     assert on_sweep.forcing == "white" and on_sweep.corner is None and on_sweep._F.shape[1] == 3
+    assert on_sweep.update_rule == "cubature" and on_sweep._xi_u.shape == (4, 2)
     kept = on_sweep.q_info["prior_choice"]["candidates"]
     assert kept[-1]["forcing"] == "lowpass"
     assert kept[-1]["log_likelihood"] < on_sweep.q_info["log_likelihood"] + kept[-1]["penalty"]
@@ -164,6 +166,8 @@ def test_bad_forcing_arguments_are_named(sweep):
         EIVLikelihood(sweep, q=1.0, start=start, forcing="white", corner=5.0)
     with pytest.raises(ValueError, match="needs q='ml'; got q=1.0"):
         EIVLikelihood(sweep, q=1.0, start=start, forcing="lowpass")
+    with pytest.raises(ValueError, match="update_rule must be 'auto' or one of cubature, gh3, gh5, got 'ukf'"):
+        EIVLikelihood(sweep, q=1.0, start=start, update_rule="ukf")
     with pytest.raises(ValueError, match="corner must be"):
         EIVLikelihood(sweep, q=1.0, start=start, corner=-2.0)
     with pytest.raises(ValueError, match=r"initial_state must be \(mean of shape \(5,\)"):

@@ -175,7 +175,9 @@ def summary(path: Path) -> None:
         if nz:
             zz = np.array([[v[k] for k in v] for v in nz])
             print("   one-step Newton z from the truth, mean (rms) over " + f"{len(nz)} records: " + ", ".join(
-                f"{k} {m:+.2f} ({r:.2f})" for k, m, r in zip(nz[0], zz.mean(axis=0), np.sqrt(np.mean(zz**2, axis=0)))))
+                f"{k} {m:+.2f} ({r:.2f})" for k, m, r in zip(nz[0], np.nanmean(zz, axis=0),
+                                                           np.sqrt(np.nanmean(zz**2, axis=0))))
+                  + f"; records with a non-finite z (Hessian not negative definite): {int(np.isnan(zz).any(1).sum())}")
 
 
 if __name__ == "__main__":

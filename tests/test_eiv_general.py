@@ -4,8 +4,9 @@ linear-Gaussian density and closed forms."""
 import numpy as np
 import pytest
 from scipy import integrate, linalg, stats
+from test_eiv import _linear_record  # the same arbitrary observations as the four-state linear case
 
-from bayes_bw import CANONICAL_TRUTH, Dataset, swept_sine, synthetic
+from bayes_bw import CANONICAL_TRUTH, swept_sine, synthetic
 from bayes_bw.excitation import rail_unevenness
 from bayes_bw.likelihood import _eiv_general, _eiv_kernels
 from bayes_bw.likelihood.eiv import EIVLikelihood, general_transition
@@ -50,14 +51,6 @@ def test_lowpass_transition_against_expm_and_quadrature():
     np.testing.assert_allclose(Q[1], num, rtol=1e-8, atol=1e-20)
     with pytest.raises(ValueError, match="corner must be a finite angular frequency > 0"):
         general_transition(a1, a2, dt, corner=-1.0)
-
-
-def _linear_record(n=40, dt=0.005, seed=3):
-    rng = np.random.default_rng(seed)
-    t = dt * np.arange(n)
-    x = np.sin(2 * np.pi * 2 * t) + 0.05 * rng.standard_normal(n)
-    z = 0.7 * (x - x[0]) + 0.05 * rng.standard_normal(n)
-    return Dataset(t=t, x=x, z=z)
 
 
 @pytest.mark.parametrize("model", ["present", "bw"])

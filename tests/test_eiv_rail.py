@@ -37,7 +37,8 @@ def test_auto_takes_the_candidate_of_highest_marginal_likelihood_and_beats_the_c
     The maximum from the two-stage estimate is then closer to the truth than the conditional one:
     the conditional maximum's |eps| is +85 to +97 % off on seeds 0-2 (the input model's velocity
     error goes into the z residuals), the filter's -1.4 to -3.8 % (Laplace sd of eps about 1.8 %
-    on 5 s: 0.9 % on the 20 s record, times sqrt(4)), so |eps| within 10 % (> 5 sd) for the filter
+    on 5 s: 0.9 % on the 20 s record, times sqrt(4); measured with the white forcing, before the default
+    took the low-pass forcing on this record), so |eps| within 10 % (> 5 sd) for the filter
     and above +50 % for the conditional, and a squared relative error summed over the 7 coordinates
     at least 4 times smaller (measured 15-30 times on seeds 0-2)."""
     data, est = rail

@@ -1,7 +1,8 @@
 """The filter's maximum on rail records by forcing and z-update rule (why the low-pass forcing takes gh3).
 
 Run ``nice -n 10 python benchmarks/eiv_rail_update_rule.py 0.02 13001,13002,13003``: noise level,
-comma-separated noise seeds. Records: those of ``benchmarks/coverage_eiv.py --excitation rail`` (the
+comma-separated noise seeds and, optionally, comma-separated ``forcing:rule`` settings
+(default: all of ``SETTINGS``). Records: those of ``benchmarks/coverage_eiv.py --excitation rail`` (the
 bundled profile's generator, Section 3.4 truth, Eq. 15 noise on x and z). The filter is the one the
 sampler builds (the floors of :func:`bayes_bw.sampler.two_stage_and_floor`, q and the corner by maximum
 marginal likelihood at the two-stage estimate) with the forcing and update rule given; for each, the
@@ -25,13 +26,15 @@ from bayes_bw.likelihood.eiv import EIVLikelihood
 from bayes_bw.likelihood.noise import SIGMA0_NOISE_REL
 from bayes_bw.sampler import two_stage_and_floor
 
-SETTINGS = (("white", "cubature"), ("white", "gh5"), ("auto", "cubature"), ("auto", "gh3"), ("auto", "gh5"))
+SETTINGS = (("white", "cubature"), ("white", "gh5"), ("white", "moments"), ("auto", "cubature"), ("auto", "gh3"),
+            ("auto", "gh5"), ("auto", "moments"))
 
 
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     noise = float(argv[0]) if argv else 0.02
     seeds = [int(s) for s in argv[1].split(",")] if len(argv) > 1 else [13001, 13002, 13003]
+    settings = [tuple(s.split(":")) for s in argv[2].split(",")] if len(argv) > 2 else SETTINGS
     truth = np.r_[list(CANONICAL_TRUTH.values()), noise]
     exc = rail_unevenness(duration=20, fs=200, band=(0.5, 10), rms=0.5, slope_db_per_decade=-30, seed=11)
     warnings.simplefilter("ignore")
@@ -39,7 +42,7 @@ def main(argv=None) -> None:
         data = synthetic("present", CANONICAL_TRUTH, exc, noise=noise, seed=seed)
         lp, _, est, eps_ref = two_stage_and_floor(LogPosterior.from_data(data), data, None)
         sigma0_x = SIGMA0_NOISE_REL * eps_ref * float(np.sqrt(np.mean(data.x**2)))
-        for forcing, rule in SETTINGS:
+        for forcing, rule in settings:
             lik = EIVLikelihood(data, start=est, sigma0=lp.sigma0, sigma0_x=sigma0_x, update_rule=rule,
                                 forcing=forcing)
             m = lik.maximize(start=truth)

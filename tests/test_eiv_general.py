@@ -136,7 +136,7 @@ def test_default_takes_the_lowpass_forcing_on_a_band_limited_input(rail, sweep):
     lik = EIVLikelihood(rail, start=start)
     pc = lik.q_info["prior_choice"]
     assert lik.forcing == pc["forcing"] == "lowpass" and lik.describe()["forcing"] == "lowpass"
-    assert lik.update_rule == "gh3" and lik._xi_u.shape == (9, 2) and lik._xi_p.shape == (8, 4)
+    assert lik.update_rule == "moments" and lik._xi_u.shape == (0, 2) and lik._xi_p.shape == (8, 4)
     assert 2 * np.pi * 3 < lik.corner < 2 * np.pi * 30 and lik.corner == pc["corner"]
     white = [c for c in pc["candidates"] if c["forcing"] == "white"]
     lowpass = [c for c in pc["candidates"] if c["forcing"] == "lowpass"]
@@ -159,7 +159,7 @@ def test_bad_forcing_arguments_are_named(sweep):
         EIVLikelihood(sweep, q=1.0, start=start, forcing="white", corner=5.0)
     with pytest.raises(ValueError, match="needs q='ml'; got q=1.0"):
         EIVLikelihood(sweep, q=1.0, start=start, forcing="lowpass")
-    with pytest.raises(ValueError, match="update_rule must be 'auto' or one of cubature, gh3, gh5, got 'ukf'"):
+    with pytest.raises(ValueError, match="update_rule must be 'auto', 'moments' or one of cubature, gh3, gh5, got 'uk"):
         EIVLikelihood(sweep, q=1.0, start=start, update_rule="ukf")
     with pytest.raises(ValueError, match="corner must be"):
         EIVLikelihood(sweep, q=1.0, start=start, corner=-2.0)

@@ -41,6 +41,7 @@ import numpy as np
 
 from ..models._kernels import BLOWUP, BOUC_WEN, VECTOR, _log2, _power
 from ._eiv_kernels import _PIVOT_REL, _filter_block_rows, _rk4_step, _slope
+from ._gauss_moments import damping_moments
 
 _FLAGS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -342,40 +343,57 @@ def _filter_block(code, thetas, eps, q, F, Q, xobs, zobs, dt, mu0, p0, sx0, sz0,
                 l3[j] = math.sqrt(max(P[iz, iz, j] - c1 * c1, piv[iz]))
                 hbar[j] = 0.0
                 rz[j] = 0.0
-            for i in range(npu):
-                e1 = xi_u[i, 0]
-                e2i = xi_u[i, 1]
-                wi = w_u[i]
-                o = i * nl
+            if npu == 0:  # moments of c |xdot|^m sgn(xdot) in closed form (_gauss_moments)
                 for j in range(nl):
-                    vi = mu[1, j] + l1[j] * e1
-                    hi = mu[iz, j] + l31[j] * e1 + l3[j] * e2i + cc[j] * math.copysign(_power(abs(vi), mm[j]), vi)
-                    hpt[o + j] = hi
-                    ri = e2[j] * hi * hi
-                    hbar[j] += wi * hi
-                    rz[j] += wi * (ri if ri > sz2 else sz2)
-            for j in range(nl):
-                b1[j] = 0.0
-                b2[j] = 0.0
-                vg[j] = 0.0
-            for i in range(npu):
-                e1 = xi_u[i, 0]
-                e2i = xi_u[i, 1]
-                wi = w_u[i]
-                o = i * nl
+                    cj = cc[j]
+                    a1 = l1[j]
+                    if cj != 0.0:
+                        eg, kap, varg = damping_moments(mu[1, j], a1, mm[j])
+                    else:
+                        eg, kap, varg = 0.0, 0.0, 0.0
+                    hb = mu[iz, j] + cj * eg
+                    hbar[j] = hb
+                    r1[j] = cj * kap
+                    r2[j] = 1.0
+                    om = cj * cj * (varg - kap * kap * a1 * a1)
+                    vg[j] = om if om > 0.0 else 0.0
+                    ri = e2[j] * (hb * hb + P[iz, iz, j] + 2.0 * cj * kap * P[1, iz, j] + cj * cj * varg)
+                    rz[j] = ri if ri > sz2 else sz2
+            else:
+                for i in range(npu):
+                    e1 = xi_u[i, 0]
+                    e2i = xi_u[i, 1]
+                    wi = w_u[i]
+                    o = i * nl
+                    for j in range(nl):
+                        vi = mu[1, j] + l1[j] * e1
+                        hi = mu[iz, j] + l31[j] * e1 + l3[j] * e2i + cc[j] * math.copysign(_power(abs(vi), mm[j]), vi)
+                        hpt[o + j] = hi
+                        ri = e2[j] * hi * hi
+                        hbar[j] += wi * hi
+                        rz[j] += wi * (ri if ri > sz2 else sz2)
                 for j in range(nl):
-                    dd = hpt[o + j] - hbar[j]
-                    wd = wi * dd
-                    b1[j] += wd * e1
-                    b2[j] += wd * e2i
-                    vg[j] += wd * dd
-            for j in range(nl):
-                s2 = b2[j] / l3[j]
-                s1 = (b1[j] - l31[j] * s2) / l1[j]
-                r1[j] = s1
-                r2[j] = s2
-                om = vg[j] - (s1 * s1 * P[1, 1, j] + 2.0 * s1 * s2 * P[1, iz, j] + s2 * s2 * P[iz, iz, j])
-                vg[j] = om if om > 0.0 else 0.0
+                    b1[j] = 0.0
+                    b2[j] = 0.0
+                    vg[j] = 0.0
+                for i in range(npu):
+                    e1 = xi_u[i, 0]
+                    e2i = xi_u[i, 1]
+                    wi = w_u[i]
+                    o = i * nl
+                    for j in range(nl):
+                        dd = hpt[o + j] - hbar[j]
+                        wd = wi * dd
+                        b1[j] += wd * e1
+                        b2[j] += wd * e2i
+                        vg[j] += wd * dd
+                for j in range(nl):
+                    s2 = b2[j] / l3[j]
+                    s1 = (b1[j] - l31[j] * s2) / l1[j]
+                    r1[j] = s1
+                    r2[j] = s2
+                    om = vg[j] - (s1 * s1 * P[1, 1, j] + 2.0 * s1 * s2 * P[1, iz, j] + s2 * s2 * P[iz, iz, j])
+                    vg[j] = om if om > 0.0 else 0.0
             for a in range(D):
                 for j in range(nl):
                     cv[a, j] = pP[a, 1, j] * r1[j] + pP[a, iz, j] * r2[j]

@@ -102,8 +102,9 @@ FORCINGS = ("auto", "white", "lowpass")
 #: Corners tried by the maximum-marginal-likelihood fit of the low-pass forcing, as fractions of
 #: the sampling rate (Hz; then refined between the neighbours of the best).
 LOWPASS_CORNERS = (1 / 160, 1 / 80, 1 / 40, 1 / 20, 1 / 10)
-#: The update rule of ``update_rule="auto"``: with white forcing, with the low-pass forcing.
-UPDATE_RULES = ("cubature", "gh3")
+#: The update rule of ``update_rule="auto"``: with white forcing, with the low-pass forcing
+#: ("moments": the damping term's moments in closed form, no points).
+UPDATE_RULES = ("cubature", "moments")
 #: Time profiles of the input-prior intensity: constant, or following the
 #: local jerk power of the smoothing input model (:func:`jerk_envelope`).
 Q_PROFILES = ("constant", "envelope")
@@ -158,14 +159,22 @@ class EIVLikelihood:
         the starting estimate.
     z0 : float
         Initial Bouc--Wen state (known).
-    prediction_rule, update_rule : {"cubature", "gh3", "gh5"}
+    prediction_rule : {"cubature", "gh3", "gh5"}
         Sigma points of the prediction (in 3 dimensions, 4 with the low-pass
-        forcing) and of the update with z (in 2), see :func:`point_set`.
-        ``update_rule="auto"`` (default): :data:`UPDATE_RULES`, the cubature
-        rule with white forcing and the 3-point Gauss--Hermite rule with the
-        low-pass forcing, whose filtered velocity is precise enough for the
-        cubature rule's error in ``E[c |xdot|^m]`` to bias c, m and eps on the
-        rail profile (docs/eiv.md, "Low-pass forcing").
+        forcing), see :func:`point_set`.
+    update_rule : {"auto", "moments", "cubature", "gh3", "gh5"}
+        The update with z~: ``"moments"`` takes the mean, variance and state
+        covariance of the damping term ``c |xdot|^m sgn(xdot)`` under the
+        Gaussian velocity in closed form (:mod:`bayes_bw.likelihood._gauss_moments`;
+        the Eq. 15 variance is floored as ``max(eps^2 E[h^2], sigma0^2)``);
+        the others use sigma points in ``(xdot, z_BW)``. ``"auto"``
+        (default): :data:`UPDATE_RULES`, the cubature rule with white forcing
+        (where it is calibrated, with the hand-unrolled four-state kernel) and
+        the closed form with the low-pass forcing, whose filtered velocity is
+        precise enough for every point set's error in ``E[c |xdot|^m]`` near
+        velocity reversals to put spurious maxima on some rail records
+        (docs/eiv.md, "Low-pass forcing"). ``"moments"`` with white forcing
+        runs in the general kernel (about twice as slow).
     input_prior : {"auto", "resonator", "wiener"}
         The input prior (:data:`INPUT_PRIORS`). ``"auto"`` (default): with
         ``q="ml"`` and no ``frequency`` given, the candidate of
@@ -245,8 +254,9 @@ class EIVLikelihood:
         self.z0 = as_float("z0", z0)
         self.iterations = as_int("iterations", iterations, minimum=0)
         self.prediction_rule = prediction_rule
-        if update_rule != "auto" and update_rule not in RULES:
-            raise ValueError(f"update_rule must be 'auto' or one of {', '.join(RULES)}, got {update_rule!r}")
+        if update_rule != "auto" and update_rule not in RULES + ("moments",):
+            raise ValueError(f"update_rule must be 'auto', 'moments' or one of {', '.join(RULES)}, "
+                             f"got {update_rule!r}")
         self._update_rule = update_rule
         if forcing not in FORCINGS:
             raise ValueError(f"forcing must be one of {', '.join(FORCINGS)}, got {forcing!r}")
@@ -344,7 +354,10 @@ class EIVLikelihood:
         dim = self._F.shape[1]
         self._xi_p, self._w_p = point_set(dim, self.prediction_rule)
         self.update_rule = self._update_rule if self._update_rule != "auto" else UPDATE_RULES[corner is not None]
-        self._xi_u, self._w_u = point_set(2, self.update_rule)
+        if self.update_rule == "moments":  # no points: the kernels' closed-form branch
+            self._xi_u, self._w_u = np.zeros((0, 2)), np.zeros(0)
+        else:
+            self._xi_u, self._w_u = point_set(2, self.update_rule)
         if self._initial_state is not None and self._initial_state[0].size == dim + 1:
             self.mu0, self.P0 = self._initial_state
             return
@@ -486,7 +499,7 @@ class EIVLikelihood:
     def _run(self, coords, q=None, pointwise=False):
         th, eps = self._split(coords)
         qq = np.full(len(th), self.q if q is None else q, dtype=float)
-        kernel = _eiv_kernels if self._F.shape[1] == 3 else _eiv_general
+        kernel = _eiv_kernels if self._F.shape[1] == 3 and self._xi_u.shape[0] else _eiv_general
         with np.errstate(all="ignore"):
             return kernel.filter_batch(self.model.code, th, eps, qq, self._F, self._Q, self._x, self._z, self.dt,
                                        self.mu0, self.P0, self.sigma0_x, self.sigma0, self._xi_p, self._w_p,

@@ -198,7 +198,8 @@ def amfm_coefficients(fit: Mapping) -> tuple[np.ndarray, np.ndarray]:
     return a1, a2
 
 
-def general_transition(a1, a2, dt: float, q_scale=None, corner: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def general_transition(a1, a2, dt: float, q_scale=None, corner: float | None = None,
+                       order: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Transition ``F_k`` and process noise ``Q_k`` (per unit q) of ``d(xddot)/dt = a2 xddot + a1 xdot + w``.
 
     The coefficients are held at their values at ``t_k`` over ``[t_k, t_k+1]``;
@@ -212,6 +213,14 @@ def general_transition(a1, a2, dt: float, q_scale=None, corner: float | None = N
     forcing's spectrum ``q / (corner^2 + omega^2)`` falls as ``omega^-2`` above
     the corner, where white forcing keeps its level: the prior of a
     band-limited input.
+
+    With ``order=2`` the low-pass is a second-order Butterworth filter of that
+    corner: ``d^2f/dt^2 = -corner^2 f - sqrt(2) corner df/dt + corner w``,
+    state ``(x, xdot, xddot, f, df/dt)`` (shape ``(N - 1, 5, 5)``), its
+    spectrum ``q corner^2 / (omega^4 + corner^4)`` falling as ``omega^-4``
+    above the corner; the factor ``corner`` on ``w`` gives it the first-order
+    forcing's level ``q / corner^2`` below the corner, so that ``q`` has the
+    same scale for both.
     """
     from scipy.linalg import expm
 
@@ -219,7 +228,9 @@ def general_transition(a1, a2, dt: float, q_scale=None, corner: float | None = N
     a2 = np.asarray(a2, dtype=float)
     n = a1.size - 1
     scale = np.ones(a1.size) if q_scale is None else np.asarray(q_scale, dtype=float)
-    d = 3 if corner is None else 4
+    if order not in (1, 2):
+        raise ValueError(f"order must be 1 or 2 (the low-pass forcing's order), got {order!r}")
+    d = 3 if corner is None else 3 + order
     A = np.zeros((n, d, d))
     A[:, 0, 1] = 1.0
     A[:, 1, 2] = 1.0
@@ -230,7 +241,12 @@ def general_transition(a1, a2, dt: float, q_scale=None, corner: float | None = N
         if not (math.isfinite(corner) and corner > 0):
             raise ValueError(f"corner must be a finite angular frequency > 0 (rad/s), got {corner!r}")
         A[:, 2, 3] = 1.0
-        A[:, 3, 3] = -corner
+        if order == 1:
+            A[:, 3, 3] = -corner
+        else:
+            A[:, 3, 4] = 1.0
+            A[:, 4, 3] = -(corner**2)
+            A[:, 4, 4] = -math.sqrt(2.0) * corner
     M = np.zeros((n, 2 * d, 2 * d))
     M[:, :d, :d] = -A
     M[:, d - 1, 2 * d - 1] = 1.0  # the noise enters the last state: G G^T = e_d e_d^T
@@ -239,6 +255,8 @@ def general_transition(a1, a2, dt: float, q_scale=None, corner: float | None = N
     F = np.transpose(E[:, d:, d:], (0, 2, 1))
     Q = F @ E[:, :d, d:]
     Q = 0.5 * (Q + np.transpose(Q, (0, 2, 1))) * scale[:-1, None, None]
+    if corner is not None and order == 2:
+        Q *= corner**2  # the noise enters as corner * w
     F[:, 0, 0] = 1.0
     F[:, 1:, 0] = 0.0  # exact: nothing acts on x
     return np.ascontiguousarray(F), np.ascontiguousarray(Q)

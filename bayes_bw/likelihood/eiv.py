@@ -97,8 +97,9 @@ INPUT_PRIORS = ("auto", "resonator", "wiener")
 PRIOR_CANDIDATES = (("resonator", "sweep"), ("resonator", "amfm"), ("resonator", "phase"), ("resonator", "window"),
                     ("wiener", "none"))
 #: What drives the input prior: white noise, or white noise through a first-order low-pass
-#: (:func:`general_transition` with ``corner``; "auto": chosen by marginal likelihood).
-FORCINGS = ("auto", "white", "lowpass")
+#: (:func:`general_transition` with ``corner``; "lowpass2": a second-order Butterworth low-pass,
+#: ``order=2``; "auto": white or first-order, chosen by marginal likelihood).
+FORCINGS = ("auto", "white", "lowpass", "lowpass2")
 #: Corners tried by the maximum-marginal-likelihood fit of the low-pass forcing, as fractions of
 #: the sampling rate (Hz; then refined between the neighbours of the best).
 LOWPASS_CORNERS = (1 / 160, 1 / 80, 1 / 40, 1 / 20, 1 / 10)
@@ -191,7 +192,7 @@ class EIVLikelihood:
         resonator of the AM-FM spline fit (:func:`amfm_fit`) or of the
         parametric sweep law (:func:`sweep_fit`) of x (:data:`FREQUENCIES`).
         Ignored with ``input_prior="wiener"``.
-    forcing : {"auto", "white", "lowpass"}
+    forcing : {"auto", "white", "lowpass", "lowpass2"}
         What drives the input prior (:data:`FORCINGS`): white noise of
         intensity ``q`` (state ``(x, xdot, xddot, z_BW)``), or white noise
         through a first-order low-pass of corner ``corner`` (a fifth state, the
@@ -206,6 +207,10 @@ class EIVLikelihood:
         band-limited rail profile (about 100 log-units); on the swept sines the
         two are within a log-unit and the white forcing is kept. The choice is
         recorded in ``q_info["prior_choice"]``. Otherwise white.
+        ``"lowpass2"``: the forcing through a second-order Butterworth low-pass
+        of corner ``corner`` (two more states, ``f`` and ``df/dt``; spectrum
+        falling as ``omega^-4``), fitted as the first-order one; not chosen by
+        ``"auto"`` (docs/eiv.md, "Low-pass forcing").
     corner : float or None
         Corner angular frequency (rad/s) of the low-pass forcing; ``None``: by
         maximum marginal likelihood at ``start`` together with ``q`` (needs
@@ -264,13 +269,14 @@ class EIVLikelihood:
             corner = as_float("corner", corner, positive=True)
             if forcing == "white":
                 raise ValueError(f"corner={corner!r} is the corner of the low-pass forcing; got forcing='white'")
-            forcing = "lowpass"
-        elif forcing == "lowpass" and not (isinstance(q, str) and q == "ml"):
-            raise ValueError(f"forcing='lowpass' with corner=None fits the corner with q by maximum marginal "
+            forcing = "lowpass" if forcing == "auto" else forcing
+        elif forcing in ("lowpass", "lowpass2") and not (isinstance(q, str) and q == "ml"):
+            raise ValueError(f"forcing={forcing!r} with corner=None fits the corner with q by maximum marginal "
                              f"likelihood and needs q='ml'; got q={q!r} (give corner=)")
         if initial_state is not None and forcing == "auto":
             forcing = "white"  # the initial state given is that of the four-state filter
         self.forcing = forcing
+        self._order = 2 if forcing == "lowpass2" else 1  # of the low-pass forcing
         self.corner = self._corner_given = corner
         t = np.asarray(data.t, dtype=float)
         if data.n_samples < 8:
@@ -288,8 +294,9 @@ class EIVLikelihood:
             mu0, P0 = initial_state
             mu0 = np.ascontiguousarray(mu0, dtype=float)
             P0 = np.ascontiguousarray(P0, dtype=float)
-            dim = 5 if forcing == "lowpass" else 4
-            names = "(x, xdot, xddot, z_BW)" if dim == 4 else "(x, xdot, xddot, f, z_BW)"
+            dim = {"lowpass": 5, "lowpass2": 6}.get(forcing, 4)
+            names = {4: "(x, xdot, xddot, z_BW)", 5: "(x, xdot, xddot, f, z_BW)",
+                     6: "(x, xdot, xddot, f, df/dt, z_BW)"}[dim]
             if mu0.shape != (dim,) or P0.shape != (dim, dim) or not np.all(np.isfinite(P0)):
                 raise ValueError(f"initial_state must be (mean of shape ({dim},), covariance of shape ({dim}, {dim}))"
                                  f" of {names}, got shapes {mu0.shape} and {P0.shape}")
@@ -325,7 +332,7 @@ class EIVLikelihood:
                 raise ValueError(f"q must be a positive float or 'ml', got {q!r}")
             if choose:
                 self._choose_input_prior(exc)
-            elif self.forcing == "lowpass" and self.corner is None:
+            elif self.forcing in ("lowpass", "lowpass2") and self.corner is None:
                 self.q, self.q_info = self._fit_lowpass(self.start, exc)
             else:
                 self.q, self.q_info = self.fit_q(self.start)
@@ -345,7 +352,7 @@ class EIVLikelihood:
         else:
             a1, a2 = -np.square(self.omega), np.zeros(self.omega.size)
         if corner is not None:
-            self._F, self._Q = general_transition(a1, a2, self.dt, self.q_scale, corner=corner)
+            self._F, self._Q = general_transition(a1, a2, self.dt, self.q_scale, corner=corner, order=self._order)
         elif self.frequency in ("amfm", "sweep"):
             self._F, self._Q = general_transition(a1, a2, self.dt, self.q_scale)
         else:
@@ -368,6 +375,10 @@ class EIVLikelihood:
             f = np.gradient(exc.xddot, self.dt) - a2 * exc.xddot - a1 * exc.xdot
             mu.append(f[0])
             sd.append(_INIT_SD_REL[2] * _rms(f))
+            if self._order == 2:
+                fd = np.gradient(f, self.dt)
+                mu.append(fd[0])
+                sd.append(_INIT_SD_REL[2] * _rms(fd))
         mu.append(self.z0)
         sd.append(_INIT_SD_ZBW_REL * _rms(self.data.z))
         self.mu0 = np.array(mu, dtype=float)
@@ -398,14 +409,15 @@ class EIVLikelihood:
                 q_lp, info_lp = self.fit_q(self.start)
                 info_lp["corner"] = given
             v = info_lp["log_likelihood"]
-            candidates.append({"input_prior": prior, "frequency": freq, "forcing": "lowpass",
+            candidates.append({"input_prior": prior, "frequency": freq, "forcing": "lowpass2" if self._order == 2
+                               else "lowpass",
                                "corner": info_lp["corner"], "q": q_lp if np.isfinite(v) else None,
                                "log_likelihood": v if np.isfinite(v) else None})
             penalty = 0.5 * math.log(2 * self._x.size)  # BIC's price of the corner (2N observations)
             candidates[-1]["penalty"] = penalty
-            if self.forcing == "lowpass" or (np.isfinite(v) and v > best + penalty):
+            if self.forcing in ("lowpass", "lowpass2") or (np.isfinite(v) and v > best + penalty):
                 best, q, info, corner = v, q_lp, info_lp, info_lp["corner"]
-        self.forcing = "white" if corner is None else "lowpass"
+        self.forcing = "white" if corner is None else ("lowpass2" if self._order == 2 else "lowpass")
         self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc, corner)
         self.q = q
         self.q_info = {**info, "prior_choice": {
@@ -578,10 +590,14 @@ class EIVLikelihood:
             "formula": ("log p(x~, z~ | theta, eps, q) by a cubature Kalman filter on the state "
                         "(x, xdot, xddot, z_BW); input prior d(xddot)/dt = -omega(t)^2 xdot + white noise of "
                         "intensity q (omega = 0 for the Wiener prior), or + f with df/dt = -corner f + white "
-                        "noise (low-pass forcing, a fifth state f); "
+                        "noise (low-pass forcing, a fifth state f; lowpass2: f'' = -corner^2 f - sqrt(2) corner f' "
+                        "+ white noise, two states f, f'); "
                         "z = z_BW + c |xdot|^m sgn(xdot)"),
             "noise": ("Eq. 15 on x and z: x~ = x + eps|x|n1, z~ = z + eps|z|n2; variances "
-                      "max(eps^2 E[x^2], sigma0_x^2) and E[max(eps^2 z^2, sigma0^2)] over the filter's state"),
+                      "max(eps^2 E[x^2], sigma0_x^2) and "
+                      + ("max(eps^2 E[z^2], sigma0^2) (the damping term's moments in closed form)"
+                         if self.update_rule == "moments" else "E[max(eps^2 z^2, sigma0^2)]")
+                      + " over the filter's state"),
             "model": self.model.name,
             "q": self.q,
             "q_info": self.q_info,

@@ -93,8 +93,9 @@ class EIVPosterior(Likelihood):
         kind = {"input_prior": chosen["input_prior"]} if "input_prior" in chosen else {}
         if chosen.get("frequency") in ("phase", "window", "amfm", "sweep"):
             kind["frequency"] = chosen["frequency"]
-        if q != "ml" and chosen.get("forcing") == "lowpass":  # the corner the run fitted with q
+        if q != "ml" and chosen.get("forcing") in ("lowpass", "lowpass2"):  # the corner the run fitted with q
             kind["corner"] = chosen.get("corner")
+            kind["forcing"] = chosen["forcing"]
         filt = EIVLikelihood(data, conditional.model, prior=conditional.prior, start=start,
                              sigma0=conditional.sigma0, sigma0_x=sigma0_x, z0=conditional.z0, q=q, **kind)
         if q_info is not None:

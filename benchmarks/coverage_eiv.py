@@ -156,13 +156,31 @@ def setting(args) -> dict:
            "run": RUN}
     if args.tag:  # a new version of the likelihood: its runs are kept apart from the earlier ones
         out["tag"] = args.tag
+    if args.forcing != "auto":
+        out["forcing"] = args.forcing
     return out
 
 
 def one(i: int, seed0: int, duration: float, max_steps: int, likelihood: str, truth: str = "CANONICAL_TRUTH",
-        noise: float = EPS, excitation: list | None = None) -> dict:
-    """Sample record i under one likelihood (runs in a worker process)."""
+        noise: float = EPS, excitation: list | None = None, forcing: str = "auto") -> dict:
+    """Sample record i under one likelihood (runs in a worker process).
+
+    ``forcing`` other than ``"auto"``: the errors-in-variables filter is built with that forcing (the
+    sampler has no argument for it; the filter class that ``EIVPosterior.build`` calls is replaced, in
+    this worker process, by a subclass whose default forcing is that one).
+    """
     import warnings
+
+    if forcing != "auto":
+        from bayes_bw.likelihood import eiv_target
+        from bayes_bw.likelihood.eiv import EIVLikelihood
+
+        class Forced(EIVLikelihood):
+            def __init__(self, *a, **kw):
+                kw.setdefault("forcing", forcing)
+                super().__init__(*a, **kw)
+
+        eiv_target.EIVLikelihood = Forced
 
     from bayes_bw import _arviz, synthetic
     from bayes_bw.exceptions import ConvergenceWarning
@@ -313,6 +331,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--tag", default="", help="a name for the likelihood's version, stored in the setting "
                     "(runs of another tag are not mixed in); 'amfm': the AM-FM resonator among the input priors")
+    ap.add_argument("--forcing", choices=["auto", "lowpass2"], default="auto",
+                    help="the filter's forcing (default: the filter's own choice); stored in the setting")
     ap.add_argument("--markdown", action="store_true", help="with --summary: also print each setting's table")
     ap.add_argument("--summary", action="store_true",
                     help="print the summary of every setting in --out and exit (0 if the EIV posterior passes on all)")
@@ -354,7 +374,7 @@ def main(argv=None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         futs = {pool.submit(one, i, args.seed0, args.duration, args.max_steps, lk, want["truth"], args.noise,
-                            want["excitation"]): (i, lk)
+                            want["excitation"], args.forcing): (i, lk)
                 for i, lk in todo}
         for f in as_completed(futs):
             i, lk = futs[f]

@@ -510,7 +510,8 @@ class EIVEstimate:
             lines.append("  " + f"{'std err':>10s}  " + "  ".join(f"{se[k]:10.3g}" for k in self.names))
         ez = f"{100 * self.E_z:.3f} %" if np.isfinite(self.E_z) else "inf"
         corner = self.q_info.get("corner") or (self.q_info.get("prior_choice") or {}).get("corner")
-        forcing = f", low-pass forcing, corner {corner / (2 * np.pi):.3g} Hz" if corner else ""
+        order = "second-order " if self.q_info.get("order") == 2 else ""
+        forcing = f", {order}low-pass forcing, corner {corner / (2 * np.pi):.3g} Hz" if corner else ""
         lines.append(f"  q = {self.q:.4g} (input prior, {self.q_info.get('method', '')}); frequency: "
                      f"{self.frequency}{forcing}; log-likelihood {self.log_likelihood:.2f}; {self.nfev} filter "
                      f"evaluations; E_z (Eq. 16, along the input model) = {ez}; {self.seconds:.1f} s")

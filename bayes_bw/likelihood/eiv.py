@@ -674,7 +674,8 @@ class EIVLikelihood:
         q, info, corner = fits[best]
         self._set_input_prior(prior, freq if prior == "resonator" else "phase", exc, corner)
         return q, {**info, "method": "maximum marginal likelihood at the starting estimate (q and the low-pass "
-                                     "corner)", "corner": corner, "corner_hz": corner / (2 * math.pi)}
+                                     "corner)", "corner": corner, "corner_hz": corner / (2 * math.pi),
+                "order": self._order}
 
     # -- the maximum ---------------------------------------------------------------
     def maximize(self, start=None, *, maxiter: int = 4000) -> dict:

@@ -202,3 +202,9 @@ def test_second_order_forcing_on_the_rail_profile(rail):
     assert 2 * np.pi * 3 < second.corner < 2 * np.pi * 30 and second.describe()["corner"] == second.corner
     assert second.q_info["log_likelihood"] > first.q_info["log_likelihood"]
     assert second.q_info["log_likelihood"] == pytest.approx(second.log_likelihood(np.atleast_2d(second.start))[0])
+    # a resumed run rebuilds the same filter from what the run recorded (EIVPosterior.build)
+    again = EIVLikelihood(rail, start=start, q=second.q, input_prior=pc["input_prior"], frequency=pc["frequency"],
+                          forcing=pc["forcing"], corner=pc["corner"])
+    assert again.forcing == "lowpass2" and again._F.shape == second._F.shape
+    rows = np.atleast_2d(second.start)
+    assert again.log_likelihood(rows)[0] == pytest.approx(second.log_likelihood(rows)[0], rel=1e-12)

@@ -162,7 +162,7 @@ class EIVLikelihood:
         Initial Bouc--Wen state (known).
     prediction_rule : {"cubature", "gh3", "gh5"}
         Sigma points of the prediction (in 3 dimensions, 4 with the low-pass
-        forcing), see :func:`point_set`.
+        forcing, 5 with the second-order one), see :func:`point_set`.
     update_rule : {"auto", "moments", "cubature", "gh3", "gh5"}
         The update with z~: ``"moments"`` takes the mean, variance and state
         covariance of the damping term ``c |xdot|^m sgn(xdot)`` under the

@@ -587,11 +587,14 @@ class EIVLikelihood:
         """Name, formula and noise model (JSON-serialisable)."""
         return {
             "name": self.name,
-            "formula": ("log p(x~, z~ | theta, eps, q) by a cubature Kalman filter on the state "
+            "formula": (f"log p(x~, z~ | theta, eps, q) by a sigma-point Kalman filter (prediction: "
+                        f"{self.prediction_rule} points; update with z~: "
+                        + ("the damping term's Gaussian moments in closed form" if self.update_rule == "moments"
+                           else f"{self.update_rule} points") + ") on the state "
                         "(x, xdot, xddot, z_BW); input prior d(xddot)/dt = -omega(t)^2 xdot + white noise of "
                         "intensity q (omega = 0 for the Wiener prior), or + f with df/dt = -corner f + white "
                         "noise (low-pass forcing, a fifth state f; lowpass2: f'' = -corner^2 f - sqrt(2) corner f' "
-                        "+ white noise, two states f, f'); "
+                        "+ corner white noise, two states f, f'); "
                         "z = z_BW + c |xdot|^m sgn(xdot)"),
             "noise": ("Eq. 15 on x and z: x~ = x + eps|x|n1, z~ = z + eps|z|n2; variances "
                       "max(eps^2 E[x^2], sigma0_x^2) and "

@@ -16,7 +16,9 @@ prior, such as the low-pass forcing of :func:`bayes_bw.likelihood.eiv.forced_tra
   and the displacement's process noise is carried into ``z_BW`` by the mean
   slope.
 * The updates with x~ (exact, linear) and z~ (points in ``(xdot, z_BW)``,
-  optionally iterated) are those of the four-state kernel.
+  optionally iterated) are those of the four-state kernel; with no z-update
+  points (``update_rule="moments"``) the damping term's moments come in closed
+  form from :func:`bayes_bw.likelihood._gauss_moments.damping_moments`.
 
 With ``d = 3`` it computes what :func:`bayes_bw.likelihood._eiv_kernels.filter_batch`
 computes (``tests/test_eiv_general.py``). The rows are filtered in blocks, as
@@ -27,7 +29,7 @@ as the hand-unrolled four-state kernel (32 rows of a 4000-sample record: 37 ms
 with ``d = 4`` against 19 ms for that kernel with ``d = 3``, one thread).
 That kernel is used wherever the input prior has three input states.
 
-Size: ``_filter_block`` is one function of about 370 lines on purpose, as in
+Size: ``_filter_block`` is one function of about 380 lines on purpose, as in
 the four-state kernel: it is the whole time loop of one block, and split into
 helper functions it would pass some 40 work arrays per call at every sample.
 """

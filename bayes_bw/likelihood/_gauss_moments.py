@@ -37,41 +37,36 @@ _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 
 
 @numba.njit(**_FLAGS)
+def _series(t, p, odd):
+    """``2 phi(t) sum_j t^k 2^((p+k-1)/2) Gamma((p+k+1)/2) / k!`` over even (``odd=0``) or odd (1) ``k``."""
+    t2 = t * t
+    term = (t if odd else 1.0) * 2.0 ** (0.5 * (p + odd - 1.0)) * math.gamma(0.5 * (p + odd + 1.0))
+    total = term
+    j = 0
+    while True:
+        k = 2.0 * j + odd  # the ratio of term k + 2 to term k
+        term *= t2 * (p + k + 1.0) / ((k + 1.0) * (k + 2.0))
+        total += term
+        j += 1
+        if (abs(term) <= 1e-17 * abs(total) and 2.0 * j > t2) or j > 400:
+            break
+    return 2.0 * _INV_SQRT_2PI * math.exp(-0.5 * t2) * total
+
+
+@numba.njit(**_FLAGS)
 def abs_moment(t, p):
     """``E|u + t|^p`` for ``u ~ N(0, 1)`` and ``p > -1``."""
-    at = abs(t)
-    t2 = t * t
-    if at <= T_SERIES:
-        term = 2.0 ** (0.5 * (p - 1.0)) * math.gamma(0.5 * (p + 1.0))
-        total = term
-        j = 0
-        while True:
-            term *= t2 * (p + 2.0 * j + 1.0) / ((2.0 * j + 1.0) * (2.0 * j + 2.0))
-            total += term
-            j += 1
-            if (term <= 1e-17 * total and 2.0 * j > t2) or j > 400:
-                break
-        return 2.0 * _INV_SQRT_2PI * math.exp(-0.5 * t2) * total
-    return at ** p * _asymptotic(t2, p)
+    if abs(t) <= T_SERIES:
+        return _series(t, p, 0)
+    return abs(t) ** p * _asymptotic(t * t, p)
 
 
 @numba.njit(**_FLAGS)
 def signed_moment(t, p):
     """``E[sgn(u + t) |u + t|^p]`` for ``u ~ N(0, 1)`` and ``p > -1``."""
-    at = abs(t)
-    t2 = t * t
-    if at <= T_SERIES:
-        term = t * 2.0 ** (0.5 * p) * math.gamma(0.5 * p + 1.0)
-        total = term
-        j = 0
-        while True:
-            term *= t2 * (p + 2.0 * j + 2.0) / ((2.0 * j + 2.0) * (2.0 * j + 3.0))
-            total += term
-            j += 1
-            if (abs(term) <= 1e-17 * abs(total) and 2.0 * j > t2) or j > 400:
-                break
-        return 2.0 * _INV_SQRT_2PI * math.exp(-0.5 * t2) * total
-    return math.copysign(at ** p * _asymptotic(t2, p), t)
+    if abs(t) <= T_SERIES:
+        return _series(t, p, 1)
+    return math.copysign(abs(t) ** p * _asymptotic(t * t, p), t)
 
 
 @numba.njit(**_FLAGS)
